@@ -1,0 +1,49 @@
+"""Losses of LfS (eq. 17) and PKD (eq. 18, 24), and the lambda schedule."""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+LOSSES = ("smooth_l1", "mse")
+MIXES = ("convex", "additive")
+
+
+def elementwise(kind: str, pred: jnp.ndarray, target: jnp.ndarray, beta: float = 1.0) -> jnp.ndarray:
+    """Per-element loss: SmoothL1 (Huber with ``beta``, as torch.nn.SmoothL1Loss) or squared error."""
+    d = pred - target
+    if kind == "smooth_l1":
+        a = jnp.abs(d)
+        return jnp.where(a < beta, 0.5 * d * d / beta, a - 0.5 * beta)
+    if kind == "mse":
+        return d * d
+    raise ValueError(f"unknown loss {kind!r}; choose one of {LOSSES}")
+
+
+def masked_loss(kind: str, pred: jnp.ndarray, target: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
+    """Mean of the per-element loss over the real rows (mask 1) and all joints.
+
+    Padding rows (mask 0) contribute nothing, so a padded set gives exactly the loss of the
+    unpadded one. An all-zero mask gives 0.
+    """
+    e = elementwise(kind, pred, target).mean(-1)
+    w = mask.astype(e.dtype)
+    return (w * e).sum() / jnp.maximum(w.sum(), 1.0)
+
+
+def lam_schedule(epoch, lam0, lam1, steps) -> jnp.ndarray:
+    """lambda(t): linear from lam0 at t = 0 to lam1 at t = steps, constant after (paper Sec. III-C).
+
+    ``steps`` <= 0 means lambda = lam1 from the start.
+    """
+    steps = jnp.asarray(steps, jnp.float32)
+    frac = jnp.where(steps > 0, jnp.clip(jnp.asarray(epoch, jnp.float32) / jnp.maximum(steps, 1.0), 0.0, 1.0), 1.0)
+    return lam0 + (lam1 - lam0) * frac
+
+
+def pkd_mix(l_sys, l_ptm, lam, mix: str = "convex") -> jnp.ndarray:
+    """Eq. 24 without the L2 term: (1 - lam) L_sys + lam L_ptm ("convex", the paper) or
+    L_sys + lam L_ptm ("additive", the reference code on real arms)."""
+    if mix == "convex":
+        return (1.0 - lam) * l_sys + lam * l_ptm
+    if mix == "additive":
+        return l_sys + lam * l_ptm
+    raise ValueError(f"unknown PKD mix {mix!r}; choose one of {MIXES}")
