@@ -1,0 +1,194 @@
+"""``make_train(config)`` -> a pure ``train(key, hyper, sys, ptm, valid)`` (paper Sec. III).
+
+``TrainConfig`` holds the static choices that fix shapes, loop bounds and code paths;
+``Hyper`` holds traced numbers (learning rate, weight decay, lambda schedule), so a grid of
+them vmaps like seeds. One call of ``jax.jit(jax.vmap(train))`` trains many seeds x training
+set sizes (padded, with masks) x hyper-parameters.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pkd_jax.encoding import encode, encoded_dim
+from pkd_jax.losses import LOSSES, MIXES, lam_schedule, masked_loss, pkd_mix
+from pkd_jax.nets import DualNet, dual_apply, dual_init, l2_norm
+from pkd_jax.normalisation import Stats, fit_stats, normalise_in, normalise_out
+from pkd_jax.optim import adam_init, adam_update
+from pkd_jax.types import Samples
+
+METHODS = ("lfs", "pkd")
+
+
+class TrainConfig(NamedTuple):
+    """Static configuration (hashable; changing it recompiles)."""
+
+    method: str = "pkd"                 # "lfs" (eq. 17) or "pkd" (eq. 24)
+    revolute: tuple = (True,) * 6       # per joint: sin/cos encoding (eq. 9-10) or pass-through
+    hidden: tuple = (30, 30, 30)        # hidden layer widths of each of the two nets (eq. 15)
+    max_epochs: int = 2000
+    patience: int = 30                  # early stopping on the validation loss
+    loss: str = "smooth_l1"             # per-sample loss: "smooth_l1" or "mse"
+    mix: str = "convex"                 # PKD: "convex" (1-l)L_sys + l L_ptm, or "additive"
+    normalise_inputs: bool = True       # eq. 11-12
+    normalise_outputs: bool = True      # eq. 13-14
+    decoupled_wd: bool = False          # AdamW-style decay instead of coupled L2 in the gradient
+
+
+class Hyper(NamedTuple):
+    """Traced hyper-parameters (scalars, or arrays with a leading axis under vmap)."""
+
+    lr: float = 0.06
+    weight_decay: float = 1e-4          # coupled: the L2 term of eq. 17 / 24 via the gradient
+    l2: float = 0.0                     # explicit L2 term added to the loss: l2 * sum ||W||^2
+    lam0: float = 1.0                   # lambda at epoch 0 (PKD)
+    lam1: float = 0.5                   # lambda after lam_steps epochs
+    lam_steps: float = 100.0
+
+
+def hyper(**kw) -> Hyper:
+    """A :class:`Hyper` with float32 array leaves (so it stacks and vmaps)."""
+    return Hyper(**{k: jnp.asarray(v, jnp.float32) for k, v in Hyper(**kw)._asdict().items()})
+
+
+class TrainResult(NamedTuple):
+    params: DualNet        # best parameters on the validation set
+    stats: Stats           # normalisation fitted on the training inputs (teacher samples included)
+    train_curve: jnp.ndarray  # (max_epochs,) training loss per epoch, NaN after the stop
+    valid_curve: jnp.ndarray  # (max_epochs,) validation loss per epoch, NaN after the stop
+    best_epoch: jnp.ndarray   # epoch (0-based) of the best validation loss
+    stop_epoch: jnp.ndarray   # number of epochs trained
+
+
+def validate_config(cfg: TrainConfig) -> None:
+    """Raise ValueError naming the field of an impossible static configuration."""
+    if cfg.method not in METHODS:
+        raise ValueError(f"TrainConfig.method={cfg.method!r}; choose one of {METHODS}")
+    if cfg.loss not in LOSSES:
+        raise ValueError(f"TrainConfig.loss={cfg.loss!r}; choose one of {LOSSES}")
+    if cfg.mix not in MIXES:
+        raise ValueError(f"TrainConfig.mix={cfg.mix!r}; choose one of {MIXES}")
+    if int(cfg.patience) < 1:
+        raise ValueError(f"TrainConfig.patience={cfg.patience}: must be >= 1")
+    if int(cfg.max_epochs) < 1:
+        raise ValueError(f"TrainConfig.max_epochs={cfg.max_epochs}: must be >= 1")
+    if len(cfg.hidden) < 1 or min(int(h) for h in cfg.hidden) < 1:
+        raise ValueError(f"TrainConfig.hidden={cfg.hidden}: need at least one layer, widths >= 1")
+    if len(cfg.revolute) < 1:
+        raise ValueError("TrainConfig.revolute is empty")
+
+
+def validate_hyper(cfg: TrainConfig, h: Hyper) -> None:
+    """Raise ValueError for impossible traced values (checked on the host, before jit)."""
+    for name in ("lr", "weight_decay", "l2", "lam0", "lam1", "lam_steps"):
+        v = np.asarray(getattr(h, name), dtype=np.float64)
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"Hyper.{name} must be finite, got {v}")
+    if np.any(np.asarray(h.lr) <= 0):
+        raise ValueError(f"Hyper.lr must be > 0, got {np.asarray(h.lr)}")
+    for name in ("weight_decay", "l2"):
+        if np.any(np.asarray(getattr(h, name)) < 0):
+            raise ValueError(f"Hyper.{name} must be >= 0, got {np.asarray(getattr(h, name))}")
+    for name in ("lam0", "lam1"):
+        v = np.asarray(getattr(h, name))
+        if cfg.method == "pkd" and cfg.mix == "convex" and np.any((v < 0) | (v > 1)):
+            raise ValueError(f"Hyper.{name}={v}: the convex PKD loss (eq. 24) needs lambda in [0, 1]")
+        if np.any(v < 0):
+            raise ValueError(f"Hyper.{name}={v}: lambda must be >= 0")
+
+
+def check_samples(s: Samples, dof: int, what: str) -> None:
+    """Shapes and finiteness of one (possibly stacked) data set; raise naming ``what``."""
+    q, u, tau, m = (np.asarray(a) for a in s)
+    if q.ndim < 2 or q.shape[-1] != dof:
+        raise ValueError(f"{what}: q must be (..., N, {dof}), got shape {q.shape}")
+    for name, a in (("u", u), ("tau", tau)):
+        if a.shape != q.shape:
+            raise ValueError(f"{what}: {name} has shape {a.shape}, q has {q.shape}")
+    if m.shape != q.shape[:-1]:
+        raise ValueError(f"{what}: mask has shape {m.shape}, expected {q.shape[:-1]}")
+    for name, a in (("q", q), ("u", u), ("tau", tau), ("mask", m)):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{what}: {name} contains NaN or inf")
+    if np.any((u != 0) & (u != 1)):
+        raise ValueError(f"{what}: u must be 0 or 1")
+    if np.any(m.sum(-1) < 1):
+        raise ValueError(f"{what}: a data set has no rows with mask 1")
+
+
+def make_train(cfg: TrainConfig):
+    """Return ``train(key, hyper, sys, ptm, valid) -> TrainResult``, pure and jit/vmap-able.
+
+    - ``sys``: measured data D_sys; ``ptm``: teacher samples D_PTM (ignored by LfS, may then
+      be None); ``valid``: early-stopping set. Rows with mask 0 are padding.
+    - Full-batch Adam, one step per epoch; lambda(epoch) from ``hyper`` (PKD).
+    - Early stopping: stop after ``patience`` epochs without a new best validation loss,
+      return the best parameters. Under vmap, members that stopped stay frozen.
+    """
+    validate_config(cfg)
+    dof = len(cfg.revolute)
+    sizes = (encoded_dim(cfg.revolute), *cfg.hidden, dof)
+    pkd = cfg.method == "pkd"
+
+    def prepare(sys, ptm):
+        if pkd:
+            q = jnp.concatenate([sys.q, ptm.q])
+            tau = jnp.concatenate([sys.tau, ptm.tau])
+            mask = jnp.concatenate([sys.mask, ptm.mask])
+        else:
+            q, tau, mask = sys.q, sys.tau, sys.mask
+        return fit_stats(encode(q, cfg.revolute), tau, mask,
+                         cfg.normalise_inputs, cfg.normalise_outputs)
+
+    def norm(stats, s):
+        return normalise_in(stats, encode(s.q, cfg.revolute)), normalise_out(stats, s.tau)
+
+    def train(key, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples) -> TrainResult:
+        stats = prepare(sys, ptm)
+        xs, ys = norm(stats, sys)
+        xv, yv = norm(stats, valid)
+        if pkd:
+            xp, yp = norm(stats, ptm)
+
+        def data_loss(params, epoch):
+            l_sys = masked_loss(cfg.loss, dual_apply(params, xs, sys.u), ys, sys.mask)
+            if pkd:
+                l_ptm = masked_loss(cfg.loss, dual_apply(params, xp, ptm.u), yp, ptm.mask)
+                lam = lam_schedule(epoch, hp.lam0, hp.lam1, hp.lam_steps)
+                l = pkd_mix(l_sys, l_ptm, lam, cfg.mix)
+            else:
+                l = l_sys
+            return l + hp.l2 * l2_norm(params)
+
+        def valid_loss(params):
+            return masked_loss(cfg.loss, dual_apply(params, xv, valid.u), yv, valid.mask)
+
+        params = dual_init(key, sizes)
+        nan = jnp.full((cfg.max_epochs,), jnp.nan, jnp.float32)
+        init = dict(epoch=jnp.int32(0), params=params, opt=adam_init(params), best=params,
+                    best_loss=valid_loss(params), best_epoch=jnp.int32(-1), wait=jnp.int32(0),
+                    tc=nan, vc=nan)
+
+        def cond(c):
+            return (c["epoch"] < cfg.max_epochs) & (c["wait"] < cfg.patience)
+
+        def body(c):
+            e = c["epoch"]
+            l, g = jax.value_and_grad(data_loss)(c["params"], e)
+            p, o = adam_update(g, c["opt"], c["params"], hp.lr, hp.weight_decay, cfg.decoupled_wd)
+            vl = valid_loss(p)
+            better = vl < c["best_loss"]
+            best = jax.tree.map(lambda a, b: jnp.where(better, a, b), p, c["best"])
+            return dict(epoch=e + 1, params=p, opt=o, best=best,
+                        best_loss=jnp.where(better, vl, c["best_loss"]),
+                        best_epoch=jnp.where(better, e, c["best_epoch"]),
+                        wait=jnp.where(better, 0, c["wait"] + 1),
+                        tc=c["tc"].at[e].set(l), vc=c["vc"].at[e].set(vl))
+
+        c = jax.lax.while_loop(cond, body, init)
+        return TrainResult(c["best"], stats, c["tc"], c["vc"], c["best_epoch"], c["epoch"])
+
+    return train
