@@ -1,0 +1,87 @@
+import json
+import shutil
+
+import numpy as np
+import pytest
+import scipy.io as sio
+
+from pkd_jax.data import load_arm_dir, load_drift_points
+from pkd_jax.encoding import encode
+
+TRAIN = "real/uniform/N4/D6_SinCosInput/dual/data/D6_SinCosInput.mat"
+
+
+def test_loads_an_arm_with_unwrapped_angles(data_dir):
+    a = load_arm_dir(data_dir / "MTML_34863")
+    assert a.limits_source == "dataCollection_config_customized.json"
+    assert {k: v.q.shape[0] for k, v in a.splits.items()} == {
+        "uniform/N4": 8192, "random/N160": 160, "random/N40": 40, "random/N400": 400}
+    tr = a.splits["uniform/N4"]
+    # joint 4 of the MTML goes below -180 deg: atan2 alone would put those at +170..180
+    assert np.degrees(float(tr.q[:, 3].min())) < -180
+    raw = sio.loadmat(str(data_dir / "MTML_34863" / TRAIN))["input_mat"]
+    np.testing.assert_allclose(encode(tr.q, (True,) * 6), raw[:, :12], atol=1e-6)
+    np.testing.assert_array_equal(tr.u, raw[:, 12:])
+    assert a.gc_json.name == "gc-MTML-34863.json" and "db_vel_vec" in a.gc_controller
+
+
+def test_loads_the_older_mtmr_layout_and_infers_limits(data_dir):
+    with pytest.warns(UserWarning, match="limits read off the data"):
+        a = load_arm_dir(data_dir / "MTMR_28002")
+    assert a.splits["uniform/N4"].q.shape == (8192, 6)
+    assert set(a.splits) == {"uniform/N4", "random/N10", "random/N319"}
+    assert a.gc_json is None
+    # MTMR joint 4 range is -80..190 deg
+    assert np.degrees(float(a.splits["uniform/N4"].q[:, 3].max())) > 180
+    ready, q = load_drift_points(data_dir / "MTMR_28002")
+    assert ready.shape == q.shape and q.shape[1] == 6
+
+
+def _copy_arm(data_dir, tmp_path):
+    dst = tmp_path / "MTML_34863"
+    shutil.copytree(data_dir / "MTML_34863", dst, ignore=shutil.ignore_patterns("raw_data"))
+    for p in dst.rglob("*"):
+        p.chmod(0o755 if p.is_dir() else 0o644)
+    dst.chmod(0o755)
+    return dst
+
+
+def test_missing_split_is_named(data_dir, tmp_path):
+    arm = _copy_arm(data_dir, tmp_path)
+    (arm / TRAIN).unlink()
+    with pytest.raises(FileNotFoundError, match="split 'uniform/N4' is missing"):
+        load_arm_dir(arm)
+
+
+def test_wrong_column_count_is_named(data_dir, tmp_path):
+    arm = _copy_arm(data_dir, tmp_path)
+    d = sio.loadmat(str(arm / TRAIN))
+    sio.savemat(str(arm / TRAIN), {"input_mat": d["input_mat"][:, :17], "output_mat": d["output_mat"]})
+    with pytest.raises(ValueError, match=r"D6_SinCosInput.mat: 'input_mat' must have 18 columns"):
+        load_arm_dir(arm)
+
+
+def test_nan_rows_are_named(data_dir, tmp_path):
+    arm = _copy_arm(data_dir, tmp_path)
+    d = sio.loadmat(str(arm / TRAIN))
+    y = d["output_mat"].copy()
+    y[5, 2] = np.nan
+    y[9, 0] = np.inf
+    sio.savemat(str(arm / TRAIN), {"input_mat": d["input_mat"], "output_mat": y})
+    with pytest.raises(ValueError, match=r"2 rows contain NaN or inf \(first: row 5\)"):
+        load_arm_dir(arm)
+
+
+def test_angles_outside_the_limits_are_named(data_dir, tmp_path):
+    arm = _copy_arm(data_dir, tmp_path)
+    cfgp = arm / "real/dataCollection_config_customized.json"
+    cfg = json.loads(cfgp.read_text())
+    cfg["joint_pos_upper_limit"][0] = 0
+    cfgp.write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="outside the joint limits.*joint 1"):
+        load_arm_dir(arm)
+
+
+def test_not_an_arm_folder(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no 'real/' folder"):
+        load_arm_dir(tmp_path)
