@@ -1,0 +1,135 @@
+"""Benchmark: one vmapped training call vs the same trainings one at a time, and the
+throughput of the ground-truth gravity (MJX vs plain MuJoCo vs the pure-JAX DH gradient).
+
+    python sweeps/benchmark.py --out results/bench [--seeds 3 --sizes 10 100 1000 --max-epochs 200]
+
+Both modes train the same cells of the simulated data-efficiency study (same data, keys,
+early stopping); the loop compiles once (all cells share padded shapes) and calls ``jit(train)``
+per cell. Times are wall seconds on this machine, split into compile and run; quote the ratio,
+not the absolute numbers (noisy machines). Writes ``OUT/benchmark.json`` and prints a table.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pkd_jax import sim
+from pkd_jax.sampling import sample_q
+from pkd_jax.simstudy import make_study_sets, n_valid, stack_runs
+from pkd_jax.sweep import atomic_write_json, progress, train_many
+from pkd_jax.teacher import identify, sample_ptm
+from pkd_jax.train import TrainConfig, hyper, make_train
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from data_efficiency import LFS, PKD  # noqa: E402  (the study's settings)
+
+
+def _time(f, *args, repeat=3):
+    jax.block_until_ready(f(*args))  # warm-up / compile
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_training(a, arm, data):
+    sizes, seeds = tuple(a.sizes), a.seeds
+    sys_runs, val_runs = stack_runs(data.pools, data.valids, sizes, 0.2, 10)
+    r = seeds * len(sizes)
+    keys = jax.random.split(jax.random.PRNGKey(1), r)
+    spec = PKD if a.method == "pkd" else LFS
+    cfg = spec["cfg"]._replace(max_epochs=a.max_epochs)
+    hp = hyper(**spec["hp"])
+    theta = identify(data.dense.q, data.dense.u, data.dense.tau)
+    ptm = None
+    if a.method == "pkd":
+        ptm = jax.vmap(lambda k: sample_ptm(k, theta, a.teacher_samples, arm.limits))(keys)
+    res, tv = train_many(cfg, keys, hp, sys_runs, ptm, val_runs, axes=(0, None, 0, 0, 0))
+
+    one = jax.jit(make_train(cfg))
+    at = lambda tree, i: None if tree is None else jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    t0 = time.perf_counter()
+    compiled = one.lower(keys[0], hp, at(sys_runs, 0), at(ptm, 0), at(val_runs, 0)).compile()
+    t1 = time.perf_counter()
+    stops = []
+    for i in range(r):
+        out = jax.block_until_ready(compiled(keys[i], hp, at(sys_runs, i), at(ptm, i), at(val_runs, i)))
+        stops.append(int(out.stop_epoch))
+    t2 = time.perf_counter()
+    same = bool(np.array_equal(np.asarray(res.stop_epoch), np.asarray(stops)))
+    return {"method": a.method, "runs": r, "T_s": list(sizes), "T_p": a.teacher_samples if ptm is not None else 0,
+            "max_epochs": a.max_epochs,
+            "vmap": {"compile_s": tv["compile_s"], "run_s": tv["run_s"]},
+            "loop": {"compile_s": t1 - t0, "run_s": t2 - t1},
+            "ratio_total": (t1 - t0 + t2 - t1) / (tv["compile_s"] + tv["run_s"]),
+            "ratio_run": (t2 - t1) / tv["run_s"],
+            "epochs_vmap_max": int(np.max(res.stop_epoch)), "epochs_loop_sum": int(np.sum(stops)),
+            "same_stop_epochs": same}
+
+
+def bench_gravity(a, arm):
+    rows = []
+    for n in a.batches:
+        q = sample_q(jax.random.PRNGKey(0), n, arm.limits)
+        t_mjx = _time(lambda x: sim.gravity(arm, x), q)
+        t_dh = _time(sim.gravity_dh, q)
+        n_cpu = min(n, a.mujoco_configs)
+        t0 = time.perf_counter()
+        sim.gravity_mujoco(arm, np.asarray(q[:n_cpu]))
+        t_mj = time.perf_counter() - t0
+        rows.append({"batch": n, "mjx_per_s": n / t_mjx, "dh_jax_per_s": n / t_dh,
+                     "mujoco_cpu_per_s": n_cpu / t_mj, "mujoco_configs_timed": n_cpu})
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000])
+    ap.add_argument("--method", choices=("pkd", "lfs"), default="pkd")
+    ap.add_argument("--teacher-samples", type=int, default=30000)
+    ap.add_argument("--max-epochs", type=int, default=200)
+    ap.add_argument("--batches", type=int, nargs="+", default=[1024, 30000])
+    ap.add_argument("--mujoco-configs", type=int, default=5000, help="configurations timed with plain mujoco")
+    ap.add_argument("--skip-training", action="store_true")
+    a = ap.parse_args(argv)
+    arm = sim.load_arm()
+    out = {"device": str(jax.devices()[0]), "backend": jax.default_backend()}
+    progress("gravity throughput")
+    out["gravity"] = bench_gravity(a, arm)
+    if not a.skip_training:
+        progress("simulating the study data")
+        data = make_study_sets(arm, jax.random.PRNGKey(0), a.seeds, max(a.sizes),
+                               n_valid(max(a.sizes), 0.2, 10), 5000, 100, sim.NoiseLevels())
+        progress(f"training {a.seeds} seeds x {len(a.sizes)} sizes, vmapped and in a loop")
+        out["training"] = bench_training(a, arm, data)
+    atomic_write_json(Path(a.out) / "benchmark.json", out)
+
+    print(f"device: {out['device']}")
+    print(f"{'batch':>9} {'MJX cfg/s':>12} {'DH-JAX cfg/s':>13} {'mujoco cfg/s':>13}")
+    for r in out["gravity"]:
+        print(f"{r['batch']:>9} {r['mjx_per_s']:12.3g} {r['dh_jax_per_s']:13.3g} {r['mujoco_cpu_per_s']:13.3g}")
+    if "training" in out:
+        t = out["training"]
+        print(f"training {t['method']}: {t['runs']} runs (T^s {t['T_s']}, T^p {t['T_p']}, <= {t['max_epochs']} epochs)")
+        print(f"  {'mode':<6} {'compile s':>10} {'run s':>8} {'total s':>8}")
+        for m in ("vmap", "loop"):
+            c, r = t[m]["compile_s"], t[m]["run_s"]
+            print(f"  {m:<6} {c:10.1f} {r:8.1f} {c + r:8.1f}")
+        print(f"  loop / vmap: total {t['ratio_total']:.2f}x, run {t['ratio_run']:.2f}x; "
+              f"epochs: vmap max {t['epochs_vmap_max']} x {t['runs']} members, loop sum {t['epochs_loop_sum']}; "
+              f"same stop epochs: {t['same_stop_epochs']}")
+    return out
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,208 @@
+"""The simulated data-efficiency study (paper Sec. IV-B, Fig. 4): PTM vs LfS vs PKD.
+
+    python sweeps/data_efficiency.py --out results/sim [--quick]
+
+On the built-in simulated MTM (``pkd_jax/robots/mtm.xml``; ground truth from MJX, with a
+cable/spring disturbance that couples joints and a friction-like direction-dependent part):
+
+1. the best analytical teacher: the MLSE4POL PTM identified by least squares on dense
+   noiseless ground truth; its error is the structural error of the physical model;
+2. a low-bias and a high-bias teacher: that PTM with every parameter scaled by (1 + s z),
+   z ~ N(0, 1) fixed, s found by bisection so that the teacher's avg RRMSE on the test set is
+   ``--low-bias`` / ``--high-bias`` (paper: about 9 % and 50 %);
+3. for T^s in ``--sizes`` and ``--seeds`` seeds (a seed drives data sampling, noise, teacher
+   samples and initialisation), LfS once and PKD per teacher; all seeds x T^s of one method
+   and teacher are ONE jitted vmapped call (D_sys padded to the largest T^s with masks);
+4. RRMSE on a noiseless test set; ``OUT/results.json``, ``OUT/results.csv``, one PNG per
+   teacher (``OUT/data_efficiency_<teacher>.png``), learning curves.
+
+Finished cells (one vmapped call each) are kept in ``OUT/cells/``; a rerun skips them.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pkd_jax import sim
+from pkd_jax.metrics import rrmse
+from pkd_jax.plots import curves, data_efficiency
+from pkd_jax.simstudy import avg_rrmse, make_study_sets, n_valid, stack_runs, teacher_of_bias
+from pkd_jax.sweep import CellStore, atomic_write_json, evaluate, progress, summarise, train_many
+from pkd_jax.teacher import identify, ptm_predict, sample_ptm
+from pkd_jax.train import TrainConfig, hyper
+
+REVOLUTE = (True,) * 6
+DEFAULT_SIZES = (10, 50, 100, 500, 1000, 5000)
+QUICK = dict(seeds=2, sizes=(10, 100, 1000), teacher_samples=5000, max_epochs=300, test=2000, dense=5000)
+
+LFS = dict(cfg=TrainConfig(method="lfs"), hp=dict(lr=0.06, weight_decay=1e-4))
+PKD = dict(cfg=TrainConfig(method="pkd", mix="convex"),
+           hp=dict(lr=0.01, weight_decay=1e-4, lam0=1.0, lam1=0.5, lam_steps=100.0))
+
+
+def parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True, help="output folder")
+    ap.add_argument("--quick", action="store_true",
+                    help=f"smoke run: {QUICK['seeds']} seeds, T^s {QUICK['sizes']}, T^p {QUICK['teacher_samples']}, "
+                         f"{QUICK['max_epochs']} epochs at most")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds (default 10)")
+    ap.add_argument("--sizes", type=int, nargs="+", default=None, help=f"T^s values (default {DEFAULT_SIZES})")
+    ap.add_argument("--pool", type=int, default=None, help="samples drawn per seed (default: the largest T^s)")
+    ap.add_argument("--teacher-samples", type=int, default=None, help="T^p (default 30000)")
+    ap.add_argument("--max-epochs", type=int, default=None, help="default 2000")
+    ap.add_argument("--test", type=int, default=None, help="noiseless test configurations (default 20000)")
+    ap.add_argument("--dense", type=int, default=None, help="noiseless samples to identify the teacher (default 20000)")
+    ap.add_argument("--valid-frac", type=float, default=0.2, help="validation size = max(valid-min, frac * T^s)")
+    ap.add_argument("--valid-min", type=int, default=10)
+    ap.add_argument("--low-bias", type=float, default=9.0, help="avg RRMSE (%%) of the strong teacher")
+    ap.add_argument("--high-bias", type=float, default=50.0, help="avg RRMSE (%%) of the weak teacher")
+    ap.add_argument("--no-noise", action="store_true", help="noiseless training and validation data")
+    ap.add_argument("--seed", type=int, default=0, help="master seed")
+    a = ap.parse_args(argv)
+    q = a.quick
+    a.seeds = a.seeds if a.seeds is not None else (QUICK["seeds"] if q else 10)
+    a.sizes = tuple(a.sizes) if a.sizes is not None else (QUICK["sizes"] if q else DEFAULT_SIZES)
+    a.teacher_samples = a.teacher_samples if a.teacher_samples is not None else (QUICK["teacher_samples"] if q else 30000)
+    a.max_epochs = a.max_epochs if a.max_epochs is not None else (QUICK["max_epochs"] if q else 2000)
+    a.test = a.test if a.test is not None else (QUICK["test"] if q else 20000)
+    a.dense = a.dense if a.dense is not None else (QUICK["dense"] if q else 20000)
+    a.pool = a.pool if a.pool is not None else max(a.sizes)
+    for name in ("seeds", "teacher_samples", "max_epochs", "test", "dense", "valid_min", "pool"):
+        if getattr(a, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    if min(a.sizes) < 1 or len(set(a.sizes)) != len(a.sizes):
+        ap.error(f"--sizes must be distinct positive integers, got {a.sizes}")
+    a.sizes = tuple(sorted(a.sizes))
+    if max(a.sizes) > a.pool:
+        ap.error(f"T^s = {max(a.sizes)} is larger than the pool of {a.pool} samples per seed (--pool)")
+    if not 0 <= a.valid_frac <= 10:
+        ap.error(f"--valid-frac must be in [0, 10], got {a.valid_frac}")
+    if not 0 < a.low_bias < a.high_bias:
+        ap.error(f"need 0 < --low-bias < --high-bias, got {a.low_bias}, {a.high_bias}")
+    return a
+
+
+def main(argv=None) -> dict:
+    a = parse(argv)
+    t_start = time.time()
+    out = Path(a.out)
+    store = CellStore(out)
+    arm = sim.load_arm()
+    key = jax.random.PRNGKey(a.seed)
+    k_data, k_pert, k_runs = jax.random.split(key, 3)
+    nv_max = n_valid(max(a.sizes), a.valid_frac, a.valid_min)
+    noise = None if a.no_noise else sim.NoiseLevels()
+    progress(f"simulating {a.seeds} seeds x ({a.pool} + {nv_max}) noisy samples, {a.dense} dense and "
+             f"{a.test} test configurations (one MJX call)")
+    t0 = time.time()
+    data = make_study_sets(arm, k_data, a.seeds, a.pool, nv_max, a.dense, a.test, noise)
+    t_data = time.time() - t0
+
+    theta_best = identify(data.dense.q, data.dense.u, data.dense.tau)
+    best = avg_rrmse(theta_best, data.test)
+    teachers = {}
+    for name, target in (("low_bias", a.low_bias), ("high_bias", a.high_bias)):
+        th, scale, got = teacher_of_bias(theta_best, target / 100, data.test, jax.random.fold_in(k_pert, 0))
+        teachers[name] = dict(theta=th, scale=scale, rrmse=got)
+        progress(f"teacher {name}: scale {scale:.4f} -> avg RRMSE {100 * got:.2f} % (best LSQ PTM {100 * best:.2f} %)")
+
+    seeds, sizes = a.seeds, a.sizes
+    sys_runs, val_runs = stack_runs(data.pools, data.valids, sizes, a.valid_frac, a.valid_min)
+    run_keys = jnp.stack([jax.random.fold_in(jax.random.fold_in(k_runs, s), i)
+                          for s in range(seeds) for i in range(len(sizes))])
+    seed_keys = jnp.stack([jax.random.fold_in(k_runs, 10_000 + s) for s in range(seeds) for _ in sizes])
+
+    base = {"seeds": seeds, "T_s": list(sizes), "T_p": a.teacher_samples, "max_epochs": a.max_epochs,
+            "test": a.test, "dense": a.dense, "pool": a.pool, "valid_frac": a.valid_frac,
+            "valid_min": a.valid_min, "noise": None if noise is None else noise._asdict(), "seed": a.seed}
+    cells = [("LfS", None, LFS)] + [(f"PKD_{t}", t, PKD) for t in teachers]
+    timing, errs = {}, {}
+    for i, (name, teacher, spec) in enumerate(cells):
+        cfg = spec["cfg"]._replace(max_epochs=a.max_epochs)
+        conf = {**base, "cfg": cfg._asdict(), "hyper": spec["hp"],
+                "teacher": None if teacher is None else {"target": a.low_bias if teacher == "low_bias" else a.high_bias,
+                                                         "scale": teachers[teacher]["scale"]}}
+        cell = store.get(name, conf)
+        if cell is None:
+            progress(f"[{i + 1}/{len(cells)}] {name}: {seeds} seeds x {len(sizes)} sizes = "
+                     f"{seeds * len(sizes)} trainings in one vmapped call")
+            ptm = None
+            if teacher is not None:
+                th = teachers[teacher]["theta"]
+                ptm = jax.vmap(lambda k: sample_ptm(k, th, a.teacher_samples, arm.limits))(seed_keys)
+            res, t = train_many(cfg, run_keys, hyper(**spec["hp"]), sys_runs, ptm, val_runs,
+                                axes=(0, None, 0, 0, 0))
+            e = evaluate(res, data.test, REVOLUTE).reshape(seeds, len(sizes), -1)
+            cell = {"rrmse": [summarise(e[:, j]) for j in range(len(sizes))],
+                    "rrmse_runs": (100 * e).round(3).tolist(), "timing": t,
+                    "stop_epoch": np.asarray(res.stop_epoch).reshape(seeds, -1).tolist(),
+                    "best_epoch": np.asarray(res.best_epoch).reshape(seeds, -1).tolist()}
+            store.put(name, cell, conf)
+            curves(np.asarray(res.train_curve)[:: len(sizes)], np.asarray(res.valid_curve)[:: len(sizes)],
+                   f"{name}, T^s = {sizes[0]} (all seeds)", out / f"curves_{name}_Ts{sizes[0]}.png")
+            curves(np.asarray(res.train_curve)[len(sizes) - 1:: len(sizes)],
+                   np.asarray(res.valid_curve)[len(sizes) - 1:: len(sizes)],
+                   f"{name}, T^s = {sizes[-1]} (all seeds)", out / f"curves_{name}_Ts{sizes[-1]}.png")
+            progress(f"{name}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s; avg RRMSE % "
+                     + ", ".join(f"{s}: {r['avg_mean']:.1f}" for s, r in zip(sizes, cell["rrmse"])))
+        else:
+            progress(f"[{i + 1}/{len(cells)}] {name}: finished earlier, reusing {store._path(name)}")
+        timing[name] = cell["timing"]
+        errs[name] = cell["rrmse"]
+
+    def column(rows):
+        return {"avg_mean": [r["avg_mean"] for r in rows], "avg_std": [r["avg_std"] for r in rows],
+                "per_joint_mean": [r["per_joint_mean"] for r in rows],
+                "per_joint_std": [r["per_joint_std"] for r in rows]}
+
+    res_t, lines, csv_rows = {}, [], [["teacher", "method", "T_s", "avg_mean", "avg_std"] + [f"J{j + 1}_mean" for j in range(6)]]
+    for tname, tinfo in teachers.items():
+        ptm_err = 100 * np.asarray(rrmse(ptm_predict(tinfo["theta"], data.test.q, data.test.u), data.test.tau))
+        ptm_row = {"per_joint_mean": ptm_err.round(3).tolist(), "per_joint_std": [0.0] * 6,
+                   "avg_mean": round(float(ptm_err.mean()), 3), "avg_std": 0.0}
+        rows = {"PTM": column([ptm_row] * len(sizes)), "LfS": column(errs["LfS"]), "PKD": column(errs[f"PKD_{tname}"])}
+        res_t[tname] = {"T_s": list(sizes), **rows,
+                        "teacher": {"perturbation": "theta * (1 + scale * z), z ~ N(0, 1) fixed",
+                                    "scale": tinfo["scale"], "target_avg_rrmse": a.low_bias if tname == "low_bias" else a.high_bias,
+                                    "avg_rrmse": round(100 * tinfo["rrmse"], 3)}}
+        for m in ("PTM", "LfS", "PKD"):
+            for j, s in enumerate(sizes):
+                csv_rows.append([tname, m, s, rows[m]["avg_mean"][j], rows[m]["avg_std"][j], *rows[m]["per_joint_mean"][j]])
+        data_efficiency(sizes, {"LfS": rows["LfS"], "PKD": rows["PKD"]},
+                        f"simulated MTM, {tname.replace('_', '-')} teacher ({seeds} seeds)",
+                        out / f"data_efficiency_{tname}.png", lines={f"PTM ({ptm_row['avg_mean']:.1f} %)": ptm_row["avg_mean"]})
+        lines.append(f"{tname} teacher (PTM {ptm_row['avg_mean']:.1f} %): avg RRMSE %, mean +- std over {seeds} seeds")
+        lines.append("  " + "T^s".rjust(6) + "".join(f"{s:>14}" for s in sizes))
+        for m in ("LfS", "PKD"):
+            lines.append("  " + m.rjust(6) + "".join(f"{mu:8.1f} +-{sd:4.1f}" for mu, sd in zip(rows[m]["avg_mean"], rows[m]["avg_std"])))
+
+    wall = time.time() - t_start
+    results = {"teachers": res_t, "timing": {**timing, "data_s": t_data, "wall_s": wall},
+               "best_ptm_avg_rrmse": round(100 * best, 3),
+               "config": {**base, "LfS": {"cfg": LFS["cfg"]._asdict(), "hyper": LFS["hp"]},
+                          "PKD": {"cfg": PKD["cfg"]._asdict(), "hyper": PKD["hp"]},
+                          "device": str(jax.devices()[0]), "quick": a.quick}}
+    atomic_write_json(out / "results.json", results)
+    tmp = out / ".results.csv.tmp"
+    with tmp.open("w", newline="") as fh:
+        csv.writer(fh).writerows(csv_rows)
+    tmp.replace(out / "results.csv")
+    for m, t in timing.items():
+        lines.append(f"  time {m:>14}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s ({t['runs']} runs)")
+    lines.append(f"  wall {wall:.0f} s (data {t_data:.1f} s) on {jax.devices()[0]}")
+    text = "\n".join(lines)
+    (out / "table.txt").write_text(text + "\n")
+    print(text)
+    return results
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,113 @@
+"""The simulated study's building blocks and end-to-end smoke runs of the sweep scripts."""
+from __future__ import annotations
+
+import json
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pkd_jax.sampling import make_limits, sample_q, sample_u
+from pkd_jax.simstudy import avg_rrmse, n_valid, perturb, stack_runs, teacher_of_bias
+from pkd_jax.teacher import PTMParams, ptm_predict
+from pkd_jax.types import Samples
+from conftest import REPO
+
+sys.path.insert(0, str(REPO / "sweeps"))
+import data_efficiency  # noqa: E402
+import real_mtm  # noqa: E402
+
+LIM = make_limits([-40, -14, -34, -80, -85, -40], [40, 45, 34, 190, 175, 40], (1, 2), -11, 41)
+
+
+def _set(key, n):
+    q = sample_q(key, n, LIM)
+    u = sample_u(jax.random.fold_in(key, 1), n, 6)
+    return Samples(q, u, jnp.sin(q) + u, jnp.ones((n,), jnp.float32))
+
+
+def test_n_valid():
+    assert [n_valid(t, 0.2, 10) for t in (10, 50, 100, 5000)] == [10, 10, 20, 1000]
+
+
+def test_stack_runs_layout_masks_and_nesting():
+    pools = [_set(jax.random.PRNGKey(s), 60) for s in range(2)]
+    valids = [_set(jax.random.PRNGKey(10 + s), 12) for s in range(2)]
+    sys_, val = stack_runs(pools, valids, (5, 60), 0.2, 3)
+    assert sys_.q.shape == (4, 60, 6) and val.q.shape == (4, 12, 6)
+    np.testing.assert_array_equal(np.asarray(sys_.mask.sum(1)), [5, 60, 5, 60])
+    np.testing.assert_array_equal(np.asarray(val.mask.sum(1)), [3, 12, 3, 12])
+    # run (seed 1, T^s 5) holds the first 5 rows of seed 1's pool: nested subsets
+    np.testing.assert_array_equal(np.asarray(sys_.q[2, :5]), np.asarray(pools[1].q[:5]))
+    np.testing.assert_array_equal(np.asarray(sys_.q[3]), np.asarray(pools[1].q))
+
+
+def test_stack_runs_rejects_a_training_size_larger_than_the_pool():
+    pools = [_set(jax.random.PRNGKey(0), 50)]
+    with pytest.raises(ValueError, match="T\\^s = 100 is larger than the pool of seed 0 \\(50 samples\\)"):
+        stack_runs(pools, pools, (10, 100), 0.2, 3)
+
+
+def test_cli_rejects_impossible_configs(capsys):
+    with pytest.raises(SystemExit):
+        data_efficiency.parse(["--out", "x", "--sizes", "10", "100", "--pool", "50"])
+    assert "larger than the pool" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        data_efficiency.parse(["--out", "x", "--low-bias", "60", "--high-bias", "50"])
+    with pytest.raises(SystemExit):
+        data_efficiency.parse(["--out", "x", "--seeds", "0"])
+
+
+def test_teacher_of_bias_hits_the_target_and_zero_scale_is_identity():
+    k = jax.random.PRNGKey(0)
+    th = PTMParams(jax.random.normal(k, (10,)) * 0.05, jax.random.normal(jax.random.fold_in(k, 1), (6, 5)) * 0.02,
+                   jax.random.normal(jax.random.fold_in(k, 2), (6, 5)) * 0.02)
+    ref = _set(jax.random.PRNGKey(3), 2000)
+    ref = ref._replace(tau=ptm_predict(th, ref.q, ref.u))
+    same = perturb(th, 0.0, jax.random.PRNGKey(9))
+    for a, b in zip(same, th):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert avg_rrmse(th, ref) < 1e-6
+    th2, scale, got = teacher_of_bias(th, 0.25, ref, jax.random.PRNGKey(9))
+    assert scale > 0 and abs(got - 0.25) < 1e-3 and abs(avg_rrmse(th2, ref) - got) < 1e-9
+
+
+def test_data_efficiency_smoke_and_resume(tmp_path, capsys):
+    args = ["--out", str(tmp_path), "--seeds", "2", "--sizes", "5", "20", "--teacher-samples", "200",
+            "--max-epochs", "5", "--test", "100", "--dense", "400"]
+    res = data_efficiency.main(args)
+    for name in ("low_bias", "high_bias"):
+        t = res["teachers"][name]
+        assert t["T_s"] == [5, 20]
+        for m in ("PTM", "LfS", "PKD"):
+            assert len(t[m]["avg_mean"]) == 2 and len(t[m]["avg_std"]) == 2
+            assert all(np.isfinite(t[m]["avg_mean"]))
+        assert (tmp_path / f"data_efficiency_{name}.png").stat().st_size > 0
+    assert abs(res["teachers"]["low_bias"]["PTM"]["avg_mean"][0] - 9.0) < 0.1
+    assert abs(res["teachers"]["high_bias"]["PTM"]["avg_mean"][0] - 50.0) < 0.1
+    # LfS does not use the teacher: it is trained once and shared
+    assert res["teachers"]["low_bias"]["LfS"] == res["teachers"]["high_bias"]["LfS"]
+    on_disk = json.loads((tmp_path / "results.json").read_text())
+    assert on_disk["teachers"]["low_bias"]["PKD"]["avg_mean"] == res["teachers"]["low_bias"]["PKD"]["avg_mean"]
+    assert (tmp_path / "results.csv").read_text().count("\n") == 1 + 2 * 3 * 2
+    # a rerun reuses every finished cell
+    capsys.readouterr()
+    res2 = data_efficiency.main(args)
+    assert capsys.readouterr().out.count("finished earlier") == 3
+    assert res2["teachers"] == res["teachers"]
+
+
+def test_real_mtm_smoke(tmp_path, data_dir):
+    res = real_mtm.main(["--arm-dir", str(data_dir / "MTML_34863"), "--out", str(tmp_path), "--seeds", "2",
+                         "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation"])
+    for split in ("N40", "N400"):
+        for m in ("PTM", "LfS", "PKD"):
+            r = res["rrmse"][split][m]
+            assert len(r["per_joint_mean"]) == 6 and len(r["per_joint_std"]) == 6
+            assert np.isfinite(r["avg_mean"]) and np.isfinite(r["avg_std"])
+        assert (tmp_path / f"rrmse_{split}.png").is_file()
+    assert abs(res["rrmse"]["N40"]["PTM"]["avg_mean"] - 30.9) < 0.1
+    assert set(res["timing"]) == {"LfS", "PKD"}
+    assert (tmp_path / "results.csv").is_file()
