@@ -12,6 +12,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from pkd_jax.metrics import rrmse
 from pkd_jax.model import predict
@@ -46,11 +47,58 @@ def stack_hyper(hs: Sequence[Hyper]) -> Hyper:
     return Hyper(*(jnp.stack([jnp.asarray(v, jnp.float32) for v in vs]) for vs in zip(*hs)))
 
 
+def _run_mesh(shard: bool | None):
+    """A 1-D mesh ("runs") over all devices when sharding is asked for (None: if > 1 device)."""
+    devices = jax.devices()
+    if shard is None:
+        shard = len(devices) > 1
+    if not shard or len(devices) == 1:
+        return None
+    return Mesh(np.asarray(devices), ("runs",))
+
+
+def _shard_args(mesh, args, axes, n_runs: int):
+    """Pad the run axis to a multiple of the device count (repeating the last run) and place
+    every mapped argument split over the mesh, every shared one replicated.
+
+    Built with ``jax.make_array_from_callback`` from host copies, so the same code serves one
+    host or several under ``jax.distributed`` (every process builds the same inputs)."""
+    nd = mesh.devices.size
+    n_pad = -(-n_runs // nd) * nd
+    split, repl = NamedSharding(mesh, P("runs")), NamedSharding(mesh, P())
+
+    def place(x, ax):
+        if x is None:
+            return None
+        x = np.asarray(x)
+        if ax is None:
+            return jax.make_array_from_callback(x.shape, repl, lambda idx: x[idx])
+        if n_pad > n_runs:
+            x = np.concatenate([x, np.repeat(x[-1:], n_pad - n_runs, axis=0)])
+        return jax.make_array_from_callback(x.shape, split, lambda idx: x[idx])
+
+    return [jax.tree.map(lambda x, ax=ax: place(x, ax), a) if a is not None else None
+            for a, ax in zip(args, axes)]
+
+
+def _gather(tree, n_runs: int):
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+        tree = multihost_utils.process_allgather(tree, tiled=True)
+    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[:n_runs]), tree)
+
+
 def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples,
-               axes=(0, None, None, None, None)):
+               axes=(0, None, None, None, None), shard: bool | None = None):
     """One ``jit(vmap(train))`` call. ``axes`` are vmap in_axes for (key, hyper, sys, ptm, valid).
 
-    Returns ``(TrainResult, timing)`` with timing = {"compile_s", "run_s", "runs"}.
+    ``shard``: split the runs over all local devices (a ``jax.sharding.Mesh`` with one axis,
+    "runs"; the run count is padded to a multiple of the device count and the padding dropped
+    from the result, so the result equals the one-device call). None (default): shard when
+    there is more than one device. The training code does not change: vmap over the leading
+    axis is embarrassingly parallel and XLA partitions it.
+
+    Returns ``(TrainResult, timing)`` with timing = {"compile_s", "run_s", "runs", "devices"}.
     """
     dof = len(cfg.revolute)
     for name, s in (("sys", sys), ("ptm", ptm), ("valid", valid)):
@@ -59,13 +107,21 @@ def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | N
     validate_hyper(cfg, hp)
     if cfg.method == "lfs":
         ptm, axes = None, axes[:3] + (None,) + axes[4:]
+    n_runs = int(keys.shape[0])
+    args = [keys, hp, sys, ptm, valid]
+    mesh = _run_mesh(shard)
+    if mesh is not None:
+        args = _shard_args(mesh, args, axes, n_runs)
     f = jax.jit(jax.vmap(make_train(cfg), in_axes=axes))
     t0 = time.perf_counter()
-    compiled = f.lower(keys, hp, sys, ptm, valid).compile()
+    compiled = f.lower(*args).compile()
     t1 = time.perf_counter()
-    res = jax.block_until_ready(compiled(keys, hp, sys, ptm, valid))
+    res = jax.block_until_ready(compiled(*args))
     t2 = time.perf_counter()
-    return res, {"compile_s": t1 - t0, "run_s": t2 - t1, "runs": int(keys.shape[0])}
+    if mesh is not None:
+        res = _gather(res, n_runs)
+    return res, {"compile_s": t1 - t0, "run_s": t2 - t1, "runs": n_runs,
+                 "devices": 1 if mesh is None else int(mesh.devices.size)}
 
 
 def evaluate(res, test: Samples, revolute) -> np.ndarray:
