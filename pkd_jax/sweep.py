@@ -16,7 +16,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from pkd_jax.metrics import rrmse
 from pkd_jax.model import predict
-from pkd_jax.train import Hyper, TrainConfig, check_samples, make_train, validate_hyper
+from pkd_jax.teacher import ptm_predict, residual_samples
+from pkd_jax.train import Hyper, TrainConfig, check_samples, hyper, make_train, validate_hyper
 from pkd_jax.types import Samples
 
 
@@ -128,6 +129,78 @@ def evaluate(res, test: Samples, revolute) -> np.ndarray:
     """RRMSE per member and joint, (R, n), of a vmapped TrainResult on one (unbatched) test set."""
     f = jax.jit(jax.vmap(lambda p, s: rrmse(predict(p, s, test.q, test.u, revolute), test.tau, test.mask)))
     return np.asarray(f(res.params, res.stats))
+
+
+def predict_runs(res, q, u, revolute, offset=None) -> jnp.ndarray:
+    """(R, N, n) predictions of every member of a vmapped TrainResult at one (q, u) set.
+    ``offset`` (N, n), e.g. the teacher's prediction of a residual learner, is added."""
+    f = jax.jit(jax.vmap(lambda p, s: predict(p, s, q, u, revolute)))
+    pred = f(res.params, res.stats)
+    return pred if offset is None else pred + offset
+
+
+def valid_rrmse_runs(res, valid: Samples, revolute, offset=None) -> np.ndarray:
+    """(R,) avg RRMSE of each member on its own (stacked, masked) validation set, in N*m
+    space, so members trained with different teacher sets / statistics compare fairly.
+    ``offset`` (R, N, n) is added to the predictions (residual learners)."""
+    f = jax.jit(jax.vmap(lambda p, s, v: predict(p, s, v.q, v.u, revolute)))
+    pred = f(res.params, res.stats, valid)
+    if offset is not None:
+        pred = pred + offset
+    return np.asarray(jax.vmap(lambda a, v: rrmse(a, v.tau, v.mask).mean())(pred, valid))
+
+
+def choose_on_valid(valid_err: np.ndarray) -> np.ndarray:
+    """Index of the lowest validation error along the last axis (the grid of settings)."""
+    return np.argmin(np.asarray(valid_err), axis=-1)
+
+
+def ensemble_rrmse(pred: np.ndarray, target, mask=None) -> np.ndarray:
+    """(n,) RRMSE of the mean prediction over members (axis 0): one predictor from many seeds."""
+    return np.asarray(rrmse(jnp.mean(jnp.asarray(pred), axis=0), target, mask))
+
+
+def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Samples, valid: Samples,
+               test: Samples, revolute, ptm: Samples | None = None, residual_theta=None):
+    """Train every member of a group (leading axis R0 of keys, sys, valid, ptm) with every
+    setting of ``grid`` (dicts of Hyper fields over ``hp0``) in ONE vmapped call.
+
+    Run r = member * len(grid) + g; the settings of a member share its data, teacher samples
+    and initialisation. ``residual_theta``: train a residual student tau_hat = PTM + net on
+    targets minus the teacher (its teacher samples become zero targets).
+    Returns (err (R0, G, n) test RRMSE, verr (R0, G) avg validation RRMSE in N*m, pred
+    (R0, G, N, n) test predictions, TrainResult, timing).
+    """
+    n_g = len(grid)
+    r0 = int(keys.shape[0])
+    rep = lambda tree: None if tree is None else jax.tree.map(lambda x: jnp.repeat(x, n_g, axis=0), tree)  # noqa: E731
+    sys_r, val_r, ptm_r, keys_r = rep(sys), rep(valid), rep(ptm), rep(keys)
+    hp = stack_hyper([hyper(**{**hp0, **g}) for _ in range(r0) for g in grid])
+    off_test = off_val = None
+    val_true = val_r
+    if residual_theta is not None:
+        sys_r, val_r = residual_samples(residual_theta, sys_r), residual_samples(residual_theta, val_r)
+        ptm_r = None if ptm_r is None else residual_samples(residual_theta, ptm_r)
+        off_test = ptm_predict(residual_theta, test.q, test.u)
+        off_val = ptm_predict(residual_theta, val_true.q, val_true.u)
+    res, t = train_many(cfg, keys_r, hp, sys_r, ptm_r, val_r, axes=(0, 0, 0, 0, 0))
+    pred = predict_runs(res, test.q, test.u, revolute, off_test)
+    err = np.asarray(jax.vmap(lambda p: rrmse(p, test.tau, test.mask))(pred)).reshape(r0, n_g, -1)
+    verr = valid_rrmse_runs(res, val_true, revolute, off_val).reshape(r0, n_g)
+    return err, verr, np.asarray(pred).reshape(r0, n_g, *pred.shape[1:]), res, t
+
+
+def grid_rows(err: np.ndarray, verr: np.ndarray, pred: np.ndarray, test: Samples) -> dict:
+    """Rows of one group of seeds (axis 0) trained over a grid (axis 1): "base" (grid entry 0),
+    "val" (the entry with the lowest validation error, per seed; the test set is never used to
+    choose), "base_ens" / "val_ens" (the mean prediction of the seeds as one predictor), and
+    the chosen entries."""
+    pick = choose_on_valid(verr)
+    seeds = np.arange(err.shape[0])
+    return {"base": summarise(err[:, 0]), "val": summarise(err[seeds, pick]),
+            "base_ens": summarise(ensemble_rrmse(pred[:, 0], test.tau, test.mask)[None]),
+            "val_ens": summarise(ensemble_rrmse(pred[seeds, pick], test.tau, test.mask)[None]),
+            "choice": pick.tolist()}
 
 
 def summarise(err: np.ndarray) -> dict:

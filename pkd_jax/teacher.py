@@ -158,3 +158,10 @@ def sample_ptm(key: jax.Array, theta: PTMParams, n: int, limits: JointLimits,
     u = sample_u(ku, n, q.shape[-1])
     tau = ptm_predict(theta, q, u, psi)
     return Samples(q, u, tau.astype(jnp.float32), jnp.ones((n,), jnp.float32))
+
+
+def residual_samples(theta: PTMParams, s: Samples, psi=psi_mtm) -> Samples:
+    """The same samples with the teacher's prediction subtracted: targets of a residual
+    learner tau_hat = PTM(q, u) + net(q, u). Teacher samples become zero targets, so PKD on
+    the residual pulls the correction towards 0 where there are no data."""
+    return s._replace(tau=(s.tau - ptm_predict(theta, s.q, s.u, psi)).astype(s.tau.dtype))

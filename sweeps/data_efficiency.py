@@ -34,7 +34,7 @@ from pkd_jax import sim
 from pkd_jax.metrics import rrmse
 from pkd_jax.plots import curves, data_efficiency
 from pkd_jax.simstudy import avg_rrmse, make_study_sets, n_valid, stack_runs, teacher_of_bias
-from pkd_jax.sweep import CellStore, atomic_write_json, evaluate, progress, summarise, train_many
+from pkd_jax.sweep import CellStore, atomic_write_json, grid_rows, progress, train_grid
 from pkd_jax.teacher import identify, ptm_predict, sample_ptm
 from pkd_jax.train import TrainConfig, hyper
 
@@ -45,6 +45,13 @@ QUICK = dict(seeds=2, sizes=(10, 100, 1000), teacher_samples=5000, max_epochs=30
 LFS = dict(cfg=TrainConfig(method="lfs"), hp=dict(lr=0.06, weight_decay=1e-4))
 PKD = dict(cfg=TrainConfig(method="pkd", mix="convex"),
            hp=dict(lr=0.01, weight_decay=1e-4, lam0=1.0, lam1=0.5, lam_steps=100.0))
+PKD_PAPER = dict(lam0=1.0, lam1=0.5, lam_steps=100.0)
+"""The paper's PKD schedule: the baseline row "PKD", entry 0 of every grid."""
+GRID = [dict(lam0=1.0, lam1=0.8, lam_steps=100.0), dict(lam0=1.0, lam1=0.2, lam_steps=100.0),
+        dict(lam0=1.0, lam1=0.05, lam_steps=200.0), dict(lam0=0.9, lam1=0.0, lam_steps=300.0)]
+"""Beyond the paper (--beyond): lambda schedules trained in the same vmapped call and chosen per
+seed and T^s on the validation set ("PKD-val"; the additive form L_sys + l L_ptm is the convex
+one with l' = l / (1 + l) and the loss scaled, which Adam nearly ignores)."""
 
 
 def parse(argv):
@@ -66,6 +73,8 @@ def parse(argv):
     ap.add_argument("--high-bias", type=float, default=50.0, help="avg RRMSE (%%) of the weak teacher")
     ap.add_argument("--no-noise", action="store_true", help="noiseless training and validation data")
     ap.add_argument("--seed", type=int, default=0, help="master seed")
+    ap.add_argument("--beyond", action="store_true",
+                    help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
     a = ap.parse_args(argv)
     q = a.quick
     a.seeds = a.seeds if a.seeds is not None else (QUICK["seeds"] if q else 10)
@@ -88,6 +97,31 @@ def parse(argv):
     if not 0 < a.low_bias < a.high_bias:
         ap.error(f"need 0 < --low-bias < --high-bias, got {a.low_bias}, {a.high_bias}")
     return a
+
+
+def train_cell(cfg, hp0: dict, grid: list[dict], theta, residual: bool, ctx: dict, out: Path, name: str) -> dict:
+    """Train seeds x sizes x grid settings in ONE vmapped call (:func:`pkd_jax.sweep.train_grid`);
+    per size, the rows of :func:`pkd_jax.sweep.grid_rows` over the seeds."""
+    seeds, sizes, test = ctx["seeds"], ctx["sizes"], ctx["test"]
+    ptm = None
+    if theta is not None:
+        ptm = jax.vmap(lambda k: sample_ptm(k, theta, ctx["T_p"], ctx["limits"]))(ctx["seed_keys"])
+    err, verr, pred, res, t = train_grid(cfg, hp0, grid, ctx["run_keys"], ctx["sys_runs"], ctx["val_runs"], test,
+                                         REVOLUTE, ptm, theta if residual else None)
+    n_t, n_g = len(sizes), len(grid)
+    err, verr = err.reshape(seeds, n_t, n_g, -1), verr.reshape(seeds, n_t, n_g)
+    pred = pred.reshape(seeds, n_t, n_g, *pred.shape[2:])
+    per_size = [grid_rows(err[:, j], verr[:, j], pred[:, j], test) for j in range(n_t)]
+    rows = {k: [r[k] for r in per_size] for k in ("base", "val", "base_ens", "val_ens")}
+    tc, vc = np.asarray(res.train_curve), np.asarray(res.valid_curve)
+    step = n_t * n_g
+    curves(tc[::step], vc[::step], f"{name}, T^s = {sizes[0]} (all seeds)", out / f"curves_{name}_Ts{sizes[0]}.png")
+    last = (n_t - 1) * n_g
+    curves(tc[last::step], vc[last::step], f"{name}, T^s = {sizes[-1]} (all seeds)",
+           out / f"curves_{name}_Ts{sizes[-1]}.png")
+    return {"rows": rows, "choice": np.stack([r["choice"] for r in per_size], 1).tolist(),
+            "rrmse_runs": (100 * err).round(3).tolist(), "valid_rrmse_runs": (100 * verr).round(3).tolist(),
+            "timing": t, "stop_epoch": np.asarray(res.stop_epoch).reshape(seeds, n_t, n_g).tolist()}
 
 
 def main(argv=None) -> dict:
@@ -123,40 +157,33 @@ def main(argv=None) -> dict:
     base = {"seeds": seeds, "T_s": list(sizes), "T_p": a.teacher_samples, "max_epochs": a.max_epochs,
             "test": a.test, "dense": a.dense, "pool": a.pool, "valid_frac": a.valid_frac,
             "valid_min": a.valid_min, "noise": None if noise is None else noise._asdict(), "seed": a.seed}
-    cells = [("LfS", None, LFS)] + [(f"PKD_{t}", t, PKD) for t in teachers]
-    timing, errs = {}, {}
-    for i, (name, teacher, spec) in enumerate(cells):
+    grid = [PKD_PAPER] + (GRID if a.beyond else [])
+    cells = [("LfS", None, LFS, [{}], False)]
+    cells += [(f"PKD_{t}", t, PKD, grid, False) for t in teachers]
+    if a.beyond:
+        cells += [(f"residual_{t}", t, PKD, grid, True) for t in teachers]
+    ctx = dict(seeds=seeds, sizes=sizes, run_keys=run_keys, seed_keys=seed_keys, sys_runs=sys_runs,
+               val_runs=val_runs, test=data.test, T_p=a.teacher_samples, limits=arm.limits)
+    timing, rows_of = {}, {}
+    for i, (name, teacher, spec, g, residual) in enumerate(cells):
         cfg = spec["cfg"]._replace(max_epochs=a.max_epochs)
-        conf = {**base, "cfg": cfg._asdict(), "hyper": spec["hp"],
+        conf = {**base, "cfg": cfg._asdict(), "hyper": spec["hp"], "grid": g, "residual": residual,
                 "teacher": None if teacher is None else {"target": a.low_bias if teacher == "low_bias" else a.high_bias,
                                                          "scale": teachers[teacher]["scale"]}}
         cell = store.get(name, conf)
         if cell is None:
-            progress(f"[{i + 1}/{len(cells)}] {name}: {seeds} seeds x {len(sizes)} sizes = "
-                     f"{seeds * len(sizes)} trainings in one vmapped call")
-            ptm = None
-            if teacher is not None:
-                th = teachers[teacher]["theta"]
-                ptm = jax.vmap(lambda k: sample_ptm(k, th, a.teacher_samples, arm.limits))(seed_keys)
-            res, t = train_many(cfg, run_keys, hyper(**spec["hp"]), sys_runs, ptm, val_runs,
-                                axes=(0, None, 0, 0, 0))
-            e = evaluate(res, data.test, REVOLUTE).reshape(seeds, len(sizes), -1)
-            cell = {"rrmse": [summarise(e[:, j]) for j in range(len(sizes))],
-                    "rrmse_runs": (100 * e).round(3).tolist(), "timing": t,
-                    "stop_epoch": np.asarray(res.stop_epoch).reshape(seeds, -1).tolist(),
-                    "best_epoch": np.asarray(res.best_epoch).reshape(seeds, -1).tolist()}
+            progress(f"[{i + 1}/{len(cells)}] {name}: {seeds} seeds x {len(sizes)} sizes x {len(g)} settings = "
+                     f"{seeds * len(sizes) * len(g)} trainings in one vmapped call")
+            th = None if teacher is None else teachers[teacher]["theta"]
+            cell = train_cell(cfg, spec["hp"], g, th, residual, ctx, out, name)
             store.put(name, cell, conf)
-            curves(np.asarray(res.train_curve)[:: len(sizes)], np.asarray(res.valid_curve)[:: len(sizes)],
-                   f"{name}, T^s = {sizes[0]} (all seeds)", out / f"curves_{name}_Ts{sizes[0]}.png")
-            curves(np.asarray(res.train_curve)[len(sizes) - 1:: len(sizes)],
-                   np.asarray(res.valid_curve)[len(sizes) - 1:: len(sizes)],
-                   f"{name}, T^s = {sizes[-1]} (all seeds)", out / f"curves_{name}_Ts{sizes[-1]}.png")
+            t = cell["timing"]
             progress(f"{name}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s; avg RRMSE % "
-                     + ", ".join(f"{s}: {r['avg_mean']:.1f}" for s, r in zip(sizes, cell["rrmse"])))
+                     + ", ".join(f"{s}: {r['avg_mean']:.1f}" for s, r in zip(sizes, cell["rows"]["base"])))
         else:
             progress(f"[{i + 1}/{len(cells)}] {name}: finished earlier, reusing {store._path(name)}")
         timing[name] = cell["timing"]
-        errs[name] = cell["rrmse"]
+        rows_of[name] = {**cell["rows"], "choice": cell["choice"]}
 
     def column(rows):
         return {"avg_mean": [r["avg_mean"] for r in rows], "avg_std": [r["avg_std"] for r in rows],
@@ -168,27 +195,37 @@ def main(argv=None) -> dict:
         ptm_err = 100 * np.asarray(rrmse(ptm_predict(tinfo["theta"], data.test.q, data.test.u), data.test.tau))
         ptm_row = {"per_joint_mean": ptm_err.round(3).tolist(), "per_joint_std": [0.0] * 6,
                    "avg_mean": round(float(ptm_err.mean()), 3), "avg_std": 0.0}
-        rows = {"PTM": column([ptm_row] * len(sizes)), "LfS": column(errs["LfS"]), "PKD": column(errs[f"PKD_{tname}"])}
-        res_t[tname] = {"T_s": list(sizes), **rows,
+        rows = {"PTM": column([ptm_row] * len(sizes)), "LfS": column(rows_of["LfS"]["base"]),
+                "PKD": column(rows_of[f"PKD_{tname}"]["base"])}
+        if a.beyond:
+            rows["LfS-ensemble"] = column(rows_of["LfS"]["base_ens"])
+            rows["PKD-val"] = column(rows_of[f"PKD_{tname}"]["val"])
+            rows["ensemble"] = column(rows_of[f"PKD_{tname}"]["val_ens"])
+            rows["residual"] = column(rows_of[f"residual_{tname}"]["val"])
+            rows["residual-ensemble"] = column(rows_of[f"residual_{tname}"]["val_ens"])
+            res_extra = {"PKD-val_choice": rows_of[f"PKD_{tname}"]["choice"],
+                         "residual_choice": rows_of[f"residual_{tname}"]["choice"], "grid": grid}
+        res_t[tname] = {"T_s": list(sizes), **rows, **(res_extra if a.beyond else {}),
                         "teacher": {"perturbation": "theta * (1 + scale * z), z ~ N(0, 1) fixed",
                                     "scale": tinfo["scale"], "target_avg_rrmse": a.low_bias if tname == "low_bias" else a.high_bias,
                                     "avg_rrmse": round(100 * tinfo["rrmse"], 3)}}
-        for m in ("PTM", "LfS", "PKD"):
+        for m in rows:
             for j, s in enumerate(sizes):
                 csv_rows.append([tname, m, s, rows[m]["avg_mean"][j], rows[m]["avg_std"][j], *rows[m]["per_joint_mean"][j]])
-        data_efficiency(sizes, {"LfS": rows["LfS"], "PKD": rows["PKD"]},
+        data_efficiency(sizes, {m: r for m, r in rows.items() if m != "PTM"},
                         f"simulated MTM, {tname.replace('_', '-')} teacher ({seeds} seeds)",
                         out / f"data_efficiency_{tname}.png", lines={f"PTM ({ptm_row['avg_mean']:.1f} %)": ptm_row["avg_mean"]})
         lines.append(f"{tname} teacher (PTM {ptm_row['avg_mean']:.1f} %): avg RRMSE %, mean +- std over {seeds} seeds")
-        lines.append("  " + "T^s".rjust(6) + "".join(f"{s:>14}" for s in sizes))
-        for m in ("LfS", "PKD"):
-            lines.append("  " + m.rjust(6) + "".join(f"{mu:8.1f} +-{sd:4.1f}" for mu, sd in zip(rows[m]["avg_mean"], rows[m]["avg_std"])))
+        lines.append("  " + "T^s".rjust(18) + "".join(f"{s:>14}" for s in sizes))
+        for m in [m for m in rows if m != "PTM"]:
+            lines.append("  " + m.rjust(18) + "".join(f"{mu:8.1f} +-{sd:4.1f}" for mu, sd in zip(rows[m]["avg_mean"], rows[m]["avg_std"])))
 
     wall = time.time() - t_start
     results = {"teachers": res_t, "timing": {**timing, "data_s": t_data, "wall_s": wall},
                "best_ptm_avg_rrmse": round(100 * best, 3),
                "config": {**base, "LfS": {"cfg": LFS["cfg"]._asdict(), "hyper": LFS["hp"]},
-                          "PKD": {"cfg": PKD["cfg"]._asdict(), "hyper": PKD["hp"]},
+                          "PKD": {"cfg": PKD["cfg"]._asdict(), "hyper": {**PKD["hp"], **PKD_PAPER}},
+                          "beyond_grid": grid if a.beyond else None,
                           "device": str(jax.devices()[0]), "quick": a.quick}}
     atomic_write_json(out / "results.json", results)
     tmp = out / ".results.csv.tmp"

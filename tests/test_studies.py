@@ -111,3 +111,17 @@ def test_real_mtm_smoke(tmp_path, data_dir):
     assert abs(res["rrmse"]["N40"]["PTM"]["avg_mean"] - 30.9) < 0.1
     assert set(res["timing"]) == {"LfS", "PKD"}
     assert (tmp_path / "results.csv").is_file()
+
+
+def test_data_efficiency_beyond_rows(tmp_path):
+    res = data_efficiency.main(["--out", str(tmp_path), "--seeds", "2", "--sizes", "5", "20", "--teacher-samples",
+                                "200", "--max-epochs", "4", "--test", "100", "--dense", "400", "--beyond"])
+    t = res["teachers"]["low_bias"]
+    for m in ("PKD-val", "ensemble", "residual", "residual-ensemble", "LfS-ensemble"):
+        assert len(t[m]["avg_mean"]) == 2 and all(np.isfinite(t[m]["avg_mean"]))
+    # one choice per seed and size, an index into the grid (entry 0 is the paper's schedule)
+    choice = np.asarray(t["PKD-val_choice"])
+    assert choice.shape == (2, 2) and choice.min() >= 0 and choice.max() < len(t["grid"])
+    assert t["grid"][0] == data_efficiency.PKD_PAPER
+    # an ensemble of the seeds has one number per size and no spread
+    assert t["ensemble"]["avg_std"] == [0.0, 0.0]
