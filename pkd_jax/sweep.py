@@ -161,33 +161,37 @@ def ensemble_rrmse(pred: np.ndarray, target, mask=None) -> np.ndarray:
 
 
 def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Samples, valid: Samples,
-               test: Samples, revolute, ptm: Samples | None = None, residual_theta=None):
+               tests: dict, revolute, ptm: Samples | None = None, residual_theta=None):
     """Train every member of a group (leading axis R0 of keys, sys, valid, ptm) with every
     setting of ``grid`` (dicts of Hyper fields over ``hp0``) in ONE vmapped call.
 
     Run r = member * len(grid) + g; the settings of a member share its data, teacher samples
     and initialisation. ``residual_theta``: train a residual student tau_hat = PTM + net on
     targets minus the teacher (its teacher samples become zero targets).
-    Returns (err (R0, G, n) test RRMSE, verr (R0, G) avg validation RRMSE in N*m, pred
-    (R0, G, N, n) test predictions, TrainResult, timing).
+    ``tests`` maps names to test sets. Returns (err, verr, pred, TrainResult, timing): per test
+    name err[name] (R0, G, n) RRMSE and pred[name] (R0, G, N, n) predictions; verr (R0, G) the
+    avg validation RRMSE in N*m.
     """
     n_g = len(grid)
     r0 = int(keys.shape[0])
     rep = lambda tree: None if tree is None else jax.tree.map(lambda x: jnp.repeat(x, n_g, axis=0), tree)  # noqa: E731
     sys_r, val_r, ptm_r, keys_r = rep(sys), rep(valid), rep(ptm), rep(keys)
     hp = stack_hyper([hyper(**{**hp0, **g}) for _ in range(r0) for g in grid])
-    off_test = off_val = None
+    off_val = None
     val_true = val_r
     if residual_theta is not None:
         sys_r, val_r = residual_samples(residual_theta, sys_r), residual_samples(residual_theta, val_r)
         ptm_r = None if ptm_r is None else residual_samples(residual_theta, ptm_r)
-        off_test = ptm_predict(residual_theta, test.q, test.u)
         off_val = ptm_predict(residual_theta, val_true.q, val_true.u)
     res, t = train_many(cfg, keys_r, hp, sys_r, ptm_r, val_r, axes=(0, 0, 0, 0, 0))
-    pred = predict_runs(res, test.q, test.u, revolute, off_test)
-    err = np.asarray(jax.vmap(lambda p: rrmse(p, test.tau, test.mask))(pred)).reshape(r0, n_g, -1)
+    err, pred = {}, {}
+    for name, test in tests.items():
+        off = None if residual_theta is None else ptm_predict(residual_theta, test.q, test.u)
+        p = predict_runs(res, test.q, test.u, revolute, off)
+        err[name] = np.asarray(jax.vmap(lambda x: rrmse(x, test.tau, test.mask))(p)).reshape(r0, n_g, -1)
+        pred[name] = np.asarray(p).reshape(r0, n_g, *p.shape[1:])
     verr = valid_rrmse_runs(res, val_true, revolute, off_val).reshape(r0, n_g)
-    return err, verr, np.asarray(pred).reshape(r0, n_g, *pred.shape[1:]), res, t
+    return err, verr, pred, res, t
 
 
 def grid_rows(err: np.ndarray, verr: np.ndarray, pred: np.ndarray, test: Samples) -> dict:

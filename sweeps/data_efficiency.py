@@ -106,8 +106,9 @@ def train_cell(cfg, hp0: dict, grid: list[dict], theta, residual: bool, ctx: dic
     ptm = None
     if theta is not None:
         ptm = jax.vmap(lambda k: sample_ptm(k, theta, ctx["T_p"], ctx["limits"]))(ctx["seed_keys"])
-    err, verr, pred, res, t = train_grid(cfg, hp0, grid, ctx["run_keys"], ctx["sys_runs"], ctx["val_runs"], test,
-                                         REVOLUTE, ptm, theta if residual else None)
+    err, verr, pred, res, t = train_grid(cfg, hp0, grid, ctx["run_keys"], ctx["sys_runs"], ctx["val_runs"],
+                                         {"test": test}, REVOLUTE, ptm, theta if residual else None)
+    err, pred = err["test"], pred["test"]
     n_t, n_g = len(sizes), len(grid)
     err, verr = err.reshape(seeds, n_t, n_g, -1), verr.reshape(seeds, n_t, n_g)
     pred = pred.reshape(seeds, n_t, n_g, *pred.shape[2:])

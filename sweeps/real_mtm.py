@@ -18,13 +18,14 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.data import REVOLUTE, load_arm_dir
 from pkd_jax.metrics import rrmse
 from pkd_jax.plots import bars_per_joint, curves
-from pkd_jax.sweep import (CellStore, atomic_write_json, atomic_write_text, evaluate, progress,
-                           summarise, train_many)
+from pkd_jax.sweep import (CellStore, atomic_write_json, atomic_write_text, grid_rows, progress, summarise,
+                           train_grid)
 from pkd_jax.teacher import from_dvrk_json, identify, ptm_predict, sample_ptm
 from pkd_jax.train import TrainConfig, hyper
 
@@ -33,6 +34,11 @@ from pkd_jax.train import TrainConfig, hyper
 LFS = dict(cfg=TrainConfig(method="lfs"), hp=dict(lr=0.06, weight_decay=1e-4))
 PKD = dict(cfg=TrainConfig(method="pkd", mix="additive"),
            hp=dict(lr=0.01, weight_decay=1e-4, lam0=2.0, lam1=1.5, lam_steps=30.0))
+PKD_REF = dict(lam0=2.0, lam1=1.5, lam_steps=30.0)
+GRID = [dict(lam0=1.0, lam1=0.5, lam_steps=30.0), dict(lam0=0.5, lam1=0.1, lam_steps=50.0),
+        dict(lam0=0.2, lam1=0.0, lam_steps=50.0), dict(lam0=4.0, lam1=3.0, lam_steps=30.0)]
+"""--beyond: additive lambda schedules trained with the reference one in the same vmapped call;
+"PKD-val" picks per seed the one with the lowest RRMSE on the validation split."""
 ABLATION = {"none": (False, False), "input": (True, False), "output": (False, True), "both": (True, True)}
 
 
@@ -75,6 +81,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--teacher-samples", type=int, default=30000, help="T^p")
     ap.add_argument("--max-epochs", type=int, default=2000)
     ap.add_argument("--no-ablation", action="store_true", help="skip the normalisation ablation")
+    ap.add_argument("--beyond", action="store_true",
+                    help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
     a = ap.parse_args(argv)
     if a.seeds < 1:
         ap.error("--seeds must be >= 1")
@@ -107,29 +115,38 @@ def main(argv=None) -> dict:
     rrmse_table_ptm = {k: summarise(np.asarray(rrmse(ptm_predict(theta, s.q, s.u), s.tau))[None]) for k, s in tests.items()}
     for k in tests:
         rrmse_table[k]["PTM"] = rrmse_table_ptm[k]
-    timing = {}
+    timing, choices = {}, {}
 
-    cells = [("LfS", LFS["cfg"], LFS["hp"]), ("PKD", PKD["cfg"], PKD["hp"])]
+    grid = [PKD_REF] + (GRID if a.beyond else [])
+    cells = [("LfS", LFS["cfg"], LFS["hp"], [{}], False), ("PKD", PKD["cfg"], PKD["hp"], grid, False)]
     if not a.no_ablation:
         for name, (ni, no) in ABLATION.items():
             if name != "both":
-                cells.append((f"PKD_norm_{name}", PKD["cfg"]._replace(normalise_inputs=ni, normalise_outputs=no), PKD["hp"]))
+                cells.append((f"PKD_norm_{name}", PKD["cfg"]._replace(normalise_inputs=ni, normalise_outputs=no),
+                              PKD["hp"], [{}], False))
+    if a.beyond:
+        cells.append(("residual", PKD["cfg"], PKD["hp"], grid, True))
+
+    def per_seed(s):
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (a.seeds,) + x.shape), s)
 
     ablation = {k: {} for k in tests}
-    for name, cfg, hp in cells:
+    for name, cfg, hp, g, residual in cells:
         cfg = cfg._replace(max_epochs=a.max_epochs)
-        conf = {**base, "cfg": cfg._asdict(), "hyper": hp}
+        conf = {**base, "cfg": cfg._asdict(), "hyper": hp, "grid": g, "residual": residual}
         cell = store.get(name, conf)
         if cell is None:
-            progress(f"training {name}: {a.seeds} seeds in one vmapped call")
-            res, t = train_many(cfg, init_keys, hyper(**hp), train, ptm_sets, valid,
-                                axes=(0, None, None, 0, None))
-            errs = {k: summarise(evaluate(res, s, REVOLUTE)) for k, s in tests.items()}
-            cell = {"rrmse": errs, "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist(),
+            progress(f"training {name}: {a.seeds} seeds x {len(g)} settings in one vmapped call")
+            err, verr, pred, res, t = train_grid(cfg, hp, g, init_keys, per_seed(train), per_seed(valid), tests,
+                                                 REVOLUTE, ptm_sets if cfg.method == "pkd" else None,
+                                                 theta if residual else None)
+            rows = {k: grid_rows(err[k], verr, pred[k], s) for k, s in tests.items()}
+            cell = {"rows": rows, "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist(),
                     "best_epoch": np.asarray(res.best_epoch).tolist()}
             store.put(name, cell, conf)
             cell = store.get(name, conf)
-            curves(np.asarray(res.train_curve), np.asarray(res.valid_curve), f"{arm.name} {name}",
+            n_g = len(g)
+            curves(np.asarray(res.train_curve)[::n_g], np.asarray(res.valid_curve)[::n_g], f"{arm.name} {name}",
                    out / f"curves_{name}.png")
             progress(f"{name}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s, "
                      f"epochs {cell['stop_epoch']}")
@@ -137,19 +154,30 @@ def main(argv=None) -> dict:
             progress(f"{name}: finished earlier, reusing {store._path(name)}")
         timing[name] = cell["timing"]
         for k in tests:
+            r = cell["rows"][k]
             if name.startswith("PKD_norm_"):
-                ablation[k][name.removeprefix("PKD_norm_")] = cell["rrmse"][k]
-            else:
-                rrmse_table[k][name] = cell["rrmse"][k]
-                if name == "PKD" and not a.no_ablation:
-                    ablation[k]["both"] = cell["rrmse"][k]
+                ablation[k][name.removeprefix("PKD_norm_")] = r["base"]
+                continue
+            if name == "residual":
+                rrmse_table[k]["residual"], rrmse_table[k]["residual-ensemble"] = r["val"], r["val_ens"]
+                continue
+            rrmse_table[k][name] = r["base"]
+            if name == "PKD" and not a.no_ablation:
+                ablation[k]["both"] = r["base"]
+            if a.beyond and name == "LfS":
+                rrmse_table[k]["LfS-ensemble"] = r["base_ens"]
+            if a.beyond and name == "PKD":
+                rrmse_table[k]["PKD-val"], rrmse_table[k]["ensemble"] = r["val"], r["val_ens"]
+                choices[k] = {"PKD-val": r["choice"]}
 
     results = {"arm": arm.name, "rrmse": rrmse_table, "timing": timing,
                "config": {**base, "LfS": {"cfg": LFS["cfg"]._asdict(), "hyper": LFS["hp"]},
                           "PKD": {"cfg": PKD["cfg"]._asdict(), "hyper": PKD["hp"]},
                           "valid_split": valid_name, "test_splits": test_names,
                           "limits_source": arm.limits_source, "PTM": ptm_info,
-                          "device": str(jax.devices()[0])}}
+                          "device": str(jax.devices()[0]), "beyond_grid": grid if a.beyond else None}}
+    if a.beyond:
+        results["choices"] = choices
     if not a.no_ablation:
         results["normalisation_ablation"] = ablation
     atomic_write_json(out / "results.json", results)
