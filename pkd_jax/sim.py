@@ -283,7 +283,11 @@ def _terms_fn(arm: SimArm, dtype) -> Callable:
         d = f0 * (1 + a * jnp.cos(q - phi)) + mu * (jnp.sqrt(load**2 + s**2) - s)
         return g, eps_c, d
 
-    fn = jax.jit(terms)
+    # On the CPU backend, XLA's fusion emitters make mjx.kinematics about 15x slower per level
+    # of the body tree (jax 0.10); switching them off for this program only is ~100-1000x
+    # faster for 6-7 link arms and leaves the training programs alone.
+    opts = {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else None
+    fn = jax.jit(terms, compiler_options=opts)
     _COMPILED[key] = (arm.mj_model, fn)
     return fn
 
