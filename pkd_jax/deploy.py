@@ -1,0 +1,331 @@
+"""A trained model as one ``.npz`` file and a plain-numpy predictor for a 500 Hz control loop.
+
+File format (``FORMAT_VERSION`` 1), every entry a plain numeric or unicode array, read with
+``np.load(allow_pickle=False)``:
+
+| array | shape | what |
+|---|---|---|
+| ``format_version`` | () int | 1 |
+| ``n_layers`` | () int | layers L of each of the two nets |
+| ``pos_W{i}``, ``pos_b{i}``, ``neg_W{i}``, ``neg_b{i}`` | (m, k), (k,) | layer i = 0..L-1 of the positive / negative net (eq. 15, 19) |
+| ``mu_in``, ``sigma_in`` | (E,) | input normalisation of the encoded q (eq. 11-12) |
+| ``mu_out``, ``sigma_out`` | (n,) | output normalisation (eq. 13-14) |
+| ``revolute`` | (n,) bool | encoding mask: sin/cos (True) or pass-through (eq. 9-10) |
+| ``limits_lower``, ``limits_upper`` | (n,) | joint limits, rad |
+| ``coupling`` | (2,) int | zero-based joints of the coupling limit, (-1, -1) for none |
+| ``coupling_limits`` | (2,) | lower, upper bound of q[i] + q[j], rad (+-inf for none) |
+| ``gc_dq_db``, ``gc_dq_sat``, ``gc_alpha``, ``gc_tau_lower``, ``gc_tau_upper`` | (n,) | :class:`~pkd_jax.controller.GCSettings` |
+| ``gc_period`` | () | control period the dq thresholds are per, s |
+| ``meta_json`` | () str | free-form JSON (arm, method, training settings, ...) |
+
+:class:`NumpyModel` folds the normalisation into the first and last layers and runs both nets
+as one block-diagonal net, in float64, one sample at a time (no JAX at run time).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from pkd_jax.controller import GCSettings, check_settings
+from pkd_jax.encoding import encoded_dim
+from pkd_jax.nets import DualNet
+from pkd_jax.normalisation import Stats
+from pkd_jax.types import JointLimits
+
+FORMAT_VERSION = 1
+_FIXED = ("format_version", "n_layers", "mu_in", "sigma_in", "mu_out", "sigma_out", "revolute",
+          "limits_lower", "limits_upper", "coupling", "coupling_limits", "gc_dq_db", "gc_dq_sat",
+          "gc_alpha", "gc_tau_lower", "gc_tau_upper", "gc_period", "meta_json")
+
+
+class ModelFileError(ValueError):
+    """A model file that cannot be used (other format version, missing or malformed arrays)."""
+
+
+def _jsonable(o):
+    """numpy / JAX scalars and arrays in ``meta`` as plain lists and numbers."""
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    raise TypeError(f"export_model: meta value of type {type(o).__name__} is not JSON-serialisable")
+
+
+def _host(x) -> np.ndarray:
+    return np.asarray(x)
+
+
+def export_model(path: str | Path, params: DualNet, stats: Stats, revolute: Sequence[bool],
+                 limits: JointLimits, settings: GCSettings, meta: dict | None = None,
+                 period: float = 0.002) -> Path:
+    """Write ONE trained member (unbatched ``params`` / ``stats``) to ``path`` (.npz).
+
+    ``settings`` are the controller settings (per-tick dq thresholds for ``period`` s);
+    ``meta`` is any JSON-serialisable dict (stored as text). The file is written atomically
+    (temporary file + rename). Returns the path written. Raises ValueError for batched or
+    inconsistent inputs.
+    """
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
+    rev = np.asarray(revolute, bool).reshape(-1)
+    n = rev.size
+    arrays: dict[str, np.ndarray] = {}
+    if len(params.pos) != len(params.neg) or len(params.pos) < 1:
+        raise ValueError(f"export_model: the two nets have {len(params.pos)} and {len(params.neg)} layers")
+    for tag, net in (("pos", params.pos), ("neg", params.neg)):
+        for i, (w, b) in enumerate(net):
+            w, b = _host(w), _host(b)
+            if w.ndim != 2 or b.ndim != 1:
+                raise ValueError(f"export_model: {tag} layer {i} has W {w.shape}, b {b.shape}; pass ONE "
+                                 f"trained member (index a vmapped TrainResult first)")
+            arrays[f"{tag}_W{i}"] = w
+            arrays[f"{tag}_b{i}"] = b
+    st = {k: _host(v) for k, v in stats._asdict().items()}
+    for k, v in st.items():
+        if v.ndim != 1:
+            raise ValueError(f"export_model: stats.{k} has shape {v.shape}; pass ONE trained member")
+    arrays.update(st)
+    s = check_settings(settings, n)
+    lo, hi = np.asarray(limits.lower, np.float64), np.asarray(limits.upper, np.float64)
+    cpl = (-1, -1) if limits.coupling is None else tuple(int(c) for c in limits.coupling)
+    arrays.update(
+        format_version=np.asarray(FORMAT_VERSION, np.int64),
+        n_layers=np.asarray(len(params.pos), np.int64),
+        revolute=rev,
+        limits_lower=lo, limits_upper=hi,
+        coupling=np.asarray(cpl, np.int64),
+        coupling_limits=np.asarray([limits.coupling_lower, limits.coupling_upper], np.float64),
+        gc_dq_db=s.dq_db, gc_dq_sat=s.dq_sat, gc_alpha=s.alpha,
+        gc_tau_lower=s.tau_lower, gc_tau_upper=s.tau_upper,
+        gc_period=np.asarray(float(period), np.float64),
+        meta_json=np.asarray(json.dumps(meta or {}, sort_keys=True, default=_jsonable)),
+    )
+    _validate(arrays, str(path))  # never write a file that load_model would refuse
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _need(arrays, name: str, where: str) -> np.ndarray:
+    if name not in arrays:
+        raise ModelFileError(f"{where}: missing array '{name}'")
+    return np.asarray(arrays[name])
+
+
+def _validate(arrays, where: str) -> dict:
+    """Check a dict-like of arrays against format 1; return the parsed fields."""
+    ver = _need(arrays, "format_version", where)
+    if ver.shape != () or not np.issubdtype(ver.dtype, np.integer):
+        raise ModelFileError(f"{where}: 'format_version' must be an integer scalar, got {ver!r}")
+    if int(ver) != FORMAT_VERSION:
+        raise ModelFileError(f"{where}: format version {int(ver)}, this code reads version {FORMAT_VERSION}")
+    for name in _FIXED:
+        _need(arrays, name, where)
+    n_layers = int(_need(arrays, "n_layers", where))
+    if n_layers < 1:
+        raise ModelFileError(f"{where}: 'n_layers' must be >= 1, got {n_layers}")
+    rev = _need(arrays, "revolute", where)
+    if rev.dtype != bool or rev.ndim != 1 or rev.size < 1:
+        raise ModelFileError(f"{where}: 'revolute' must be a non-empty 1-d bool array, got {rev.dtype} {rev.shape}")
+    n, e = rev.size, encoded_dim(rev)
+    nets = {}
+    for tag in ("pos", "neg"):
+        layers, width = [], e
+        for i in range(n_layers):
+            w = _need(arrays, f"{tag}_W{i}", where).astype(np.float64)
+            b = _need(arrays, f"{tag}_b{i}", where).astype(np.float64)
+            if w.ndim != 2 or w.shape[0] != width or b.shape != (w.shape[1],):
+                raise ModelFileError(f"{where}: '{tag}_W{i}' {w.shape} / '{tag}_b{i}' {b.shape} do not follow "
+                                     f"a layer of width {width}")
+            layers.append((w, b))
+            width = w.shape[1]
+        if width != n:
+            raise ModelFileError(f"{where}: the {tag} net outputs {width} values, 'revolute' has {n} joints")
+        extra = f"{tag}_W{n_layers}"
+        if extra in arrays:
+            raise ModelFileError(f"{where}: '{extra}' present but 'n_layers' is {n_layers}")
+        nets[tag] = layers
+    out = {"nets": nets, "revolute": rev, "n": n}
+    for name, size in (("mu_in", e), ("sigma_in", e), ("mu_out", n), ("sigma_out", n),
+                       ("limits_lower", n), ("limits_upper", n), ("gc_dq_db", n), ("gc_dq_sat", n),
+                       ("gc_alpha", n), ("gc_tau_lower", n), ("gc_tau_upper", n), ("coupling_limits", 2)):
+        a = _need(arrays, name, where).astype(np.float64)
+        if a.shape != (size,):
+            raise ModelFileError(f"{where}: '{name}' must have shape ({size},), got {a.shape}")
+        if name != "coupling_limits" and not np.all(np.isfinite(a)):
+            raise ModelFileError(f"{where}: '{name}' contains NaN or inf")
+        out[name] = a
+    for tag in ("pos", "neg"):
+        for i, (w, b) in enumerate(nets[tag]):
+            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+                raise ModelFileError(f"{where}: layer {i} of the {tag} net contains NaN or inf")
+    if np.any(out["sigma_in"] <= 0) or np.any(out["sigma_out"] <= 0):
+        raise ModelFileError(f"{where}: 'sigma_in' / 'sigma_out' must be > 0")
+    cpl = _need(arrays, "coupling", where)
+    if cpl.shape != (2,) or not np.issubdtype(cpl.dtype, np.integer):
+        raise ModelFileError(f"{where}: 'coupling' must be 2 integers, got {cpl!r}")
+    out["coupling"] = None if cpl[0] < 0 else (int(cpl[0]), int(cpl[1]))
+    period = _need(arrays, "gc_period", where)
+    if period.shape != () or not (float(period) > 0):
+        raise ModelFileError(f"{where}: 'gc_period' must be a positive scalar, got {period!r}")
+    out["period"] = float(period)
+    try:
+        out["settings"] = check_settings(GCSettings(out["gc_dq_db"], out["gc_dq_sat"], out["gc_alpha"],
+                                                    out["gc_tau_lower"], out["gc_tau_upper"]), n)
+    except ValueError as err:
+        raise ModelFileError(f"{where}: controller settings: {err}") from None
+    mj = _need(arrays, "meta_json", where)
+    if mj.shape != () or mj.dtype.kind != "U":
+        raise ModelFileError(f"{where}: 'meta_json' must be a string scalar")
+    try:
+        out["meta"] = json.loads(str(mj))
+    except json.JSONDecodeError as err:
+        raise ModelFileError(f"{where}: 'meta_json' is not JSON ({err})") from None
+    return out
+
+
+class NumpyModel:
+    """A loaded model: plain-numpy prediction and control, one sample (n,) per call.
+
+    Attributes: ``n``, ``revolute``, ``limits`` (JointLimits), ``settings`` (GCSettings),
+    ``period`` (s), ``meta`` (dict), ``params`` / ``stats`` (as stored, for JAX).
+    """
+
+    def __init__(self, fields: dict):
+        self.n = fields["n"]
+        self.revolute = fields["revolute"]
+        self.settings = fields["settings"]
+        self.period = fields["period"]
+        self.meta = fields["meta"]
+        cl = fields["coupling_limits"]
+        self.limits = JointLimits(fields["limits_lower"], fields["limits_upper"], fields["coupling"],
+                                  float(cl[0]), float(cl[1]))
+        self.params = DualNet(*[[(w, b) for w, b in fields["nets"][t]] for t in ("pos", "neg")])
+        self.stats = Stats(fields["mu_in"], fields["sigma_in"], fields["mu_out"], fields["sigma_out"])
+        self._fold(fields)
+        self._q_prev = None
+
+    def _fold(self, f: dict) -> None:
+        """One block-diagonal net (pos | neg) with the normalisation folded in; its last layer
+        outputs (tau_c, tau_d) in N*m directly (eq. 21 and the inverse of eq. 13)."""
+        pos, neg = f["nets"]["pos"], f["nets"]["neg"]
+        layers = []
+        for i, ((wp, bp), (wn, bn)) in enumerate(zip(pos, neg)):
+            if i == 0:
+                w = np.concatenate([wp, wn], axis=1)
+            else:
+                w = np.zeros((wp.shape[0] + wn.shape[0], wp.shape[1] + wn.shape[1]))
+                w[:wp.shape[0], :wp.shape[1]] = wp
+                w[wp.shape[0]:, wp.shape[1]:] = wn
+            layers.append([w, np.concatenate([bp, bn])])
+        # input: x_n = (x - mu) / sigma  ->  x_n @ W + b = x @ (W / sigma) + (b - (mu / sigma) @ W)
+        w0, b0 = layers[0]
+        layers[0] = [w0 / f["sigma_in"][:, None], b0 - (f["mu_in"] / f["sigma_in"]) @ w0]
+        # output: [a+, a-] -> tau = a sigma_out + mu_out -> (tau_c, tau_d)
+        n, so, mo = self.n, f["sigma_out"], f["mu_out"]
+        mix = np.zeros((2 * n, 2 * n))
+        mix[:n, :n] = np.diag(0.5 * so)
+        mix[n:, :n] = np.diag(0.5 * so)
+        mix[:n, n:] = np.diag(0.5 * so)
+        mix[n:, n:] = np.diag(-0.5 * so)
+        wl, bl = layers[-1]
+        layers[-1] = [wl @ mix, bl @ mix + np.concatenate([mo, np.zeros(n)])]
+        self._layers = [(np.ascontiguousarray(w), np.ascontiguousarray(b)) for w, b in layers]
+        self._rev = np.nonzero(self.revolute)[0]
+        self._pri = np.nonzero(~self.revolute)[0]
+        self._all_rev = self._pri.size == 0
+        self._lo = self.settings.tau_lower
+        self._hi = self.settings.tau_upper
+        self._db = self.settings.dq_db
+        self._alpha_slope = self.settings.alpha / (self.settings.dq_sat - self.settings.dq_db)
+        self._alpha = self.settings.alpha
+
+    # ------------------------------------------------------------------------------ checks
+    def _check(self, name: str, x) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != (self.n,):
+            raise ValueError(f"NumpyModel: {name} must have shape ({self.n},), got {x.shape}")
+        if not np.isfinite(x).all():
+            raise ValueError(f"NumpyModel: {name} contains NaN or inf: {x.tolist()}")
+        return x
+
+    # ---------------------------------------------------------------------------- predict
+    def split(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """(tau_c, tau_d) in N*m at q (n,): eq. 21 on the dual net's outputs."""
+        q = self._check("q", q)
+        if self._all_rev:
+            x = np.concatenate((np.sin(q), np.cos(q)))
+        else:
+            qr = q[self._rev]
+            x = np.concatenate((np.sin(qr), np.cos(qr), q[self._pri]))
+        layers = self._layers
+        for w, b in layers[:-1]:
+            x = x @ w
+            x += b
+            np.maximum(x, 0.0, out=x)
+        w, b = layers[-1]
+        y = x @ w + b
+        n = self.n
+        return y[:n], y[n:]
+
+    def predict_both(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """(tau+, tau-) in N*m at q (n,), as :func:`pkd_jax.model.predict_both`."""
+        tc, td = self.split(q)
+        return tc + td, tc - td
+
+    def command(self, q, dq) -> np.ndarray:
+        """Eq. 21-23: the clamped torque command (n,) at q with last motion dq (rad per tick).
+
+        Raises ValueError for a wrong shape or NaN / inf in q or dq (never outputs NaN).
+        """
+        dq = self._check("dq", dq)
+        tc, td = self.split(q)
+        # xi = sgn(dq) * min(max((|dq| - db) * alpha / (sat - db), 0), alpha)   (eq. 22)
+        ramp = np.minimum(np.maximum((np.abs(dq) - self._db) * self._alpha_slope, 0.0), self._alpha)
+        u = tc + np.copysign(ramp, dq) * td
+        return np.minimum(np.maximum(u, self._lo), self._hi)
+
+    # ---------------------------------------------------------------- stateful 500 Hz loop
+    def reset(self, q=None) -> None:
+        """Forget (or set) the previous measured position used for dq."""
+        self._q_prev = None if q is None else self._check("q", q).copy()
+
+    def tick(self, q) -> np.ndarray:
+        """One control tick: dq = q - q_previous (0 at the first tick), then :meth:`command`."""
+        q = self._check("q", q)
+        dq = np.zeros(self.n) if self._q_prev is None else q - self._q_prev
+        self._q_prev = q.copy()
+        return self.command(q, dq)
+
+
+def load_model(path: str | Path) -> NumpyModel:
+    """Load and validate a model file written by :func:`export_model`.
+
+    Raises FileNotFoundError, or :class:`ModelFileError` (a ValueError) naming the problem:
+    another format version, a missing array, wrong shapes, NaN, bad controller settings.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except ValueError as err:  # object arrays need pickle
+        raise ModelFileError(f"{path}: cannot be read without pickle ({err})") from None
+    except Exception as err:  # zipfile / format errors
+        raise ModelFileError(f"{path}: not a readable .npz file ({err})") from None
+    return NumpyModel(_validate(arrays, str(path)))
+
+
+__all__ = ["FORMAT_VERSION", "ModelFileError", "NumpyModel", "export_model", "load_model"]

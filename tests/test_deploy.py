@@ -1,0 +1,145 @@
+"""Tests of the deployable model file and the numpy predictor (pkd_jax.deploy)."""
+from __future__ import annotations
+
+import json
+import zipfile
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pkd_jax import controller as gc
+from pkd_jax.deploy import FORMAT_VERSION, ModelFileError, export_model, load_model
+from pkd_jax.encoding import encoded_dim
+from pkd_jax.model import predict_both
+from pkd_jax.nets import dual_init
+from pkd_jax.normalisation import Stats
+from pkd_jax.robots import MTM_LIMITS
+from pkd_jax.sampling import sample_q
+
+REV = (True,) * 6
+
+
+def _member(key, rev=REV, hidden=(30, 30, 30)):
+    n = len(rev)
+    k1, k2, k3 = jax.random.split(key, 3)
+    params = dual_init(k1, (encoded_dim(rev), *hidden, n))
+    e = encoded_dim(rev)
+    stats = Stats(0.1 * jax.random.normal(k2, (e,)), 0.5 + jax.random.uniform(k2, (e,)),
+                  0.2 * jax.random.normal(k3, (n,)), 0.05 + 0.1 * jax.random.uniform(k3, (n,)))
+    return params, stats
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    params, stats = _member(jax.random.PRNGKey(0))
+    settings, _ = gc.settings_from_dvrk(None)
+    path = export_model(tmp_path_factory.mktemp("m") / "pkd.npz", params, stats, REV, MTM_LIMITS, settings,
+                        {"arm": "sim", "method": "PKD"})
+    return path, params, stats, settings
+
+
+def test_round_trip_equals_jax(saved):
+    path, params, stats, settings = saved
+    m = load_model(path)
+    assert m.n == 6 and m.meta == {"arm": "sim", "method": "PKD"}
+    np.testing.assert_allclose(m.limits.lower, MTM_LIMITS.lower)
+    assert m.limits.coupling == MTM_LIMITS.coupling
+    np.testing.assert_allclose(m.settings.dq_db, settings.dq_db)
+    q = np.asarray(sample_q(jax.random.PRNGKey(1), 64, MTM_LIMITS))
+    tp_j, tn_j = (np.asarray(a) for a in predict_both(params, stats, jnp.asarray(q), REV))
+    dq = np.asarray(jax.random.normal(jax.random.PRNGKey(2), (64, 6))) * np.asarray(settings.dq_sat)
+    u_j = np.asarray(gc.command(tp_j, tn_j, dq, settings))
+    for i in range(len(q)):
+        tp, tn = m.predict_both(q[i])
+        np.testing.assert_allclose(tp, tp_j[i], atol=1e-6, rtol=0)
+        np.testing.assert_allclose(tn, tn_j[i], atol=1e-6, rtol=0)
+        np.testing.assert_allclose(m.command(q[i], dq[i]), u_j[i], atol=1e-6, rtol=0)
+    # against float64 JAX the folded float64 numpy net agrees to rounding
+    with jax.enable_x64(True):
+        p64 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), params)
+        s64 = Stats(*(jnp.asarray(x, jnp.float64) for x in stats))
+        tp64, _ = predict_both(p64, s64, jnp.asarray(q, jnp.float64), REV)
+    np.testing.assert_allclose(m.predict_both(q[0])[0], np.asarray(tp64)[0], atol=1e-12)
+
+
+def test_tick_uses_change_since_last_tick(saved):
+    path, _, _, settings = saved
+    m = load_model(path)
+    q0 = np.asarray(sample_q(jax.random.PRNGKey(3), 1, MTM_LIMITS))[0]
+    q1 = q0 + 10 * np.asarray(settings.dq_sat)  # fast positive motion
+    m.reset()
+    np.testing.assert_allclose(m.tick(q0), m.command(q0, np.zeros(6)))
+    np.testing.assert_allclose(m.tick(q1), m.command(q1, q1 - q0))
+    tc, td = m.split(q1)
+    np.testing.assert_allclose(m.command(q1, q1 - q0), np.clip(tc + np.asarray(settings.alpha) * td,
+                                                               settings.tau_lower, settings.tau_upper))
+
+
+def test_prismatic_mask_round_trip(tmp_path):
+    rev = (True, False, True)
+    params, stats = _member(jax.random.PRNGKey(5), rev, hidden=(8,))
+    s = gc.make_settings([0.01] * 3, [0.1] * 3, [0.5] * 3, [-5] * 3, [5] * 3)
+    from pkd_jax.sampling import make_limits
+    lim = make_limits([-1, -0.1, -1], [1, 0.1, 1], degrees=False)
+    m = load_model(export_model(tmp_path / "p", params, stats, rev, lim, s, {}))
+    q = np.array([0.3, 0.05, -0.7])
+    want = predict_both(params, stats, jnp.asarray(q), rev)
+    np.testing.assert_allclose(m.predict_both(q)[1], np.asarray(want[1]), atol=1e-6)
+    assert m.limits.coupling is None
+
+
+def _rewrite(src, dst, drop=(), **replace):
+    with np.load(src, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k not in drop}
+    arrays.update(replace)
+    np.savez(dst, **arrays)
+    return dst
+
+
+def test_bad_files_raise(saved, tmp_path):
+    path = saved[0]
+    with pytest.raises(ModelFileError, match="format version 2"):
+        load_model(_rewrite(path, tmp_path / "v2.npz", format_version=np.asarray(FORMAT_VERSION + 1)))
+    for name in ("sigma_out", "neg_W2", "gc_alpha", "revolute", "format_version"):
+        with pytest.raises(ModelFileError, match=f"missing array '{name}'"):
+            load_model(_rewrite(path, tmp_path / f"no_{name}.npz", drop=(name,)))
+    with pytest.raises(ModelFileError, match="pos_W1"):
+        load_model(_rewrite(path, tmp_path / "shape.npz", pos_W1=np.zeros((29, 30))))
+    with pytest.raises(ModelFileError, match="NaN"):
+        load_model(_rewrite(path, tmp_path / "nan.npz", mu_in=np.full(12, np.nan)))
+    with pytest.raises(ModelFileError, match="pickle"):
+        load_model(_rewrite(path, tmp_path / "obj.npz", meta_json=np.array([{"a": 1}], dtype=object)))
+    bad = tmp_path / "junk.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ModelFileError, match="npz"):
+        load_model(bad)
+    with pytest.raises(FileNotFoundError):
+        load_model(tmp_path / "absent.npz")
+    assert zipfile.is_zipfile(path)
+
+
+def test_bad_input_raises(saved):
+    m = load_model(saved[0])
+    with pytest.raises(ValueError, match=r"q must have shape \(6,\)"):
+        m.predict_both(np.zeros(5))
+    with pytest.raises(ValueError, match=r"q must have shape \(6,\)"):
+        m.command(np.zeros((1, 6)), np.zeros(6))
+    with pytest.raises(ValueError, match="q contains NaN"):
+        m.command(np.array([0, 0, np.nan, 0, 0, 0]), np.zeros(6))
+    with pytest.raises(ValueError, match="dq contains NaN"):
+        m.command(np.zeros(6), np.array([0, 0, 0, 0, np.inf, 0]))
+    with pytest.raises(ValueError, match="dq must have shape"):
+        m.command(np.zeros(6), np.zeros(7))
+
+
+def test_export_refuses_batched_member(saved, tmp_path):
+    _, params, stats, settings = saved
+    batched = jax.tree.map(lambda x: jnp.stack([x, x]), params)
+    with pytest.raises(ValueError, match="ONE trained member"):
+        export_model(tmp_path / "b.npz", batched, stats, REV, MTM_LIMITS, settings, {})
+    with pytest.raises(ValueError, match="revolute|joints|outputs|entries"):
+        export_model(tmp_path / "r.npz", params, stats, (True,) * 5, MTM_LIMITS, settings, {})
+    assert not list(tmp_path.glob("*.npz"))
+    assert json.loads(json.dumps(load_model(saved[0]).meta)) == {"arm": "sim", "method": "PKD"}
