@@ -1,0 +1,234 @@
+"""Tests of the simulated drift test (pkd_jax.drift, sweeps/drift_test.py). Small sizes: one
+MJX compile of the per-configuration terms and one rollout compile (the script smoke run)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from pkd_jax import controller as gc
+from pkd_jax import drift, sim
+from pkd_jax.deploy import export_model
+from pkd_jax.encoding import encoded_dim
+from pkd_jax.nets import dual_init
+from pkd_jax.normalisation import Stats
+from pkd_jax.robots import MTM_LIMITS
+from pkd_jax.sampling import sample_q, within
+from pkd_jax.teacher import PTMParams
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return sim.load_arm()
+
+
+@pytest.fixture(scope="module")
+def dyn(arm):
+    return drift.make_dynamics(arm)
+
+
+def test_coulomb_solve_meets_friction_conditions():
+    solve = jax.jit(drift.coulomb_solve, static_argnums=4)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        b = rng.normal(size=(6, 6))
+        A = b @ b.T + 0.5 * np.eye(6)
+        r = rng.normal(size=6)
+        f = rng.uniform(0.0, 1.5, size=6)
+        x = np.asarray(solve(jnp.asarray(A), jnp.asarray(r), jnp.asarray(f), jnp.zeros(6), 400))
+        res = r - A @ x
+        stick = x == 0
+        assert np.all(np.abs(res[stick]) <= f[stick] + 1e-4)
+        np.testing.assert_allclose(res[~stick], f[~stick] * np.sign(x[~stick]), atol=1e-4)
+    # inside the friction cone nothing moves, exactly
+    A = jnp.eye(6) * 3.0 + 0.1
+    x = drift.coulomb_solve(A, jnp.full(6, 0.2), jnp.full(6, 0.25), jnp.full(6, 1e-3), 3)
+    assert np.all(np.asarray(x) == 0.0)
+
+
+def test_grid_and_points():
+    g = drift.grid_configurations(MTM_LIMITS, 4)
+    assert g.shape == (4096, 6)
+    assert within(g, MTM_LIMITS, 1e-9).all()
+    for j in (0, 1, 3, 4, 5):
+        np.testing.assert_allclose(np.unique(g[:, j]), np.linspace(MTM_LIMITS.lower[j], MTM_LIMITS.upper[j], 4))
+    s = g[:, 1] + g[:, 2]
+    assert np.isclose(s.min(), MTM_LIMITS.coupling_lower) and np.isclose(s.max(), MTM_LIMITS.coupling_upper)
+    ready, q = drift.random_drift_points(jax.random.PRNGKey(0), 300, MTM_LIMITS, 5.0)
+    assert within(q, MTM_LIMITS).all() and within(ready, MTM_LIMITS).all()
+    np.testing.assert_allclose(np.abs(ready - q), np.radians(5.0), rtol=1e-6)
+    # the mirror map brings a left arm's pose (joint 4 in -190..80 deg) into the simulated right arm
+    left = np.radians([[10.0, 5.0, 10.0, -185.0, 40.0, 20.0]])
+    assert not within(left, MTM_LIMITS).any() and within(left * drift.MTML_TO_SIM, MTM_LIMITS).all()
+
+
+def test_terms_match_mujoco_and_the_study(arm, dyn):
+    q = np.asarray(sample_q(jax.random.PRNGKey(1), 3, arm.limits), np.float64)
+    one = jax.jit(lambda x: drift.terms(dyn, x, jnp.zeros(6)))  # unbatched: the cheapest compile
+    T = jax.tree.map(lambda *x: jnp.stack(x), *[one(jnp.asarray(x, jnp.float32)) for x in q])
+    g_cpu, e_cpu = sim.gravity_mujoco(arm, q), sim.passive_mujoco(arm, q)
+    np.testing.assert_allclose(np.asarray(T.g), g_cpu, atol=2e-5)      # inertia changes leave gravity alone
+    np.testing.assert_allclose(np.asarray(T.eps_c), e_cpu, atol=2e-5)
+    fr = arm.friction
+    load = g_cpu + e_cpu
+    d = fr.f0 * (1 + fr.a * np.cos(q - fr.phi)) + fr.mu * (np.sqrt(load ** 2 + fr.s ** 2) - fr.s)
+    np.testing.assert_allclose(np.asarray(T.d), d, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(T.bias), g_cpu, atol=2e-5)   # v = 0: no Coriolis
+    # mass matrix = plain MuJoCo's on the modified model (armature and inertias changed)
+    m = dyn.mj_model
+    np.testing.assert_allclose(m.dof_armature, drift.ARMATURE)
+    data = mujoco.MjData(m)
+    for i in range(len(q)):
+        data.qpos[:] = q[i]
+        mujoco.mj_forward(m, data)
+        M = np.zeros((6, 6))
+        mujoco.mj_fullM(m, data, M)
+        np.testing.assert_allclose(np.asarray(T.M[i]), M, rtol=1e-4, atol=1e-7)
+        assert np.all(np.linalg.eigvalsh(M) > 0)
+    # the static placeholder model is unchanged
+    assert np.allclose(arm.mj_model.dof_armature, 0.001)
+
+
+def test_config_and_input_checks(arm):
+    with pytest.raises(ValueError, match="duration"):
+        drift.check_config(drift.DriftConfig(duration=0.0))
+    with pytest.raises(ValueError, match="substeps"):
+        drift.check_config(drift.DriftConfig(substeps=0))
+    s, _ = gc.settings_from_dvrk(None)
+    with pytest.raises(ValueError, match="q_ready"):
+        drift.run_drift(arm, np.zeros((2, 6)), np.zeros((3, 6)), [drift.exact_model()], s)
+    with pytest.raises(ValueError, match="NaN"):
+        drift.run_drift(arm, np.full((1, 6), np.nan), np.zeros((1, 6)), [drift.exact_model()], s)
+    with pytest.raises(ValueError, match="member axis"):
+        p = dual_init(jax.random.PRNGKey(0), (12, 4, 6))
+        drift.net_controller(p, Stats(jnp.zeros(12), jnp.ones(12), jnp.zeros(6), jnp.ones(6)), "x")
+
+
+def test_tip_motion():
+    q0 = np.zeros((1, 6))
+    q1 = q0.copy()
+    q1[0, 0] = np.radians(10.0)  # joint 1 turns the whole arm about the vertical axis
+    mm, deg = drift.tip_motion(q0, q1)
+    with jax.enable_x64(True):
+        p0, _ = drift.forward_kinematics(jnp.asarray(q0, jnp.float64))
+    r = np.linalg.norm(np.asarray(p0)[0, :2])
+    np.testing.assert_allclose(mm[0], 1000 * 2 * r * np.sin(np.radians(5.0)), rtol=1e-4)
+    np.testing.assert_allclose(deg[0], 10.0, rtol=1e-5)
+    q2 = q0.copy()
+    q2[0, 5] = np.radians(3.0)  # the last joint only turns the tip frame
+    mm, deg = drift.tip_motion(q0, q2)
+    assert mm[0] < 1e-6 and np.isclose(deg[0], 3.0, rtol=1e-5)
+
+
+def _write_cells(out: Path, a, mod):
+    """Pre-populate the script's cells (teacher, trained members) so the smoke run only does the
+    rollout: random nets stand in for trained ones."""
+    from pkd_jax.sweep import CellStore
+    store = CellStore(out)
+    t_conf, cfgs, confs = mod.cell_configs(a)
+    th = PTMParams(jnp.zeros(10), jnp.zeros((6, 5)), jnp.zeros((6, 5)))
+    js = mod._theta_json(th)
+    store.put("teacher", {"theta": js, "theta_lsq": js, "scale": 0.0, "avg_rrmse": 100.0, "best_lsq_avg_rrmse": 100.0,
+                          "safe_lower": [-1.5] * 6, "safe_upper": [1.5] * 6}, t_conf)
+    s, _ = gc.settings_from_dvrk(None)
+    for i, name in enumerate(cfgs):
+        params = dual_init(jax.random.PRNGKey(i), (encoded_dim((True,) * 6), 8, 6))
+        stats = Stats(jnp.zeros(12), jnp.ones(12), jnp.zeros(6), jnp.full((6,), 1e-3))
+        f = export_model(out / "models" / f"{name}_seed0.npz", params, stats, (True,) * 6, MTM_LIMITS, s, {"test": 1})
+        store.put(f"train_{name}", {"files": [str(f)], "timing": {"compile_s": 0, "run_s": 0, "runs": 1},
+                                   "stop_epoch": [1], "best_epoch": [0]}, confs[name])
+
+
+def test_drift_script_smoke(tmp_path):
+    """Tiny run of sweeps/drift_test.py (2 random poses + 1 per real arm if the data are here)."""
+    import os
+    sys.path.insert(0, str(REPO / "sweeps"))
+    import drift_test as mod
+
+    data_dir = Path(os.environ.get("PKD_DATA", REPO.parent / "shared" / "data" / "dfnn4gcc"))
+    if not data_dir.is_dir():
+        data_dir = tmp_path / "no_data"
+
+    out = tmp_path / "drift"
+    argv = ["--out", str(out), "--points", "2", "--real-points", "1", "--data-dir", str(data_dir), "--seeds", "1",
+            "--duration", "0.3", "--approach", "0.1", "--settle", "0.3", "--physics-dt", "0.002"]
+    a = mod.parse(argv)
+    _write_cells(out, a, mod)
+    res = mod.main(argv)
+    r = json.loads((out / "results.json").read_text())
+    assert r == json.loads(json.dumps(res))
+    names = {"PTM", "LfS", "PKD", "exact model", "gravity only"}
+    assert names <= set(r["controllers"])
+    for n, c in r["controllers"].items():
+        assert len(c["joint_drift_deg_mean"]) == 6 and len(c["joint_drift_deg_std"]) == 6
+        for k in ("avg_deg_mean", "tip_mm_mean", "tip_deg_mean"):
+            assert isinstance(c[k], float) and np.isfinite(c[k])
+        assert isinstance(c["unsafe_points"], int)
+    exact, grav, zero = r["controllers"]["exact model"], r["controllers"]["gravity only"], r["controllers"]["PTM"]
+    assert exact["avg_deg_mean"] < 1e-3 and exact["unsafe_points"] == 0 and exact["tip_mm_mean"] < 0.01
+    assert grav["avg_deg_mean"] > 0.05 > exact["avg_deg_mean"]
+    # a PTM of zeros commands no torque: the arm falls and trips the safety stop
+    assert zero["unsafe_points"] >= 1 and zero["avg_deg_mean"] > grav["avg_deg_mean"] * 0.2
+    arms = {p.name for p in data_dir.iterdir() if (p / "real" / "dirftTest").is_dir()} if data_dir.is_dir() else set()
+    assert set(r["real_points"]) == arms
+    for v in r["real_points"].values():
+        assert v["points"] == 1 and v["controllers"]["exact model"]["avg_deg_mean"] < 1e-3
+    rows = (out / "results.csv").read_text().splitlines()
+    assert rows[0].startswith("set,controller") and len(rows) == 1 + 6 * (1 + len(r["real_points"]))
+    assert (out / "drift_random.png").stat().st_size > 1000
+    # resumable: a second run reuses the rollout cell and writes the same numbers
+    res2 = mod.main(argv)
+    assert res2["controllers"] == res["controllers"]
+
+
+def test_controller_torques_map_each_member_to_its_rows():
+    """All PTMs / all nets are evaluated as one group each; every row must get its own model."""
+    from pkd_jax.model import predict_both
+    from pkd_jax.teacher import ptm_both
+    P = 3
+    k = jax.random.split(jax.random.PRNGKey(7), 8)
+    th = [PTMParams(0.01 * jax.random.normal(k[i], (10,)), 0.01 * jax.random.normal(k[i + 1], (6, 5)),
+                    0.01 * jax.random.normal(k[i + 2], (6, 5))) for i in (0, 3)]
+
+    def nets(key, r):
+        ps = [dual_init(kk, (12, 5, 6)) for kk in jax.random.split(key, r)]
+        st = [Stats(jnp.zeros(12), jnp.ones(12), 0.1 * jnp.arange(6.0) + j, jnp.ones(6)) for j in range(r)]
+        stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+        return stack(ps), stack(st)
+
+    n1, n2 = nets(k[6], 2), nets(k[7], 3)
+    ctrls = [drift.ptm_controller(th[0], "A"), drift.net_controller(*n1, "B"), drift.exact_model(),
+             drift.ptm_controller(th[1], "C"), drift.gravity_only(), drift.net_controller(*n2, "D")]
+    e = sum(c.members for c in ctrls) * P
+    q = jax.random.uniform(k[5], (e, 6), minval=-0.5, maxval=0.5)
+    T = drift.Terms(jnp.zeros((e, 6, 6)), jnp.zeros((e, 6)), jnp.full((e, 6), 0.3), jnp.full((e, 6), 0.1),
+                    jnp.full((e, 6), 0.02))
+    f = jax.jit(lambda pl, T_, q_: drift.controller_torques(ctrls, pl, T_, q_, P))
+    tp, tn = f(drift._payloads(ctrls, jnp.float32), T, q)
+    ptm = jax.jit(ptm_both)
+    net = jax.jit(lambda p_, s_, x: predict_both(p_, s_, x, (True,) * 6))
+    row = 0
+    for c in ctrls:
+        for r in range(c.members):
+            sl = slice(row, row + P)
+            if c.kind == "ptm":
+                want = ptm(c.params, q[sl])
+            elif c.kind == "net":
+                pick = lambda t: jax.tree.map(lambda x: x[r], t)  # noqa: E731
+                want = net(pick(c.params), pick(c.stats), q[sl])
+            elif c.kind == "exact":
+                want = (jnp.full((P, 6), 0.42), jnp.full((P, 6), 0.38))
+            else:
+                want = (jnp.full((P, 6), 0.3),) * 2
+            np.testing.assert_allclose(np.asarray(tp[sl]), np.asarray(want[0]), atol=1e-6, err_msg=f"{c.name} {r}")
+            np.testing.assert_allclose(np.asarray(tn[sl]), np.asarray(want[1]), atol=1e-6, err_msg=f"{c.name} {r}")
+            row += P
+    assert row == e
