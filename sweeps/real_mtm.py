@@ -21,7 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pkd_jax.controller import settings_from_dvrk
 from pkd_jax.data import REVOLUTE, load_arm_dir
+from pkd_jax.deploy import export_model
 from pkd_jax.metrics import rrmse
 from pkd_jax.plots import bars_per_joint, curves
 from pkd_jax.sweep import (CellStore, atomic_write_json, atomic_write_text, grid_rows, progress, summarise,
@@ -81,6 +83,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--teacher-samples", type=int, default=30000, help="T^p")
     ap.add_argument("--max-epochs", type=int, default=2000)
     ap.add_argument("--no-ablation", action="store_true", help="skip the normalisation ablation")
+    ap.add_argument("--export", metavar="DIR", default=None,
+                    help="write the PKD model (the seed best on validation) as DIR/<arm>_PKD.npz (pkd_jax.deploy)")
     ap.add_argument("--beyond", action="store_true",
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
     a = ap.parse_args(argv)
@@ -135,12 +139,24 @@ def main(argv=None) -> dict:
         cfg = cfg._replace(max_epochs=a.max_epochs)
         conf = {**base, "cfg": cfg._asdict(), "hyper": hp, "grid": g, "residual": residual}
         cell = store.get(name, conf)
+        export_path = None if a.export is None else Path(a.export) / f"{arm.name}_PKD.npz"
+        if name == "PKD" and export_path is not None and not export_path.exists():
+            cell = None  # the trained parameters are needed again
         if cell is None:
             progress(f"training {name}: {a.seeds} seeds x {len(g)} settings in one vmapped call")
             err, verr, pred, res, t = train_grid(cfg, hp, g, init_keys, per_seed(train), per_seed(valid), tests,
                                                  REVOLUTE, ptm_sets if cfg.method == "pkd" else None,
                                                  theta if residual else None)
             rows = {k: grid_rows(err[k], verr, pred[k], s) for k, s in tests.items()}
+            if name == "PKD" and export_path is not None:
+                best = int(np.argmin(verr[:, 0]))  # the paper's schedule, the seed best on validation
+                member = lambda tree: jax.tree.map(lambda x: x[best * len(g)], tree)  # noqa: E731
+                settings, defaulted = settings_from_dvrk(arm.gc_controller)
+                export_model(export_path, member(res.params), member(res.stats), REVOLUTE, arm.limits, settings,
+                             {"arm": arm.name, "method": "PKD", "seed": best, "hyper": {**hp, **g[0]},
+                              "valid_split": valid_name, "controller_defaulted": defaulted})
+                progress(f"exported the PKD model of seed {best} to {export_path} "
+                         f"(controller settings defaulted: {defaulted or 'none'})")
             cell = {"rows": rows, "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist(),
                     "best_epoch": np.asarray(res.best_epoch).tolist()}
             store.put(name, cell, conf)

@@ -101,7 +101,14 @@ def test_data_efficiency_smoke_and_resume(tmp_path, capsys):
 
 def test_real_mtm_smoke(tmp_path, data_dir):
     res = real_mtm.main(["--arm-dir", str(data_dir / "MTML_34863"), "--out", str(tmp_path), "--seeds", "2",
-                         "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation"])
+                         "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation",
+                         "--export", str(tmp_path / "model")])
+    from pkd_jax.data import load_arm_dir
+    from pkd_jax.deploy import load_model
+    m = load_model(tmp_path / "model" / "MTML_34863_PKD.npz")
+    q = np.asarray(load_arm_dir(data_dir / "MTML_34863").splits["random/N40"].q[0], np.float64)
+    tp, tn = m.predict_both(q)
+    assert tp.shape == (6,) and np.all(np.isfinite(tp)) and np.all(np.isfinite(tn))
     for split in ("N40", "N400"):
         for m in ("PTM", "LfS", "PKD"):
             r = res["rrmse"][split][m]
