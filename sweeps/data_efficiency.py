@@ -54,8 +54,10 @@ seed and T^s on the validation set ("PKD-val"; the additive form L_sys + l L_ptm
 one with l' = l / (1 + l) and the loss scaled, which Adam nearly ignores)."""
 
 
-def parse(argv):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def parse(argv, quick: dict = QUICK, description: str = __doc__):
+    """The study's command line (shared with sweeps/other_arm.py, which passes its own --quick sizes)."""
+    QUICK = quick  # noqa: N806
+    ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--quick", action="store_true",
                     help=f"smoke run: {QUICK['seeds']} seeds, T^s {QUICK['sizes']}, T^p {QUICK['teacher_samples']}, "

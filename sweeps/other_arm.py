@@ -20,7 +20,6 @@ the best teacher's per-joint error), ``OUT/results.csv`` (columns J1..J7), ``OUT
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import sys
 import time
@@ -42,6 +41,7 @@ from pkd_jax.sweep import (CellStore, atomic_write_json, grid_rows, progress, tr
 from pkd_jax.teacher import identify, ptm_predict, residual_samples, sample_ptm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import data_efficiency  # noqa: E402
 from data_efficiency import GRID, LFS, PKD, PKD_PAPER  # noqa: E402  (the study's settings)
 
 ARM = "arm7"
@@ -50,48 +50,8 @@ QUICK = dict(seeds=2, sizes=(10, 100, 1000), teacher_samples=5000, max_epochs=30
 
 
 def parse(argv):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--quick", action="store_true",
-                    help=f"smoke run: {QUICK['seeds']} seeds, T^s {QUICK['sizes']}, T^p {QUICK['teacher_samples']}, "
-                         f"{QUICK['max_epochs']} epochs at most")
-    ap.add_argument("--seeds", type=int, default=None, help="seeds (default 10)")
-    ap.add_argument("--sizes", type=int, nargs="+", default=None, help=f"T^s values (default {DEFAULT_SIZES})")
-    ap.add_argument("--pool", type=int, default=None, help="samples drawn per seed (default: the largest T^s)")
-    ap.add_argument("--teacher-samples", type=int, default=None, help="T^p (default 30000)")
-    ap.add_argument("--max-epochs", type=int, default=None, help="default 2000")
-    ap.add_argument("--test", type=int, default=None, help="noiseless test configurations (default 20000)")
-    ap.add_argument("--dense", type=int, default=None, help="noiseless samples to identify the teacher (default 20000)")
-    ap.add_argument("--valid-frac", type=float, default=0.2, help="validation size = max(valid-min, frac * T^s)")
-    ap.add_argument("--valid-min", type=int, default=10)
-    ap.add_argument("--low-bias", type=float, default=9.0, help="avg RRMSE (%%) of the strong teacher")
-    ap.add_argument("--high-bias", type=float, default=50.0, help="avg RRMSE (%%) of the weak teacher")
-    ap.add_argument("--no-noise", action="store_true", help="noiseless training and validation data")
-    ap.add_argument("--seed", type=int, default=0, help="master seed")
-    ap.add_argument("--beyond", action="store_true",
-                    help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
-    a = ap.parse_args(argv)
-    q = a.quick
-    a.seeds = a.seeds if a.seeds is not None else (QUICK["seeds"] if q else 10)
-    a.sizes = tuple(a.sizes) if a.sizes is not None else (QUICK["sizes"] if q else DEFAULT_SIZES)
-    a.teacher_samples = a.teacher_samples if a.teacher_samples is not None else (QUICK["teacher_samples"] if q else 30000)
-    a.max_epochs = a.max_epochs if a.max_epochs is not None else (QUICK["max_epochs"] if q else 2000)
-    a.test = a.test if a.test is not None else (QUICK["test"] if q else 20000)
-    a.dense = a.dense if a.dense is not None else (QUICK["dense"] if q else 20000)
-    a.pool = a.pool if a.pool is not None else max(a.sizes)
-    for name in ("seeds", "teacher_samples", "max_epochs", "test", "dense", "valid_min", "pool"):
-        if getattr(a, name) < 1:
-            ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
-    if min(a.sizes) < 1 or len(set(a.sizes)) != len(a.sizes):
-        ap.error(f"--sizes must be distinct positive integers, got {a.sizes}")
-    a.sizes = tuple(sorted(a.sizes))
-    if max(a.sizes) > a.pool:
-        ap.error(f"T^s = {max(a.sizes)} is larger than the pool of {a.pool} samples per seed (--pool)")
-    if not 0 <= a.valid_frac <= 10:
-        ap.error(f"--valid-frac must be in [0, 10], got {a.valid_frac}")
-    if not 0 < a.low_bias < a.high_bias:
-        ap.error(f"need 0 < --low-bias < --high-bias, got {a.low_bias}, {a.high_bias}")
-    return a
+    """The command line of sweeps/data_efficiency.py, with this arm's --quick sizes."""
+    return data_efficiency.parse(argv, quick=QUICK, description=__doc__)
 
 
 # ------------------------------------------------------------------ teachers with a given psi
