@@ -41,7 +41,7 @@ from pkd_jax.sweep import (CellStore, atomic_write_json, grid_rows, progress, tr
 from pkd_jax.teacher import identify, ptm_predict, residual_samples, sample_ptm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import data_efficiency  # noqa: E402
+import data_efficiency as study  # noqa: E402
 from data_efficiency import GRID, LFS, PKD, PKD_PAPER  # noqa: E402  (the study's settings)
 
 ARM = "arm7"
@@ -51,7 +51,7 @@ QUICK = dict(seeds=2, sizes=(10, 100, 1000), teacher_samples=5000, max_epochs=30
 
 def parse(argv):
     """The command line of sweeps/data_efficiency.py, with this arm's --quick sizes."""
-    return data_efficiency.parse(argv, quick=QUICK, description=__doc__)
+    return study.parse(argv, quick=QUICK, description=__doc__)
 
 
 # ------------------------------------------------------------------ teachers with a given psi
