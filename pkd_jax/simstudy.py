@@ -18,7 +18,7 @@ from pkd_jax import sim
 from pkd_jax.metrics import rrmse
 from pkd_jax.sampling import sample_q, sample_u
 from pkd_jax.sweep import stack, take
-from pkd_jax.teacher import PTMParams, identify, ptm_predict
+from pkd_jax.teacher import PTMParams, ptm_predict
 from pkd_jax.types import Samples
 
 

@@ -2,6 +2,8 @@
 call with compile/run timing, evaluation, and a resumable store of finished cells."""
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
 import tempfile
@@ -227,6 +229,21 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_csv(path: str | Path, rows) -> None:
+    """Rows (a header first) as CSV, written atomically like :func:`atomic_write_text`."""
+    buf = io.StringIO()
+    csv.writer(buf).writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+def write_table(out: str | Path, lines) -> str:
+    """Join, save as ``out/table.txt`` (atomically) and print a sweep's summary table."""
+    text = "\n".join(lines)
+    atomic_write_text(Path(out) / "table.txt", text + "\n")
+    print(text)
+    return text
 
 
 def atomic_write_json(path: str | Path, obj) -> None:

@@ -21,7 +21,6 @@ Finished cells (one vmapped call each) are kept in ``OUT/cells/``; a rerun skips
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import time
 from pathlib import Path
@@ -34,9 +33,10 @@ from pkd_jax import sim
 from pkd_jax.metrics import rrmse
 from pkd_jax.plots import curves, data_efficiency
 from pkd_jax.simstudy import avg_rrmse, make_study_sets, n_valid, stack_runs, teacher_of_bias
-from pkd_jax.sweep import CellStore, atomic_write_json, grid_rows, progress, train_grid
+from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, grid_rows, progress, train_grid,
+                           write_table)
 from pkd_jax.teacher import identify, ptm_predict, sample_ptm
-from pkd_jax.train import TrainConfig, hyper
+from pkd_jax.train import TrainConfig
 
 REVOLUTE = (True,) * 6
 DEFAULT_SIZES = (10, 50, 100, 500, 1000, 5000)
@@ -231,16 +231,11 @@ def main(argv=None) -> dict:
                           "beyond_grid": grid if a.beyond else None,
                           "device": str(jax.devices()[0]), "quick": a.quick}}
     atomic_write_json(out / "results.json", results)
-    tmp = out / ".results.csv.tmp"
-    with tmp.open("w", newline="") as fh:
-        csv.writer(fh).writerows(csv_rows)
-    tmp.replace(out / "results.csv")
+    atomic_write_csv(out / "results.csv", csv_rows)
     for m, t in timing.items():
         lines.append(f"  time {m:>14}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s ({t['runs']} runs)")
     lines.append(f"  wall {wall:.0f} s (data {t_data:.1f} s) on {jax.devices()[0]}")
-    text = "\n".join(lines)
-    (out / "table.txt").write_text(text + "\n")
-    print(text)
+    write_table(out, lines)
     return results
 
 

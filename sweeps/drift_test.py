@@ -26,7 +26,6 @@ resumes from there.
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import time
 from pathlib import Path
@@ -42,7 +41,8 @@ from pkd_jax.deploy import export_model, load_model
 from pkd_jax.plots import bars_per_joint
 from pkd_jax.sampling import sample_q, sample_u, within
 from pkd_jax.simstudy import avg_rrmse, teacher_of_bias
-from pkd_jax.sweep import CellStore, atomic_write_json, progress, stack, train_many
+from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, progress, stack, train_many,
+                           write_table)
 from pkd_jax.teacher import PTMParams, identify, sample_ptm
 from pkd_jax.train import hyper
 from pkd_jax.types import Samples
@@ -354,15 +354,11 @@ def main(argv=None) -> dict:
                  if n in ("PTM", "PTM_lsq", "LfS", "PKD")}
         bars_per_joint(table, f"simulated drift test, {k} poses ({set_info[k]['points']}), {a.duration} s",
                        out / f"drift_{k}.png", ylabel="joint drift (deg)")
-    with (out / ".results.csv.tmp").open("w", newline="") as fh:
-        csv.writer(fh).writerows(rows)
-    (out / ".results.csv.tmp").replace(out / "results.csv")
+    atomic_write_csv(out / "results.csv", rows)
     t = timing["rollout"]
     lines.append(f"  rollout: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s, {t['envs']} envs x "
                  f"{t['physics_steps']} steps on {t['backend']}; wall {timing['wall_s']:.0f} s")
-    text = "\n".join(lines)
-    (out / "table.txt").write_text(text + "\n")
-    print(text)
+    write_table(out, lines)
     return results
 
 

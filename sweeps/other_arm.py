@@ -20,7 +20,6 @@ the best teacher's per-joint error), ``OUT/results.csv`` (columns J1..J7), ``OUT
 """
 from __future__ import annotations
 
-import csv
 import sys
 import time
 from pathlib import Path
@@ -36,8 +35,8 @@ from pkd_jax.regressors import dh_potential_basis
 from pkd_jax.robots.arm7 import ARM7_DH, ARM7_NOISE, load_arm7
 from pkd_jax.sampling import sample_q
 from pkd_jax.simstudy import make_study_sets, n_valid, perturb, stack_runs
-from pkd_jax.sweep import (CellStore, atomic_write_json, grid_rows, progress, train_grid,
-                           valid_rrmse_runs)
+from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, grid_rows, progress, train_grid,
+                           valid_rrmse_runs, write_table)
 from pkd_jax.teacher import identify, ptm_predict, residual_samples, sample_ptm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -270,16 +269,11 @@ def main(argv=None) -> dict:
                           "beyond_grid": grid if a.beyond else None,
                           "device": str(jax.devices()[0]), "quick": a.quick}}
     atomic_write_json(out / "results.json", results)
-    tmp = out / ".results.csv.tmp"
-    with tmp.open("w", newline="") as fh:
-        csv.writer(fh).writerows(csv_rows)
-    tmp.replace(out / "results.csv")
+    atomic_write_csv(out / "results.csv", csv_rows)
     for m, t in timing.items():
         lines.append(f"  time {m:>14}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s ({t['runs']} runs)")
     lines.append(f"  wall {wall:.0f} s (data {t_data:.1f} s) on {jax.devices()[0]}")
-    text = "\n".join(lines)
-    (out / "table.txt").write_text(text + "\n")
-    print(text)
+    write_table(out, lines)
     return results
 
 

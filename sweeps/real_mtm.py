@@ -12,7 +12,6 @@ Also the normalisation ablation (paper Fig. 5b) for PKD. Finished cells are kept
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import time
 from pathlib import Path
@@ -26,10 +25,10 @@ from pkd_jax.data import REVOLUTE, load_arm_dir
 from pkd_jax.deploy import export_model
 from pkd_jax.metrics import rrmse
 from pkd_jax.plots import bars_per_joint, curves
-from pkd_jax.sweep import (CellStore, atomic_write_json, atomic_write_text, grid_rows, progress, summarise,
-                           train_grid)
+from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, grid_rows, progress, summarise,
+                           train_grid, write_table)
 from pkd_jax.teacher import from_dvrk_json, identify, ptm_predict, sample_ptm
-from pkd_jax.train import TrainConfig, hyper
+from pkd_jax.train import TrainConfig
 
 # The reference implementation's settings on real arms (LfS: lr 0.06; PKD: lr 0.01, additive
 # loss with lambda 2 -> 1.5 over 30 epochs), patience 30, Adam with coupled wd 1e-4.
@@ -205,9 +204,7 @@ def main(argv=None) -> dict:
         for m, r in ablation.get(k, {}).items():
             rows.append([k, f"PKD_norm_{m}", r["avg_mean"], r["avg_std"], *r["per_joint_mean"], *r["per_joint_std"]])
     lines = []
-    with (out / ".results.csv.tmp").open("w", newline="") as fh:
-        csv.writer(fh).writerows(rows)
-    (out / ".results.csv.tmp").replace(out / "results.csv")
+    atomic_write_csv(out / "results.csv", rows)
     for k, tab in rrmse_table.items():
         bars_per_joint(tab, f"{arm.name}, test {k} (mean +- std over {a.seeds} seeds)", out / f"rrmse_{k}.png")
         if ablation.get(k):
@@ -220,9 +217,7 @@ def main(argv=None) -> dict:
             lines.append(f"  {k:>5} {m:>11}: {r['avg_mean']:5.1f} +- {r['avg_std']:4.1f}   [{pj}]")
     for m, t in timing.items():
         lines.append(f"  time {m:>16}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s ({t['runs']} runs)")
-    text = "\n".join(lines)
-    atomic_write_text(out / "table.txt", text + "\n")
-    print(text)
+    write_table(out, lines)
     return results
 
 
