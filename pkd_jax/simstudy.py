@@ -18,7 +18,7 @@ from pkd_jax import sim
 from pkd_jax.metrics import rrmse
 from pkd_jax.sampling import sample_q, sample_u
 from pkd_jax.sweep import stack, take
-from pkd_jax.teacher import PTMParams, ptm_predict
+from pkd_jax.teacher import PTMParams, psi_mtm, ptm_predict
 from pkd_jax.types import Samples
 
 
@@ -65,9 +65,10 @@ def make_study_sets(arm: sim.SimArm, key: jax.Array, seeds: int, pool: int, vali
     return StudySets(out[0:2 * seeds:2], out[1:2 * seeds:2], out[-2], out[-1])
 
 
-def avg_rrmse(theta: PTMParams, s: Samples) -> float:
-    """Average over joints of the teacher's RRMSE on a set (a fraction, not percent)."""
-    return float(np.mean(np.asarray(rrmse(ptm_predict(theta, s.q, s.u), s.tau, s.mask))))
+def avg_rrmse(theta: PTMParams, s: Samples, psi=psi_mtm) -> float:
+    """Average over joints of the teacher's RRMSE on a set (a fraction, not percent);
+    ``psi``: the teacher's potential basis (default the MTM's)."""
+    return float(np.mean(np.asarray(rrmse(ptm_predict(theta, s.q, s.u, psi), s.tau, s.mask))))
 
 
 def perturb(theta: PTMParams, scale: float, key: jax.Array) -> PTMParams:
@@ -79,7 +80,7 @@ def perturb(theta: PTMParams, scale: float, key: jax.Array) -> PTMParams:
 
 
 def teacher_of_bias(theta: PTMParams, target: float, ref: Samples, key: jax.Array,
-                    max_scale: float = 20.0, iters: int = 40) -> tuple[PTMParams, float, float]:
+                    max_scale: float = 20.0, iters: int = 40, psi=psi_mtm) -> tuple[PTMParams, float, float]:
     """Perturb ``theta`` (:func:`perturb`) with the scale found by bisection so that its avg
     RRMSE on ``ref`` equals ``target`` (fraction). Returns (theta', scale, achieved RRMSE).
 
@@ -87,21 +88,21 @@ def teacher_of_bias(theta: PTMParams, target: float, ref: Samples, key: jax.Arra
     """
     if not 0 < target:
         raise ValueError(f"teacher_of_bias: target RRMSE must be > 0, got {target}")
-    base = avg_rrmse(theta, ref)
+    base = avg_rrmse(theta, ref, psi)
     if base >= target:
         return theta, 0.0, base
     lo, hi = 0.0, max_scale
-    if avg_rrmse(perturb(theta, hi, key), ref) < target:
+    if avg_rrmse(perturb(theta, hi, key), ref, psi) < target:
         raise ValueError(f"teacher_of_bias: a perturbation of scale {max_scale} does not reach "
                          f"RRMSE {target:.3f}")
     for _ in range(iters):
         mid = 0.5 * (lo + hi)
-        if avg_rrmse(perturb(theta, mid, key), ref) < target:
+        if avg_rrmse(perturb(theta, mid, key), ref, psi) < target:
             lo = mid
         else:
             hi = mid
     th = perturb(theta, hi, key)
-    return th, hi, avg_rrmse(th, ref)
+    return th, hi, avg_rrmse(th, ref, psi)
 
 
 def stack_runs(pools: Sequence[Samples], valids: Sequence[Samples], t_s: Sequence[int],

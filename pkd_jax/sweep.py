@@ -18,7 +18,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from pkd_jax.metrics import rrmse
 from pkd_jax.model import predict
-from pkd_jax.teacher import ptm_predict, residual_samples
+from pkd_jax.teacher import psi_mtm, ptm_predict, residual_samples
 from pkd_jax.train import Hyper, TrainConfig, check_samples, hyper, make_train, validate_hyper
 from pkd_jax.types import Samples
 
@@ -163,13 +163,14 @@ def ensemble_rrmse(pred: np.ndarray, target, mask=None) -> np.ndarray:
 
 
 def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Samples, valid: Samples,
-               tests: dict, revolute, ptm: Samples | None = None, residual_theta=None):
+               tests: dict, revolute, ptm: Samples | None = None, residual_theta=None, psi=psi_mtm):
     """Train every member of a group (leading axis R0 of keys, sys, valid, ptm) with every
     setting of ``grid`` (dicts of Hyper fields over ``hp0``) in ONE vmapped call.
 
     Run r = member * len(grid) + g; the settings of a member share its data, teacher samples
     and initialisation. ``residual_theta``: train a residual student tau_hat = PTM + net on
-    targets minus the teacher (its teacher samples become zero targets).
+    targets minus the teacher (its teacher samples become zero targets); ``psi`` is that
+    teacher's potential basis (default the MTM's).
     ``tests`` maps names to test sets. Returns (err, verr, pred, TrainResult, timing): per test
     name err[name] (R0, G, n) RRMSE and pred[name] (R0, G, N, n) predictions; verr (R0, G) the
     avg validation RRMSE in N*m.
@@ -182,13 +183,13 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
     off_val = None
     val_true = val_r
     if residual_theta is not None:
-        sys_r, val_r = residual_samples(residual_theta, sys_r), residual_samples(residual_theta, val_r)
-        ptm_r = None if ptm_r is None else residual_samples(residual_theta, ptm_r)
-        off_val = ptm_predict(residual_theta, val_true.q, val_true.u)
+        sys_r, val_r = residual_samples(residual_theta, sys_r, psi), residual_samples(residual_theta, val_r, psi)
+        ptm_r = None if ptm_r is None else residual_samples(residual_theta, ptm_r, psi)
+        off_val = ptm_predict(residual_theta, val_true.q, val_true.u, psi)
     res, t = train_many(cfg, keys_r, hp, sys_r, ptm_r, val_r, axes=(0, 0, 0, 0, 0))
     err, pred = {}, {}
     for name, test in tests.items():
-        off = None if residual_theta is None else ptm_predict(residual_theta, test.q, test.u)
+        off = None if residual_theta is None else ptm_predict(residual_theta, test.q, test.u, psi)
         p = predict_runs(res, test.q, test.u, revolute, off)
         err[name] = np.asarray(jax.vmap(lambda x: rrmse(x, test.tau, test.mask))(p)).reshape(r0, n_g, -1)
         pred[name] = np.asarray(p).reshape(r0, n_g, *p.shape[1:])

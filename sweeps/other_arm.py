@@ -34,10 +34,10 @@ from pkd_jax.plots import curves, data_efficiency
 from pkd_jax.regressors import dh_potential_basis
 from pkd_jax.robots.arm7 import ARM7_DH, ARM7_NOISE, load_arm7
 from pkd_jax.sampling import sample_q
-from pkd_jax.simstudy import make_study_sets, n_valid, perturb, stack_runs
+from pkd_jax.simstudy import make_study_sets, n_valid, stack_runs, teacher_of_bias
 from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, grid_rows, progress, train_grid,
-                           valid_rrmse_runs, write_table)
-from pkd_jax.teacher import identify, ptm_predict, residual_samples, sample_ptm
+                           write_table)
+from pkd_jax.teacher import identify, ptm_predict, sample_ptm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import data_efficiency as study  # noqa: E402
@@ -59,55 +59,6 @@ def rrmse_fn(s, psi):
     return jax.jit(lambda th: rrmse(ptm_predict(th, s.q, s.u, psi), s.tau, s.mask))
 
 
-def teacher_of_bias(theta, target: float, ref, key, psi, max_scale: float = 20.0, iters: int = 40):
-    """:func:`pkd_jax.simstudy.teacher_of_bias` for a teacher with potential basis ``psi``
-    (that one evaluates the MTM's basis): the perturbation (1 + s z) of
-    :func:`pkd_jax.simstudy.perturb` with s by bisection so that the avg RRMSE on ``ref`` is
-    ``target`` (fraction). Returns (theta', scale, achieved avg RRMSE)."""
-    if not 0 < target:
-        raise ValueError(f"teacher_of_bias: target RRMSE must be > 0, got {target}")
-    err = rrmse_fn(ref, psi)
-    avg = lambda th: float(jnp.mean(err(th)))  # noqa: E731
-    base = avg(theta)
-    if base >= target:
-        return theta, 0.0, base
-    lo, hi = 0.0, max_scale
-    if avg(perturb(theta, hi, key)) < target:
-        raise ValueError(f"teacher_of_bias: a perturbation of scale {max_scale} does not reach RRMSE {target:.3f}")
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        if avg(perturb(theta, mid, key)) < target:
-            lo = mid
-        else:
-            hi = mid
-    th = perturb(theta, hi, key)
-    return th, hi, avg(th)
-
-
-def train_grid_psi(cfg, hp0, grid, keys, sys_runs, val_runs, tests, revolute, ptm, residual_theta, psi):
-    """:func:`pkd_jax.sweep.train_grid` for a teacher with potential basis ``psi``.
-
-    The residual student (``residual_theta``) is handled here: the targets minus the teacher
-    go into ``train_grid`` as plain data, and the teacher's prediction is added back before the
-    test and validation errors are computed (both in N*m space, as ``train_grid`` does)."""
-    if residual_theta is None:
-        return train_grid(cfg, hp0, grid, keys, sys_runs, val_runs, tests, revolute, ptm)
-    th = residual_theta
-    sys_r, val_r = residual_samples(th, sys_runs, psi), residual_samples(th, val_runs, psi)
-    ptm_r = None if ptm is None else residual_samples(th, ptm, psi)
-    _, _, pred, res, t = train_grid(cfg, hp0, grid, keys, sys_r, val_r, tests, revolute, ptm_r)
-    r0, n_g = int(keys.shape[0]), len(grid)
-    err = {}
-    for name, test in tests.items():
-        pred[name] = pred[name] + np.asarray(ptm_predict(th, test.q, test.u, psi))
-        flat = jnp.asarray(pred[name].reshape(r0 * n_g, *pred[name].shape[2:]))
-        err[name] = np.asarray(jax.vmap(lambda x: rrmse(x, test.tau, test.mask))(flat)).reshape(r0, n_g, -1)
-    val_true = jax.tree.map(lambda x: jnp.repeat(x, n_g, axis=0), val_runs)
-    off_val = ptm_predict(th, val_true.q, val_true.u, psi)
-    verr = valid_rrmse_runs(res, val_true, revolute, off_val).reshape(r0, n_g)
-    return err, verr, pred, res, t
-
-
 def train_cell(cfg, hp0: dict, grid: list[dict], theta, residual: bool, ctx: dict, out: Path, name: str) -> dict:
     """``data_efficiency.train_cell`` for this arm: seeds x sizes x grid settings in ONE
     vmapped call, teacher samples from the arm's limits and basis."""
@@ -115,8 +66,8 @@ def train_cell(cfg, hp0: dict, grid: list[dict], theta, residual: bool, ctx: dic
     ptm = None
     if theta is not None:
         ptm = jax.vmap(lambda k: sample_ptm(k, theta, ctx["T_p"], ctx["limits"], psi))(ctx["seed_keys"])
-    err, verr, pred, res, t = train_grid_psi(cfg, hp0, grid, ctx["run_keys"], ctx["sys_runs"], ctx["val_runs"],
-                                             {"test": test}, cfg.revolute, ptm, theta if residual else None, psi)
+    err, verr, pred, res, t = train_grid(cfg, hp0, grid, ctx["run_keys"], ctx["sys_runs"], ctx["val_runs"],
+                                         {"test": test}, cfg.revolute, ptm, theta if residual else None, psi)
     err, pred = err["test"], pred["test"]
     n_t, n_g = len(sizes), len(grid)
     err, verr = err.reshape(seeds, n_t, n_g, -1), verr.reshape(seeds, n_t, n_g)
@@ -174,7 +125,7 @@ def main(argv=None) -> dict:
              + " ".join(f"{100 * x:.1f}" for x in best_joint))
     teachers = {}
     for name, target in (("low_bias", a.low_bias), ("high_bias", a.high_bias)):
-        th, scale, got = teacher_of_bias(theta_best, target / 100, data.test, jax.random.fold_in(k_pert, 0), psi)
+        th, scale, got = teacher_of_bias(theta_best, target / 100, data.test, jax.random.fold_in(k_pert, 0), psi=psi)
         teachers[name] = dict(theta=th, scale=scale, rrmse=got)
         progress(f"teacher {name}: scale {scale:.4f} -> avg RRMSE {100 * got:.2f} % (best LSQ PTM {100 * best:.2f} %)")
 
