@@ -125,19 +125,35 @@ class Controller(NamedTuple):
     """One controller under test: ``kind`` in exact / gravity / ptm / net.
 
     ``ptm``: a PTMParams (one member). ``net``: DualNet and Stats with a leading member axis
-    (R seeds, all of one architecture); each member is tested on every point.
+    (R seeds, all of one architecture). ``combine="members"``: each member is tested on every
+    point (R x P environments); ``"mean"``: the seed ensemble, tau+- = the mean of the R
+    members' tau+- (P environments). ``base`` (a PTMParams): a residual learner,
+    tau+- = PTM+-(q) + net+-(q).
     """
 
     name: str
     kind: str
     params: object = None
     stats: object = None
+    base: object = None
+    combine: str = "members"
 
     @property
-    def members(self) -> int:
+    def models(self) -> int:
+        """Trained nets in the controller (R), 1 for the others."""
         if self.kind == KIND_NET:
             return int(np.shape(self.params.pos[0][0])[0])
         return 1
+
+    @property
+    def members(self) -> int:
+        """Environments per point: R for the members of a net, 1 for an ensemble and the rest."""
+        return self.models if self.kind == KIND_NET and self.combine == "members" else 1
+
+    @property
+    def plain(self) -> bool:
+        """A net controller evaluated member by member without a PTM base (grouped with others)."""
+        return self.kind == KIND_NET and self.combine == "members" and self.base is None
 
 
 def exact_model(name: str = "exact model") -> Controller:
@@ -154,12 +170,20 @@ def ptm_controller(theta: PTMParams, name: str = "PTM") -> Controller:
     return Controller(name, KIND_PTM, theta)
 
 
-def net_controller(params: DualNet, stats: Stats, name: str) -> Controller:
-    """Dual nets with a leading member axis (e.g. ``TrainResult.params`` of a vmapped run)."""
+def net_controller(params: DualNet, stats: Stats, name: str, base: PTMParams | None = None,
+                   combine: str = "members") -> Controller:
+    """Dual nets with a leading member axis (e.g. ``TrainResult.params`` of a vmapped run).
+
+    ``combine="mean"``: the seed ensemble (one controller, the members' mean tau+-);
+    ``base``: the teacher of a residual learner (tau+- = PTM+- + net+-)."""
     if np.ndim(params.pos[0][0]) != 3:
         raise ValueError(f"net_controller {name!r}: params need a leading member axis (R, m, k), "
                          f"got W0 of shape {np.shape(params.pos[0][0])}")
-    return Controller(name, KIND_NET, params, stats)
+    if combine not in ("members", "mean"):
+        raise ValueError(f"net_controller {name!r}: combine must be 'members' or 'mean', got {combine!r}")
+    if base is not None and not isinstance(base, PTMParams):
+        raise ValueError(f"net_controller {name!r}: base must be a PTMParams, got {type(base).__name__}")
+    return Controller(name, KIND_NET, params, stats, base, combine)
 
 
 # ------------------------------------------------------------------------------- dynamics
@@ -303,6 +327,8 @@ def _groups(controllers: Sequence[Controller]) -> dict:
     for i, c in enumerate(controllers):
         if c.kind == KIND_PTM:
             sig = tuple(np.shape(x) for x in jax.tree.leaves(c.params))
+        elif c.kind == KIND_NET and not c.plain:
+            sig = ("single", i)                       # ensembles and residual learners: alone
         elif c.kind == KIND_NET:
             sig = tuple(np.shape(x)[1:] for x in jax.tree.leaves((c.params, c.stats)))
         elif c.kind in (KIND_EXACT, KIND_GRAVITY):
@@ -323,6 +349,9 @@ def _payloads(controllers: Sequence[Controller], dtype) -> tuple:
     for (kind, _), idx in _groups(controllers).items():
         if kind == KIND_PTM:
             out.append(dev(jax.tree.map(lambda *x: np.stack(x), *[host(controllers[i].params) for i in idx])))
+        elif not controllers[idx[0]].plain:
+            c = controllers[idx[0]]
+            out.append(dev((host(c.params), host(c.stats), None if c.base is None else host(c.base))))
         else:
             out.append(dev((jax.tree.map(lambda *x: np.concatenate(x), *[host(controllers[i].params) for i in idx]),
                             jax.tree.map(lambda *x: np.concatenate(x), *[host(controllers[i].stats) for i in idx]))))
@@ -346,6 +375,10 @@ def controller_torques(controllers: Sequence[Controller], payloads: tuple, T: Te
             tps[i] = tns[i] = T.g[a:b]
     for gi, ((kind, _), idx) in enumerate(_groups(controllers).items()):
         pl = payloads[gi]
+        if kind == KIND_NET and not controllers[idx[0]].plain:
+            i = idx[0]
+            tps[i], tns[i] = _single_net_torques(controllers[i], pl, q[offs[i]:offs[i + 1]], n_points, revolute)
+            continue
         m = sum(controllers[i].members for i in idx)
         qq = jnp.concatenate([q[offs[i]:offs[i + 1]] for i in idx]).reshape(m, n_points, -1)
         if kind == KIND_PTM:
@@ -359,6 +392,24 @@ def controller_torques(controllers: Sequence[Controller], payloads: tuple, T: Te
             tps[i], tns[i] = tp[start:start + size], tn[start:start + size]
             start += size
     return jnp.concatenate(tps).astype(q.dtype), jnp.concatenate(tns).astype(q.dtype)
+
+
+def _single_net_torques(c: Controller, payload, q: jnp.ndarray, n_points: int, revolute):
+    """(tau+, tau-) of an ensemble or residual net controller on its rows ``q``
+    (members * n_points, n)."""
+    params, stats, base = payload
+    both = jax.vmap(lambda p_, s_, x: predict_both(p_, s_, x, revolute))
+    if c.combine == "mean":                          # every model on the same P points, averaged
+        r = c.models
+        tp, tn = both(params, stats, jnp.broadcast_to(q, (r,) + q.shape))
+        tp, tn = tp.mean(0), tn.mean(0)
+    else:
+        tp, tn = both(params, stats, q.reshape(c.models, n_points, -1))
+        tp, tn = tp.reshape(q.shape[0], -1), tn.reshape(q.shape[0], -1)
+    if base is not None:
+        bp, bn = ptm_both(base, q)
+        tp, tn = tp + bp, tn + bn
+    return tp, tn
 
 
 def _rollout_fn(dyn: Dynamics, cfg: DriftConfig, controllers: Sequence[Controller], n_points: int,

@@ -43,7 +43,7 @@ from pkd_jax.sampling import sample_q, sample_u, within
 from pkd_jax.simstudy import avg_rrmse, teacher_of_bias
 from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, progress, stack, train_many,
                            write_table)
-from pkd_jax.teacher import PTMParams, identify, sample_ptm
+from pkd_jax.teacher import PTMParams, identify, residual_samples, sample_ptm
 from pkd_jax.train import hyper
 from pkd_jax.types import Samples
 
@@ -83,6 +83,9 @@ def parse(argv):
     ap.add_argument("--offset-deg", type=float, default=5.0, help="ready pose offset per joint, deg")
     ap.add_argument("--env-batch", default="auto", help="'auto', 'vmap' or an int: environments per lax.map chunk")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--beyond", action="store_true",
+                    help="also the seed ensembles of LfS and PKD and the residual student (PTM + net, PKD on the "
+                         "residual), alone and as an ensemble (issue 5)")
     a = ap.parse_args(argv)
     q = a.quick
 
@@ -175,8 +178,10 @@ def cell_configs(a):
     base = {"seed": a.seed, "seeds": a.seeds, "valid": a.valid, "dense": a.dense, "test": a.test,
             "grid": "4 per joint x 2 directions", "noise": sim.NoiseLevels()._asdict()}
     t_conf = {**base, "low_bias": a.low_bias}
-    cfgs = {name: (spec["cfg"]._replace(max_epochs=a.max_epochs), spec["hp"]) for name, spec in (("LfS", LFS), ("PKD", PKD))}
-    confs = {name: {**t_conf, "T_p": a.teacher_samples, "cfg": c._asdict(), "hyper": hp} for name, (c, hp) in cfgs.items()}
+    specs = (("LfS", LFS), ("PKD", PKD)) + ((("residual", PKD),) if a.beyond else ())
+    cfgs = {name: (spec["cfg"]._replace(max_epochs=a.max_epochs), spec["hp"]) for name, spec in specs}
+    confs = {name: {**t_conf, "T_p": a.teacher_samples, "cfg": c._asdict(), "hyper": hp,
+                    **({"residual": True} if name == "residual" else {})} for name, (c, hp) in cfgs.items()}
     return t_conf, cfgs, confs
 
 
@@ -231,6 +236,9 @@ def main(argv=None) -> dict:
             if cfg.method == "pkd":
                 ptm = jax.vmap(lambda k: sample_ptm(k, theta, a.teacher_samples, arm.limits))(
                     jnp.stack([jax.random.fold_in(jax.random.fold_in(key, 5), s) for s in range(a.seeds)]))
+            if name == "residual":   # tau_hat = PTM + net: the net learns tau - PTM (teacher samples: 0)
+                sys_s, val_s = (jax.vmap(lambda x: residual_samples(theta, x))(v) for v in (sys_s, val_s))
+                ptm = jax.vmap(lambda x: residual_samples(theta, x))(ptm)
             res, t = train_many(cfg, keys, hyper(**hp), sys_s, ptm, val_s, axes=(0, None, 0, 0, 0))
             settings0, _ = gc.settings_from_dvrk(None)
             files = []
@@ -239,6 +247,8 @@ def main(argv=None) -> dict:
                 f = export_model(out / "models" / f"{name}_seed{s}.npz", pick(res.params), pick(res.stats), REVOLUTE,
                                  arm.limits, settings0,
                                  {"arm": "simulated MTM", "method": name, "seed": s, "cfg": cfg._asdict(), "hyper": hp,
+                                  **({"residual_of": "teacher PTM theta in OUT/cells (teacher), add PTM+- to the "
+                                                     "net's tau+-"} if name == "residual" else {}),
                                   "best_epoch": int(res.best_epoch[s]), "stop_epoch": int(res.stop_epoch[s])})
                 files.append(str(f))
             cell = {"files": files, "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist(),
@@ -278,6 +288,12 @@ def main(argv=None) -> dict:
                    drift.net_controller(*stack_members(members["LfS"]), "LfS"),
                    drift.net_controller(*stack_members(members["PKD"]), "PKD"),
                    drift.exact_model("exact model"), drift.gravity_only("gravity only")]
+    if a.beyond:
+        controllers += [drift.net_controller(*stack_members(members["LfS"]), "LfS-ensemble", combine="mean"),
+                        drift.net_controller(*stack_members(members["PKD"]), "ensemble", combine="mean"),
+                        drift.net_controller(*stack_members(members["residual"]), "residual", base=theta),
+                        drift.net_controller(*stack_members(members["residual"]), "residual-ensemble", base=theta,
+                                             combine="mean")]
     dcfg = drift.DriftConfig(physics_dt=a.physics_dt, substeps=a.substeps, duration=a.duration,
                              approach_s=a.approach, settle_s=a.settle, vel_limit=a.vel_limit)
     r_conf = {"train": confs, "teacher_scale": teacher_cell["scale"], "drift": dcfg._asdict(),
@@ -334,7 +350,7 @@ def main(argv=None) -> dict:
         "timing": timing,
         "config": {"points": a.points, "real_points": a.real_points, "seeds": a.seeds, "max_epochs": a.max_epochs,
                    "T_p": a.teacher_samples, "drift": dcfg._asdict(), "offset_deg": a.offset_deg,
-                   "quick": a.quick, "device": str(jax.devices()[0]),
+                   "quick": a.quick, "beyond": a.beyond, "device": str(jax.devices()[0]),
                    "LfS": {"cfg": LFS["cfg"]._asdict(), "hyper": LFS["hp"]},
                    "PKD": {"cfg": PKD["cfg"]._asdict(), "hyper": PKD["hp"]}},
     }
@@ -351,7 +367,7 @@ def main(argv=None) -> dict:
                          f"{r['tip_deg_mean']:6.2f} deg  unsafe {r['unsafe_points']}/{r['points']}")
         table = {n: {"per_joint_mean": r["joint_drift_deg_mean"], "per_joint_std": r["joint_drift_deg_std"],
                      "avg_mean": r["avg_deg_mean"], "avg_std": r["avg_deg_std"]} for n, r in tab.items()
-                 if n in ("PTM", "PTM_lsq", "LfS", "PKD")}
+                 if n in ("PTM", "PTM_lsq", "LfS", "PKD", "residual", "residual-ensemble")}
         bars_per_joint(table, f"simulated drift test, {k} poses ({set_info[k]['points']}), {a.duration} s",
                        out / f"drift_{k}.png", ylabel="joint drift (deg)")
     atomic_write_csv(out / "results.csv", rows)

@@ -110,6 +110,12 @@ def test_config_and_input_checks(arm):
     with pytest.raises(ValueError, match="member axis"):
         p = dual_init(jax.random.PRNGKey(0), (12, 4, 6))
         drift.net_controller(p, Stats(jnp.zeros(12), jnp.ones(12), jnp.zeros(6), jnp.ones(6)), "x")
+    pp = jax.tree.map(lambda x: x[None], p)
+    st = Stats(jnp.zeros((1, 12)), jnp.ones((1, 12)), jnp.zeros((1, 6)), jnp.ones((1, 6)))
+    with pytest.raises(ValueError, match="combine"):
+        drift.net_controller(pp, st, "x", combine="median")
+    with pytest.raises(ValueError, match="base"):
+        drift.net_controller(pp, st, "x", base=np.zeros(3))
 
 
 def test_tip_motion():
@@ -159,14 +165,19 @@ def test_drift_script_smoke(tmp_path):
 
     out = tmp_path / "drift"
     argv = ["--out", str(out), "--points", "2", "--real-points", "1", "--data-dir", str(data_dir), "--seeds", "1",
-            "--duration", "0.3", "--approach", "0.1", "--settle", "0.3", "--physics-dt", "0.002"]
+            "--duration", "0.3", "--approach", "0.1", "--settle", "0.3", "--physics-dt", "0.002", "--beyond"]
     a = mod.parse(argv)
     _write_cells(out, a, mod)
     res = mod.main(argv)
     r = json.loads((out / "results.json").read_text())
     assert r == json.loads(json.dumps(res))
-    names = {"PTM", "LfS", "PKD", "exact model", "gravity only"}
+    names = {"PTM", "LfS", "PKD", "exact model", "gravity only", "LfS-ensemble", "ensemble", "residual",
+             "residual-ensemble"}
     assert names <= set(r["controllers"])
+    # one seed: an ensemble of one member is that member (same torques, same rollout)
+    c = r["controllers"]
+    for ens, one in (("ensemble", "PKD"), ("LfS-ensemble", "LfS"), ("residual-ensemble", "residual")):
+        np.testing.assert_allclose(c[ens]["joint_drift_deg_mean"], c[one]["joint_drift_deg_mean"], atol=1e-4)
     for n, c in r["controllers"].items():
         assert len(c["joint_drift_deg_mean"]) == 6 and len(c["joint_drift_deg_std"]) == 6
         for k in ("avg_deg_mean", "tip_mm_mean", "tip_deg_mean"):
@@ -182,7 +193,7 @@ def test_drift_script_smoke(tmp_path):
     for v in r["real_points"].values():
         assert v["points"] == 1 and v["controllers"]["exact model"]["avg_deg_mean"] < 1e-3
     rows = (out / "results.csv").read_text().splitlines()
-    assert rows[0].startswith("set,controller") and len(rows) == 1 + 6 * (1 + len(r["real_points"]))
+    assert rows[0].startswith("set,controller") and len(rows) == 1 + 10 * (1 + len(r["real_points"]))
     assert (out / "drift_random.png").stat().st_size > 1000
     # resumable: a second run reuses the rollout cell and writes the same numbers
     res2 = mod.main(argv)
@@ -206,7 +217,10 @@ def test_controller_torques_map_each_member_to_its_rows():
 
     n1, n2 = nets(k[6], 2), nets(k[7], 3)
     ctrls = [drift.ptm_controller(th[0], "A"), drift.net_controller(*n1, "B"), drift.exact_model(),
-             drift.ptm_controller(th[1], "C"), drift.gravity_only(), drift.net_controller(*n2, "D")]
+             drift.ptm_controller(th[1], "C"), drift.gravity_only(), drift.net_controller(*n2, "D"),
+             drift.net_controller(*n2, "E", combine="mean"), drift.net_controller(*n1, "F", base=th[0]),
+             drift.net_controller(*n2, "G", base=th[1], combine="mean")]
+    assert [c.members for c in ctrls] == [1, 2, 1, 1, 1, 3, 1, 2, 1]
     e = sum(c.members for c in ctrls) * P
     q = jax.random.uniform(k[5], (e, 6), minval=-0.5, maxval=0.5)
     T = drift.Terms(jnp.zeros((e, 6, 6)), jnp.zeros((e, 6)), jnp.full((e, 6), 0.3), jnp.full((e, 6), 0.1),
@@ -222,8 +236,15 @@ def test_controller_torques_map_each_member_to_its_rows():
             if c.kind == "ptm":
                 want = ptm(c.params, q[sl])
             elif c.kind == "net":
-                pick = lambda t: jax.tree.map(lambda x: x[r], t)  # noqa: E731
-                want = net(pick(c.params), pick(c.stats), q[sl])
+                one = lambda m: net(*jax.tree.map(lambda x: x[m], (c.params, c.stats)), q[sl])  # noqa: E731
+                if c.combine == "mean":   # the ensemble: mean over all models at the same points
+                    outs = [one(m) for m in range(c.models)]
+                    want = tuple(sum(o[j] for o in outs) / c.models for j in (0, 1))
+                else:
+                    want = one(r)
+                if c.base is not None:    # residual learner: PTM + net
+                    b = ptm(c.base, q[sl])
+                    want = (want[0] + b[0], want[1] + b[1])
             elif c.kind == "exact":
                 want = (jnp.full((P, 6), 0.42), jnp.full((P, 6), 0.38))
             else:
