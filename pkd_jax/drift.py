@@ -430,7 +430,6 @@ def _rollout_fn(dyn: Dynamics, cfg: DriftConfig, controllers: Sequence[Controlle
     lo = jnp.asarray(limits.lower - cfg.range_margin, dyn.dtype)
     hi = jnp.asarray(limits.upper + cfg.range_margin, dyn.dtype)
     cpl = limits.coupling
-    offs = np.concatenate([[0], np.cumsum([c.members * n_points for c in controllers])])
     vterms = _env_map(lambda q, v: terms(dyn, q, v), env_batch)
 
     def vstep(T, q, v, tau, kd):
