@@ -7,7 +7,9 @@ training / validation sets of all seeds x training set sizes -> one vmapped trai
 """
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -17,8 +19,11 @@ import numpy as np
 from pkd_jax import sim
 from pkd_jax.metrics import rrmse
 from pkd_jax.sampling import sample_q, sample_u
-from pkd_jax.sweep import stack, take
-from pkd_jax.teacher import PTMParams, psi_mtm, ptm_predict
+from pkd_jax.plots import curves, data_efficiency
+from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, grid_rows, progress, stack, take,
+                           train_grid, write_table)
+from pkd_jax.teacher import PTMParams, identify, psi_mtm, ptm_predict, sample_ptm
+from pkd_jax.train import TrainConfig
 from pkd_jax.types import Samples
 
 
@@ -125,3 +130,195 @@ def stack_runs(pools: Sequence[Samples], valids: Sequence[Samples], t_s: Sequenc
     sys = stack([take(p, t) for p in pools for t in t_s])
     val = stack([take(v, n) for v in valids for n in nv])
     return sys, val
+
+
+# --------------------------------------------------------------------- the whole study
+LFS = dict(cfg=TrainConfig(method="lfs"), hp=dict(lr=0.06, weight_decay=1e-4))
+"""LfS settings of the simulated study (and of the simulated drift test)."""
+PKD = dict(cfg=TrainConfig(method="pkd", mix="convex"),
+           hp=dict(lr=0.01, weight_decay=1e-4, lam0=1.0, lam1=0.5, lam_steps=100.0))
+"""PKD settings: convex loss (eq. 13), lambda from 1 to 0.5 over 100 epochs."""
+PKD_PAPER = dict(lam0=1.0, lam1=0.5, lam_steps=100.0)
+"""The paper's PKD schedule: the baseline row "PKD", entry 0 of every grid."""
+GRID = [dict(lam0=1.0, lam1=0.8, lam_steps=100.0), dict(lam0=1.0, lam1=0.2, lam_steps=100.0),
+        dict(lam0=1.0, lam1=0.05, lam_steps=200.0), dict(lam0=0.9, lam1=0.0, lam_steps=300.0)]
+"""Beyond the paper (--beyond): lambda schedules trained in the same vmapped call and chosen per
+seed and T^s on the validation set ("PKD-val"; the additive form L_sys + l L_ptm is the convex
+one with l' = l / (1 + l) and the loss scaled, which Adam nearly ignores)."""
+
+
+class StudyConfig(NamedTuple):
+    """One simulated data-efficiency study (the options of ``sweeps/data_efficiency.py``)."""
+
+    seeds: int = 10
+    sizes: tuple = (10, 50, 100, 500, 1000, 5000)
+    T_p: int = 30000
+    max_epochs: int = 2000
+    test: int = 20000
+    dense: int = 20000
+    pool: int = 5000
+    valid_frac: float = 0.2
+    valid_min: int = 10
+    low_bias: float = 9.0               # avg RRMSE (%) of the strong teacher
+    high_bias: float = 50.0             # ... of the weak teacher
+    noise: object = sim.NoiseLevels()   # None: noiseless training and validation data
+    seed: int = 0
+    beyond: bool = False                # PKD-val, seed ensembles, the residual student
+    quick: bool = False                 # recorded only
+
+
+def _column(rows: Sequence[dict]) -> dict:
+    return {"avg_mean": [r["avg_mean"] for r in rows], "avg_std": [r["avg_std"] for r in rows],
+            "per_joint_mean": [r["per_joint_mean"] for r in rows], "per_joint_std": [r["per_joint_std"] for r in rows]}
+
+
+def _train_cell(cfg, hp0: dict, grid: list[dict], theta, residual: bool, ctx: dict, out: Path, name: str) -> dict:
+    """Seeds x sizes x grid settings in ONE vmapped call (:func:`pkd_jax.sweep.train_grid`);
+    per size, the rows of :func:`pkd_jax.sweep.grid_rows` over the seeds."""
+    seeds, sizes, test, psi, label = ctx["seeds"], ctx["sizes"], ctx["test"], ctx["psi"], ctx["label"]
+    ptm = None
+    if theta is not None:
+        ptm = jax.vmap(lambda k: sample_ptm(k, theta, ctx["T_p"], ctx["limits"], psi))(ctx["seed_keys"])
+    err, verr, pred, res, t = train_grid(cfg, hp0, grid, ctx["run_keys"], ctx["sys_runs"], ctx["val_runs"],
+                                         {"test": test}, cfg.revolute, ptm, theta if residual else None, psi)
+    err, pred = err["test"], pred["test"]
+    n_t, n_g = len(sizes), len(grid)
+    err, verr = err.reshape(seeds, n_t, n_g, -1), verr.reshape(seeds, n_t, n_g)
+    pred = pred.reshape(seeds, n_t, n_g, *pred.shape[2:])
+    per_size = [grid_rows(err[:, j], verr[:, j], pred[:, j], test) for j in range(n_t)]
+    rows = {k: [r[k] for r in per_size] for k in ("base", "val", "base_ens", "val_ens")}
+    tc, vc = np.asarray(res.train_curve), np.asarray(res.valid_curve)
+    step = n_t * n_g
+    for j in sorted({0, n_t - 1}):   # learning curves of the smallest and the largest T^s, all seeds
+        curves(tc[j * n_g::step], vc[j * n_g::step], f"{label}, {name}, T^s = {sizes[j]} (all seeds)",
+               out / f"curves_{name}_Ts{sizes[j]}.png")
+    return {"rows": rows, "choice": np.stack([r["choice"] for r in per_size], 1).tolist(),
+            "rrmse_runs": (100 * err).round(3).tolist(), "valid_rrmse_runs": (100 * verr).round(3).tolist(),
+            "timing": t, "stop_epoch": np.asarray(res.stop_epoch).reshape(seeds, n_t, n_g).tolist()}
+
+
+def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm, label: str = "simulated MTM",
+              config_extra: dict | None = None, results_extra: dict | None = None) -> dict:
+    """The simulated data-efficiency study on ``arm`` (all joints revolute), resumable.
+
+    Ground truth (one MJX call) -> the best least-squares teacher of basis ``psi`` -> a low- and
+    a high-bias teacher -> LfS once and PKD per teacher (with ``sc.beyond`` also the lambda grid,
+    seed ensembles and the residual student), each one vmapped call over seeds x sizes (x grid),
+    kept as a cell in ``out/cells`` -> ``out/results.json``, ``results.csv``, ``table.txt``,
+    ``data_efficiency_<teacher>.png``, learning curves. ``config_extra`` joins the cells'
+    configuration (a change recomputes them) and the results' config; ``results_extra`` joins
+    the results. Returns the results dict.
+    """
+    t_start = time.time()
+    out = Path(out)
+    store = CellStore(out)
+    n_j = arm.n
+    revolute = (True,) * n_j
+    key = jax.random.PRNGKey(sc.seed)
+    k_data, k_pert, k_runs = jax.random.split(key, 3)
+    nv_max = n_valid(max(sc.sizes), sc.valid_frac, sc.valid_min)
+    progress(f"{label}: simulating {sc.seeds} seeds x ({sc.pool} + {nv_max}) noisy samples, {sc.dense} dense and "
+             f"{sc.test} test configurations (one MJX call)")
+    t0 = time.time()
+    data = make_study_sets(arm, k_data, sc.seeds, sc.pool, nv_max, sc.dense, sc.test, sc.noise)
+    t_data = time.time() - t0
+
+    test_err = jax.jit(lambda th: rrmse(ptm_predict(th, data.test.q, data.test.u, psi), data.test.tau, data.test.mask))
+    theta_best = identify(data.dense.q, data.dense.u, data.dense.tau, psi=psi)
+    best_joint = np.asarray(test_err(theta_best), np.float64)
+    best = float(best_joint.mean())
+    progress(f"best LSQ teacher: avg RRMSE {100 * best:.2f} %, per joint " + " ".join(f"{100 * x:.1f}" for x in best_joint))
+    teachers = {}
+    for name, target in (("low_bias", sc.low_bias), ("high_bias", sc.high_bias)):
+        th, scale, got = teacher_of_bias(theta_best, target / 100, data.test, jax.random.fold_in(k_pert, 0), psi=psi)
+        teachers[name] = dict(theta=th, scale=scale, rrmse=got, target=target)
+        progress(f"teacher {name}: scale {scale:.4f} -> avg RRMSE {100 * got:.2f} % (best LSQ PTM {100 * best:.2f} %)")
+
+    seeds, sizes = sc.seeds, tuple(sc.sizes)
+    sys_runs, val_runs = stack_runs(data.pools, data.valids, sizes, sc.valid_frac, sc.valid_min)
+    run_keys = jnp.stack([jax.random.fold_in(jax.random.fold_in(k_runs, s), i)
+                          for s in range(seeds) for i in range(len(sizes))])
+    seed_keys = jnp.stack([jax.random.fold_in(k_runs, 10_000 + s) for s in range(seeds) for _ in sizes])
+
+    base = {**(config_extra or {}), "seeds": seeds, "T_s": list(sizes), "T_p": sc.T_p, "max_epochs": sc.max_epochs,
+            "test": sc.test, "dense": sc.dense, "pool": sc.pool, "valid_frac": sc.valid_frac,
+            "valid_min": sc.valid_min, "noise": None if sc.noise is None else sc.noise._asdict(), "seed": sc.seed}
+    grid = [PKD_PAPER] + (GRID if sc.beyond else [])
+    lfs = dict(cfg=LFS["cfg"]._replace(revolute=revolute), hp=LFS["hp"])
+    pkd = dict(cfg=PKD["cfg"]._replace(revolute=revolute), hp=PKD["hp"])
+    cells = [("LfS", None, lfs, [{}], False)]
+    cells += [(f"PKD_{t}", t, pkd, grid, False) for t in teachers]
+    if sc.beyond:
+        cells += [(f"residual_{t}", t, pkd, grid, True) for t in teachers]
+    ctx = dict(seeds=seeds, sizes=sizes, run_keys=run_keys, seed_keys=seed_keys, sys_runs=sys_runs, val_runs=val_runs,
+               test=data.test, T_p=sc.T_p, limits=arm.limits, psi=psi, label=label)
+    timing, rows_of = {}, {}
+    for i, (name, teacher, spec, g, residual) in enumerate(cells):
+        cfg = spec["cfg"]._replace(max_epochs=sc.max_epochs)
+        conf = {**base, "cfg": cfg._asdict(), "hyper": spec["hp"], "grid": g, "residual": residual,
+                "teacher": None if teacher is None else {"target": teachers[teacher]["target"],
+                                                         "scale": teachers[teacher]["scale"]}}
+        cell = store.get(name, conf)
+        if cell is None:
+            progress(f"[{i + 1}/{len(cells)}] {name}: {seeds} seeds x {len(sizes)} sizes x {len(g)} settings = "
+                     f"{seeds * len(sizes) * len(g)} trainings in one vmapped call")
+            th = None if teacher is None else teachers[teacher]["theta"]
+            cell = _train_cell(cfg, spec["hp"], g, th, residual, ctx, out, name)
+            store.put(name, cell, conf)
+            t = cell["timing"]
+            progress(f"{name}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s; avg RRMSE % "
+                     + ", ".join(f"{s}: {r['avg_mean']:.1f}" for s, r in zip(sizes, cell["rows"]["base"])))
+        else:
+            progress(f"[{i + 1}/{len(cells)}] {name}: finished earlier, reusing {store._path(name)}")
+        timing[name] = cell["timing"]
+        rows_of[name] = {**cell["rows"], "choice": cell["choice"]}
+
+    res_t, lines = {}, []
+    csv_rows = [["teacher", "method", "T_s", "avg_mean", "avg_std"] + [f"J{j + 1}_mean" for j in range(n_j)]]
+    for tname, tinfo in teachers.items():
+        ptm_err = 100 * np.asarray(test_err(tinfo["theta"]), np.float64)
+        ptm_row = {"per_joint_mean": ptm_err.round(3).tolist(), "per_joint_std": [0.0] * n_j,
+                   "avg_mean": round(float(ptm_err.mean()), 3), "avg_std": 0.0}
+        rows = {"PTM": _column([ptm_row] * len(sizes)), "LfS": _column(rows_of["LfS"]["base"]),
+                "PKD": _column(rows_of[f"PKD_{tname}"]["base"])}
+        extra = {}
+        if sc.beyond:
+            rows["LfS-ensemble"] = _column(rows_of["LfS"]["base_ens"])
+            rows["PKD-val"] = _column(rows_of[f"PKD_{tname}"]["val"])
+            rows["ensemble"] = _column(rows_of[f"PKD_{tname}"]["val_ens"])
+            rows["residual"] = _column(rows_of[f"residual_{tname}"]["val"])
+            rows["residual-ensemble"] = _column(rows_of[f"residual_{tname}"]["val_ens"])
+            extra = {"PKD-val_choice": rows_of[f"PKD_{tname}"]["choice"],
+                     "residual_choice": rows_of[f"residual_{tname}"]["choice"], "grid": grid}
+        res_t[tname] = {"T_s": list(sizes), **rows, **extra,
+                        "teacher": {"perturbation": "theta * (1 + scale * z), z ~ N(0, 1) fixed",
+                                    "scale": tinfo["scale"], "target_avg_rrmse": tinfo["target"],
+                                    "avg_rrmse": round(100 * tinfo["rrmse"], 3)}}
+        for m in rows:
+            for j, s in enumerate(sizes):
+                csv_rows.append([tname, m, s, rows[m]["avg_mean"][j], rows[m]["avg_std"][j], *rows[m]["per_joint_mean"][j]])
+        data_efficiency(sizes, {m: r for m, r in rows.items() if m != "PTM"},
+                        f"{label}, {tname.replace('_', '-')} teacher ({seeds} seeds)",
+                        out / f"data_efficiency_{tname}.png", lines={f"PTM ({ptm_row['avg_mean']:.1f} %)": ptm_row["avg_mean"]})
+        lines.append(f"{label}, {tname} teacher (PTM {ptm_row['avg_mean']:.1f} %): avg RRMSE %, mean +- std over "
+                     f"{seeds} seeds")
+        lines.append("  " + "T^s".rjust(18) + "".join(f"{s:>14}" for s in sizes))
+        for m in [m for m in rows if m != "PTM"]:
+            lines.append("  " + m.rjust(18) + "".join(f"{mu:8.1f} +-{sd:4.1f}"
+                                                      for mu, sd in zip(rows[m]["avg_mean"], rows[m]["avg_std"])))
+
+    wall = time.time() - t_start
+    results = {"teachers": res_t, "timing": {**timing, "data_s": t_data, "wall_s": wall},
+               "best_ptm_avg_rrmse": round(100 * best, 3), "best_ptm_per_joint": (100 * best_joint).round(3).tolist(),
+               **(results_extra or {}),
+               "config": {**base, "LfS": {"cfg": lfs["cfg"]._asdict(), "hyper": LFS["hp"]},
+                          "PKD": {"cfg": pkd["cfg"]._asdict(), "hyper": {**PKD["hp"], **PKD_PAPER}},
+                          "beyond_grid": grid if sc.beyond else None,
+                          "device": str(jax.devices()[0]), "quick": sc.quick}}
+    atomic_write_json(out / "results.json", results)
+    atomic_write_csv(out / "results.csv", csv_rows)
+    for m, t in timing.items():
+        lines.append(f"  time {m:>14}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s ({t['runs']} runs)")
+    lines.append(f"  wall {wall:.0f} s (data {t_data:.1f} s) on {jax.devices()[0]}")
+    write_table(out, lines)
+    return results

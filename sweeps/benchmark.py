@@ -20,13 +20,11 @@ import numpy as np
 
 from pkd_jax import sim
 from pkd_jax.sampling import sample_q
-from pkd_jax.simstudy import make_study_sets, n_valid, stack_runs
+from pkd_jax.simstudy import LFS, PKD, make_study_sets, n_valid, stack_runs
 from pkd_jax.sweep import atomic_write_json, progress, train_many
 from pkd_jax.teacher import identify, sample_ptm
 from pkd_jax.train import hyper, make_train
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from data_efficiency import LFS, PKD  # noqa: E402  (the study's settings)
 
 
 def _time(f, *args, repeat=3):

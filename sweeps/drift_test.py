@@ -8,7 +8,7 @@ feed-forward gravity compensation (eq. 21-23) with the PTM, LfS and PKD models.
    8192 noisy holding torques of the simulated MTM (``sim.holding_torque``, ``sim.NoiseLevels``),
    a 160-sample random validation set (like the arms' ``random/N160``), per seed;
 2. teacher: the least-squares PTM perturbed to the study's low bias (``teacher_of_bias``,
-   9 % avg RRMSE); LfS and PKD with the simulation study's settings (``data_efficiency.LFS``,
+   9 % avg RRMSE); LfS and PKD with the simulation study's settings (``pkd_jax.simstudy.LFS``,
    ``PKD``), all seeds of a method in one vmapped call; every member is saved as a
    deployable model file (``OUT/models/*.npz``, :mod:`pkd_jax.deploy`);
 3. drift test (:mod:`pkd_jax.drift`): ``--points`` random test poses inside the limits, each
@@ -40,15 +40,13 @@ from pkd_jax.data import load_drift_points
 from pkd_jax.deploy import export_model, load_model
 from pkd_jax.plots import bars_per_joint
 from pkd_jax.sampling import sample_q, sample_u, within
-from pkd_jax.simstudy import avg_rrmse, teacher_of_bias
+from pkd_jax.simstudy import LFS, PKD, avg_rrmse, teacher_of_bias
 from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, progress, stack, train_many,
                            write_table)
 from pkd_jax.teacher import PTMParams, identify, residual_samples, sample_ptm
 from pkd_jax.train import hyper
 from pkd_jax.types import Samples
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from data_efficiency import LFS, PKD  # noqa: E402  (the simulation study's settings)
 
 REVOLUTE = (True,) * 6
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dfnn4gcc"
