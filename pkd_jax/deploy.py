@@ -1,7 +1,7 @@
 """A trained model as one ``.npz`` file and a plain-numpy predictor for a 500 Hz control loop.
 
-File format (``FORMAT_VERSION`` 1), every entry a plain numeric or unicode array, read with
-``np.load(allow_pickle=False)``:
+File format, every entry a plain numeric or unicode array, read with
+``np.load(allow_pickle=False)``. Version 1 (:func:`export_model`): ONE trained member:
 
 | array | shape | what |
 |---|---|---|
@@ -18,8 +18,21 @@ File format (``FORMAT_VERSION`` 1), every entry a plain numeric or unicode array
 | ``gc_period`` | () | control period the dq thresholds are per, s |
 | ``meta_json`` | () str | free-form JSON (arm, method, training settings, ...) |
 
+Version 2 (:func:`export_ensemble`): a seed ensemble of K members, optionally on top of a PTM
+(the residual student of docs/beyond.md, tau+- = PTM+-(q) + mean_k net_k+-(q)). The same
+arrays, with a leading member axis on the nets (``pos_W{i}`` (K, m, k), ``pos_b{i}`` (K, k),
+...) and on the normalisation (``mu_in`` (K, E), ..., ``sigma_out`` (K, n)), plus
+
+| array | shape | what |
+|---|---|---|
+| ``members`` | () int | K |
+| ``ptm_basis`` | () str | potential basis of the PTM base (``"mtm"``: :func:`pkd_jax.teacher.psi_mtm`), optional |
+| ``ptm_theta_g``, ``ptm_theta_pos``, ``ptm_theta_neg`` | (10,), (n, d+1), (n, d+1) | :class:`~pkd_jax.teacher.PTMParams` of the base, with ``ptm_basis`` |
+
 :class:`NumpyModel` folds the normalisation into the first and last layers and runs both nets
-as one block-diagonal net, in float64, one sample at a time (no JAX at run time).
+as one block-diagonal net (K of them as one batched product), in float64, one sample at a time
+(no JAX at run time); the PTM base's gravity term g dpsi/dq theta_g is the exact complex-step
+derivative of psi in numpy.
 """
 from __future__ import annotations
 
@@ -37,7 +50,16 @@ from pkd_jax.nets import DualNet
 from pkd_jax.normalisation import Stats
 from pkd_jax.types import JointLimits
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""The newest format this code writes and reads (it reads 1 and 2)."""
+_G = 9.81
+_CSTEP = 1e-20           # complex-step size: exact first derivatives, no cancellation
+
+
+def _numpy_bases() -> dict:
+    """{name: (psi(q, xp), number of gravity parameters, joints)} of the bases NumpyModel runs."""
+    from pkd_jax.teacher import N_GRAVITY, psi_mtm
+    return {"mtm": (psi_mtm, N_GRAVITY, 6)}
 _FIXED = ("format_version", "n_layers", "mu_in", "sigma_in", "mu_out", "sigma_out", "revolute",
           "limits_lower", "limits_upper", "coupling", "coupling_limits", "gc_dq_db", "gc_dq_sat",
           "gc_alpha", "gc_tau_lower", "gc_tau_upper", "gc_period", "meta_json")
@@ -68,11 +90,8 @@ def export_model(path: str | Path, params: DualNet, stats: Stats, revolute: Sequ
     (temporary file + rename). Returns the path written. Raises ValueError for batched or
     inconsistent inputs.
     """
-    path = Path(path)
-    if path.suffix != ".npz":
-        path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
+    path = _npz_path(path)
     rev = np.asarray(revolute, bool).reshape(-1)
-    n = rev.size
     arrays: dict[str, np.ndarray] = {}
     if len(params.pos) != len(params.neg) or len(params.pos) < 1:
         raise ValueError(f"export_model: the two nets have {len(params.pos)} and {len(params.neg)} layers")
@@ -89,12 +108,25 @@ def export_model(path: str | Path, params: DualNet, stats: Stats, revolute: Sequ
         if v.ndim != 1:
             raise ValueError(f"export_model: stats.{k} has shape {v.shape}; pass ONE trained member")
     arrays.update(st)
-    s = check_settings(settings, n)
+    arrays.update(_common_arrays(rev, limits, settings, meta, period, len(params.pos), version=1))
+    return _write(path, arrays)
+
+
+def _npz_path(path: str | Path) -> Path:
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
+    return path
+
+
+def _common_arrays(rev: np.ndarray, limits: JointLimits, settings: GCSettings, meta: dict | None, period: float,
+                   n_layers: int, version: int) -> dict:
+    s = check_settings(settings, rev.size)
     lo, hi = np.asarray(limits.lower, np.float64), np.asarray(limits.upper, np.float64)
     cpl = (-1, -1) if limits.coupling is None else tuple(int(c) for c in limits.coupling)
-    arrays.update(
-        format_version=np.asarray(FORMAT_VERSION, np.int64),
-        n_layers=np.asarray(len(params.pos), np.int64),
+    return dict(
+        format_version=np.asarray(version, np.int64),
+        n_layers=np.asarray(n_layers, np.int64),
         revolute=rev,
         limits_lower=lo, limits_upper=hi,
         coupling=np.asarray(cpl, np.int64),
@@ -104,7 +136,11 @@ def export_model(path: str | Path, params: DualNet, stats: Stats, revolute: Sequ
         gc_period=np.asarray(float(period), np.float64),
         meta_json=np.asarray(json.dumps(meta or {}, sort_keys=True, default=_jsonable)),
     )
-    _validate(arrays, str(path))  # never write a file that load_model would refuse
+
+
+def _write(path: Path, arrays: dict) -> Path:
+    """Validate (never write a file that load_model would refuse), then write atomically."""
+    _validate(arrays, str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npz")
     os.close(fd)
@@ -117,19 +153,84 @@ def export_model(path: str | Path, params: DualNet, stats: Stats, revolute: Sequ
     return path
 
 
+def export_ensemble(path: str | Path, params: DualNet, stats: Stats, revolute: Sequence[bool],
+                    limits: JointLimits, settings: GCSettings, meta: dict | None = None, period: float = 0.002,
+                    base=None, basis: str = "mtm") -> Path:
+    """Write K trained members (``params`` / ``stats`` with a leading member axis, e.g. a
+    vmapped ``TrainResult`` indexed by the chosen runs) as ONE predictor: the mean of the
+    members' tau+-, plus the PTM ``base`` (a :class:`~pkd_jax.teacher.PTMParams` of potential
+    basis ``basis``) for a residual student. Format version 2; atomic. Raises ValueError for
+    unbatched or inconsistent inputs."""
+    path = _npz_path(path)
+    rev = np.asarray(revolute, bool).reshape(-1)
+    if len(params.pos) != len(params.neg) or len(params.pos) < 1:
+        raise ValueError(f"export_ensemble: the two nets have {len(params.pos)} and {len(params.neg)} layers")
+    k = int(np.shape(params.pos[0][0])[0]) if np.ndim(params.pos[0][0]) == 3 else None
+    if k is None:
+        raise ValueError(f"export_ensemble: params need a leading member axis (K, m, k), got W0 of shape "
+                         f"{np.shape(params.pos[0][0])}")
+    arrays: dict[str, np.ndarray] = {"members": np.asarray(k, np.int64)}
+    for tag, net in (("pos", params.pos), ("neg", params.neg)):
+        for i, (w, b) in enumerate(net):
+            arrays[f"{tag}_W{i}"], arrays[f"{tag}_b{i}"] = _host(w), _host(b)
+    arrays.update({kk: _host(v) for kk, v in stats._asdict().items()})
+    if base is not None:
+        if basis not in _numpy_bases():
+            raise ValueError(f"export_ensemble: basis {basis!r} has no numpy implementation "
+                             f"(known: {sorted(_numpy_bases())})")
+        arrays.update(ptm_basis=np.asarray(basis), ptm_theta_g=_host(base.theta_g),
+                      ptm_theta_pos=_host(base.theta_pos), ptm_theta_neg=_host(base.theta_neg))
+    arrays.update(_common_arrays(rev, limits, settings, meta, period, len(params.pos), version=2))
+    return _write(path, arrays)
+
+
 def _need(arrays, name: str, where: str) -> np.ndarray:
     if name not in arrays:
         raise ModelFileError(f"{where}: missing array '{name}'")
     return np.asarray(arrays[name])
 
 
+def _validate_ptm(arrays, where: str, n: int) -> dict | None:
+    """The optional PTM base of a format-2 file: all four arrays or none."""
+    names = ("ptm_basis", "ptm_theta_g", "ptm_theta_pos", "ptm_theta_neg")
+    have = [x for x in names if x in arrays]
+    if not have:
+        return None
+    if len(have) != len(names):
+        raise ModelFileError(f"{where}: PTM base incomplete: has {have}, missing "
+                             f"{[x for x in names if x not in arrays]}")
+    basis = np.asarray(arrays["ptm_basis"])
+    if basis.shape != () or basis.dtype.kind != "U":
+        raise ModelFileError(f"{where}: 'ptm_basis' must be a string scalar")
+    bases = _numpy_bases()
+    if str(basis) not in bases:
+        raise ModelFileError(f"{where}: 'ptm_basis' {str(basis)!r} has no numpy implementation (known: {sorted(bases)})")
+    psi, n_g, n_b = bases[str(basis)]
+    if n != n_b:
+        raise ModelFileError(f"{where}: 'ptm_basis' {str(basis)!r} is for {n_b} joints, the model has {n}")
+    tg = np.asarray(arrays["ptm_theta_g"], np.float64)
+    tp = np.asarray(arrays["ptm_theta_pos"], np.float64)
+    tn = np.asarray(arrays["ptm_theta_neg"], np.float64)
+    if tg.shape != (n_g,):
+        raise ModelFileError(f"{where}: 'ptm_theta_g' must have shape ({n_g},), got {tg.shape}")
+    if tp.ndim != 2 or tp.shape[0] != n or tp.shape[1] < 1 or tn.shape != tp.shape:
+        raise ModelFileError(f"{where}: 'ptm_theta_pos' {tp.shape} / 'ptm_theta_neg' {tn.shape} must both be "
+                             f"({n}, degree + 1)")
+    for name, a in (("ptm_theta_g", tg), ("ptm_theta_pos", tp), ("ptm_theta_neg", tn)):
+        if not np.all(np.isfinite(a)):
+            raise ModelFileError(f"{where}: '{name}' contains NaN or inf")
+    return {"basis": str(basis), "psi": psi, "theta_g": tg, "theta_pos": tp, "theta_neg": tn}
+
+
 def _validate(arrays, where: str) -> dict:
-    """Check a dict-like of arrays against format 1; return the parsed fields."""
+    """Check a dict-like of arrays against format 1 or 2; return the parsed fields (nets and
+    normalisation with a leading member axis, K = 1 for format 1)."""
     ver = _need(arrays, "format_version", where)
     if ver.shape != () or not np.issubdtype(ver.dtype, np.integer):
         raise ModelFileError(f"{where}: 'format_version' must be an integer scalar, got {ver!r}")
-    if int(ver) != FORMAT_VERSION:
-        raise ModelFileError(f"{where}: format version {int(ver)}, this code reads version {FORMAT_VERSION}")
+    version = int(ver)
+    if version not in (1, 2):
+        raise ModelFileError(f"{where}: format version {version}, this code reads versions 1 and {FORMAT_VERSION}")
     for name in _FIXED:
         _need(arrays, name, where)
     n_layers = int(_need(arrays, "n_layers", where))
@@ -139,33 +240,49 @@ def _validate(arrays, where: str) -> dict:
     if rev.dtype != bool or rev.ndim != 1 or rev.size < 1:
         raise ModelFileError(f"{where}: 'revolute' must be a non-empty 1-d bool array, got {rev.dtype} {rev.shape}")
     n, e = rev.size, encoded_dim(rev)
+    if version == 1:
+        k, lead = 1, ()
+        for name in ("members", "ptm_basis", "ptm_theta_g", "ptm_theta_pos", "ptm_theta_neg"):
+            if name in arrays:
+                raise ModelFileError(f"{where}: '{name}' is a format-2 array, the file says version 1")
+    else:
+        mem = _need(arrays, "members", where)
+        if mem.shape != () or not np.issubdtype(mem.dtype, np.integer) or int(mem) < 1:
+            raise ModelFileError(f"{where}: 'members' must be a positive integer scalar, got {mem!r}")
+        k = int(mem)
+        lead = (k,)
+    member_axis = "" if version == 1 else f"{k} members x "
     nets = {}
     for tag in ("pos", "neg"):
         layers, width = [], e
         for i in range(n_layers):
             w = _need(arrays, f"{tag}_W{i}", where).astype(np.float64)
             b = _need(arrays, f"{tag}_b{i}", where).astype(np.float64)
-            if w.ndim != 2 or w.shape[0] != width or b.shape != (w.shape[1],):
+            if (w.ndim != 2 + len(lead) or w.shape[:len(lead)] != lead or w.shape[len(lead)] != width
+                    or b.shape != lead + (w.shape[-1],)):
                 raise ModelFileError(f"{where}: '{tag}_W{i}' {w.shape} / '{tag}_b{i}' {b.shape} do not follow "
-                                     f"a layer of width {width}")
-            layers.append((w, b))
-            width = w.shape[1]
+                                     f"a layer of {member_axis}width {width}")
+            layers.append((w.reshape((k,) + w.shape[-2:]), b.reshape(k, -1)))
+            width = w.shape[-1]
         if width != n:
             raise ModelFileError(f"{where}: the {tag} net outputs {width} values, 'revolute' has {n} joints")
         extra = f"{tag}_W{n_layers}"
         if extra in arrays:
             raise ModelFileError(f"{where}: '{extra}' present but 'n_layers' is {n_layers}")
         nets[tag] = layers
-    out = {"nets": nets, "revolute": rev, "n": n}
+    out = {"nets": nets, "revolute": rev, "n": n, "members": k, "version": version}
+    per_member = {"mu_in", "sigma_in", "mu_out", "sigma_out"}
     for name, size in (("mu_in", e), ("sigma_in", e), ("mu_out", n), ("sigma_out", n),
                        ("limits_lower", n), ("limits_upper", n), ("gc_dq_db", n), ("gc_dq_sat", n),
                        ("gc_alpha", n), ("gc_tau_lower", n), ("gc_tau_upper", n), ("coupling_limits", 2)):
         a = _need(arrays, name, where).astype(np.float64)
-        if a.shape != (size,):
-            raise ModelFileError(f"{where}: '{name}' must have shape ({size},), got {a.shape}")
+        shape = (lead + (size,)) if name in per_member else (size,)
+        if a.shape != shape:
+            raise ModelFileError(f"{where}: '{name}' must have shape {shape}, got {a.shape}")
         if name != "coupling_limits" and not np.all(np.isfinite(a)):
             raise ModelFileError(f"{where}: '{name}' contains NaN or inf")
-        out[name] = a
+        out[name] = a.reshape(k, size) if name in per_member else a
+    out["ptm"] = _validate_ptm(arrays, where, n) if version == 2 else None
     for tag in ("pos", "neg"):
         for i, (w, b) in enumerate(nets[tag]):
             if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
@@ -204,6 +321,7 @@ class NumpyModel:
 
     def __init__(self, fields: dict):
         self.n = fields["n"]
+        self.members = fields["members"]
         self.revolute = fields["revolute"]
         self.settings = fields["settings"]
         self.period = fields["period"]
@@ -211,17 +329,20 @@ class NumpyModel:
         cl = fields["coupling_limits"]
         self.limits = JointLimits(fields["limits_lower"], fields["limits_upper"], fields["coupling"],
                                   float(cl[0]), float(cl[1]))
-        self.params = DualNet(*[[(w, b) for w, b in fields["nets"][t]] for t in ("pos", "neg")])
-        self.stats = Stats(fields["mu_in"], fields["sigma_in"], fields["mu_out"], fields["sigma_out"])
+        one = (lambda x: x[0]) if fields["version"] == 1 else (lambda x: x)  # noqa: E731  (v1: unbatched)
+        self.params = DualNet(*[[(one(w), one(b)) for w, b in fields["nets"][t]] for t in ("pos", "neg")])
+        self.stats = Stats(*(one(fields[k]) for k in ("mu_in", "sigma_in", "mu_out", "sigma_out")))
+        self.ptm = fields["ptm"]
         self._fold(fields)
         self._q_prev = None
 
-    def _fold(self, f: dict) -> None:
-        """One block-diagonal net (pos | neg) with the normalisation folded in; its last layer
-        outputs (tau_c, tau_d) in N*m directly (eq. 21 and the inverse of eq. 13)."""
+    def _fold_member(self, f: dict, m: int) -> list:
+        """Member m as one block-diagonal net (pos | neg) with the normalisation folded in; its
+        last layer outputs (tau_c, tau_d) in N*m directly (eq. 21 and the inverse of eq. 13)."""
         pos, neg = f["nets"]["pos"], f["nets"]["neg"]
         layers = []
         for i, ((wp, bp), (wn, bn)) in enumerate(zip(pos, neg)):
+            wp, bp, wn, bn = wp[m], bp[m], wn[m], bn[m]
             if i == 0:
                 w = np.concatenate([wp, wn], axis=1)
             else:
@@ -230,17 +351,29 @@ class NumpyModel:
                 w[wp.shape[0]:, wp.shape[1]:] = wn
             layers.append([w, np.concatenate([bp, bn])])
         # input: x_n = (x - mu) / sigma  ->  x_n @ W + b = x @ (W / sigma) + (b - (mu / sigma) @ W)
+        mu_in, sigma_in, mu_out, so = f["mu_in"][m], f["sigma_in"][m], f["mu_out"][m], f["sigma_out"][m]
         w0, b0 = layers[0]
-        layers[0] = [w0 / f["sigma_in"][:, None], b0 - (f["mu_in"] / f["sigma_in"]) @ w0]
+        layers[0] = [w0 / sigma_in[:, None], b0 - (mu_in / sigma_in) @ w0]
         # output: [a+, a-] -> tau = a sigma_out + mu_out -> (tau_c, tau_d)
-        n, so, mo = self.n, f["sigma_out"], f["mu_out"]
+        n = self.n
         mix = np.zeros((2 * n, 2 * n))
         mix[:n, :n] = np.diag(0.5 * so)
         mix[n:, :n] = np.diag(0.5 * so)
         mix[:n, n:] = np.diag(0.5 * so)
         mix[n:, n:] = np.diag(-0.5 * so)
         wl, bl = layers[-1]
-        layers[-1] = [wl @ mix, bl @ mix + np.concatenate([mo, np.zeros(n)])]
+        layers[-1] = [wl @ mix, bl @ mix + np.concatenate([mu_out, np.zeros(n)])]
+        return layers
+
+    def _fold(self, f: dict) -> None:
+        """All members folded; K > 1 stacked (K, a, b) with 1/K in the last layer (the mean)."""
+        k = self.members
+        per = [self._fold_member(f, m) for m in range(k)]
+        if k == 1:
+            layers = per[0]
+        else:
+            layers = [[np.stack([p[i][0] for p in per]), np.stack([p[i][1] for p in per])] for i in range(len(per[0]))]
+            layers[-1] = [layers[-1][0] / k, layers[-1][1] / k]
         self._layers = [(np.ascontiguousarray(w), np.ascontiguousarray(b)) for w, b in layers]
         self._rev = np.nonzero(self.revolute)[0]
         self._pri = np.nonzero(~self.revolute)[0]
@@ -250,6 +383,22 @@ class NumpyModel:
         self._db = self.settings.dq_db
         self._alpha_slope = self.settings.alpha / (self.settings.dq_sat - self.settings.dq_db)
         self._alpha = self.settings.alpha
+        if self.ptm is not None:
+            self._steps = 1j * _CSTEP * np.eye(self.n)
+            self._powers = np.arange(self.ptm["theta_pos"].shape[1])
+            self._ptm_c = 0.5 * (self.ptm["theta_pos"] + self.ptm["theta_neg"])
+            self._ptm_d = 0.5 * (self.ptm["theta_pos"] - self.ptm["theta_neg"])
+            self._ptm_g = _G * self.ptm["theta_g"]
+
+    def ptm_split(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """(tau_c, tau_d) of the PTM base at q (n,): g dpsi/dq theta_g by the complex step
+        (column j of dpsi/dq = Im psi(q + i h e_j) / h, exact), plus the polynomials."""
+        q = self._check("q", q)
+        if self.ptm is None:
+            raise ValueError("NumpyModel.ptm_split: this model has no PTM base")
+        jac = self.ptm["psi"](q[:, None] + self._steps, np).imag / _CSTEP      # (K_g, n)
+        v = q[:, None] ** self._powers                                          # (n, d + 1)
+        return self._ptm_g @ jac + (v * self._ptm_c).sum(1), (v * self._ptm_d).sum(1)
 
     # ------------------------------------------------------------------------------ checks
     def _check(self, name: str, x) -> np.ndarray:
@@ -270,13 +419,28 @@ class NumpyModel:
             qr = q[self._rev]
             x = np.concatenate((np.sin(qr), np.cos(qr), q[self._pri]))
         layers = self._layers
-        for w, b in layers[:-1]:
-            x = x @ w
+        if self.members == 1:
+            for w, b in layers[:-1]:
+                x = x @ w
+                x += b
+                np.maximum(x, 0.0, out=x)
+            w, b = layers[-1]
+            y = x @ w + b
+        else:                                   # K members: batched products, summed (1/K folded)
+            w, b = layers[0]
+            x = np.matmul(x, w)                 # (E,) @ (K, E, h) -> (K, h)
             x += b
             np.maximum(x, 0.0, out=x)
-        w, b = layers[-1]
-        y = x @ w + b
+            for w, b in layers[1:-1]:
+                x = np.matmul(x[:, None, :], w)[:, 0, :]
+                x += b
+                np.maximum(x, 0.0, out=x)
+            w, b = layers[-1]
+            y = (np.matmul(x[:, None, :], w)[:, 0, :] + b).sum(0)
         n = self.n
+        if self.ptm is not None:
+            pc, pd = self.ptm_split(q)
+            return y[:n] + pc, y[n:] + pd
         return y[:n], y[n:]
 
     def predict_both(self, q) -> tuple[np.ndarray, np.ndarray]:
@@ -328,4 +492,4 @@ def load_model(path: str | Path) -> NumpyModel:
     return NumpyModel(_validate(arrays, str(path)))
 
 
-__all__ = ["FORMAT_VERSION", "ModelFileError", "NumpyModel", "export_model", "load_model"]
+__all__ = ["FORMAT_VERSION", "ModelFileError", "NumpyModel", "export_ensemble", "export_model", "load_model"]

@@ -29,14 +29,18 @@ class PTMParams(NamedTuple):
     theta_neg: jnp.ndarray  # (n, 5) the same after negative motion
 
 
-def psi_mtm(q: jnp.ndarray) -> jnp.ndarray:
-    """The 10 potential basis functions psi_k(q) of the MTM (joints 1-6; q1 does not enter)."""
-    s2, c2 = jnp.sin(q[1]), jnp.cos(q[1])
-    s23, c23 = jnp.sin(q[1] + q[2]), jnp.cos(q[1] + q[2])
-    s4, c4 = jnp.sin(q[3]), jnp.cos(q[3])
-    s5, c5 = jnp.sin(q[4]), jnp.cos(q[4])
-    s6, c6 = jnp.sin(q[5]), jnp.cos(q[5])
-    return jnp.stack([
+def psi_mtm(q: jnp.ndarray, xp=jnp) -> jnp.ndarray:
+    """The 10 potential basis functions psi_k(q) of the MTM (joints 1-6; q1 does not enter).
+
+    ``q`` is indexed on its first axis (q[j] = joint j, any trailing shape). ``xp``: the array
+    module (``numpy`` for the plain-numpy predictor of :mod:`pkd_jax.deploy`, which takes the
+    complex-step derivative)."""
+    s2, c2 = xp.sin(q[1]), xp.cos(q[1])
+    s23, c23 = xp.sin(q[1] + q[2]), xp.cos(q[1] + q[2])
+    s4, c4 = xp.sin(q[3]), xp.cos(q[3])
+    s5, c5 = xp.sin(q[4]), xp.cos(q[4])
+    s6, c6 = xp.sin(q[5]), xp.cos(q[5])
+    return xp.stack([
         -c2, s2, s23, c23, s23 * c4, -s23 * s4,
         c23 * c5 - s23 * c4 * s5,
         s23 * c4 * c5 + c23 * s5,

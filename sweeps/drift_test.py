@@ -40,15 +40,23 @@ from pkd_jax.data import load_drift_points
 from pkd_jax.deploy import export_model, load_model
 from pkd_jax.plots import bars_per_joint
 from pkd_jax.sampling import sample_q, sample_u, within
-from pkd_jax.simstudy import LFS, PKD, avg_rrmse, teacher_of_bias
-from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, progress, stack, train_many,
+from pkd_jax.simstudy import GRID, LFS, PKD, PKD_PAPER, avg_rrmse, teacher_of_bias
+from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, choose_on_valid, progress, stack,
+                           train_grid, train_many,
                            write_table)
-from pkd_jax.teacher import PTMParams, identify, residual_samples, sample_ptm
+from pkd_jax.teacher import PTMParams, identify, sample_ptm
 from pkd_jax.train import hyper
 from pkd_jax.types import Samples
 
 
 REVOLUTE = (True,) * 6
+RESIDUAL_GRID = [PKD_PAPER] + GRID
+"""The residual student's lambda schedules (--beyond), chosen per seed on validation."""
+RESIDUAL_PATIENCE = 100
+"""Early-stopping patience of the residual student. With lambda near 1 the first epochs pull the
+correction towards 0 (the teacher samples' targets), so its validation loss only improves
+after 30-50 epochs: with the study's patience of 30 every member stopped at epoch 30 and kept
+its initial nets (measured on the drift grid; with patience 400 the best epochs were 102-399)."""
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dfnn4gcc"
 QUICK = dict(points=4, real_points=1, seeds=1, max_epochs=120, teacher_samples=3000, dense=1200, test=600,
              physics_dt=0.002, settle=0.2)
@@ -176,10 +184,12 @@ def cell_configs(a):
     base = {"seed": a.seed, "seeds": a.seeds, "valid": a.valid, "dense": a.dense, "test": a.test,
             "grid": "4 per joint x 2 directions", "noise": sim.NoiseLevels()._asdict()}
     t_conf = {**base, "low_bias": a.low_bias}
-    specs = (("LfS", LFS), ("PKD", PKD)) + ((("residual", PKD),) if a.beyond else ())
+    residual = dict(cfg=PKD["cfg"]._replace(patience=RESIDUAL_PATIENCE), hp=PKD["hp"])
+    specs = (("LfS", LFS), ("PKD", PKD)) + ((("residual", residual),) if a.beyond else ())
     cfgs = {name: (spec["cfg"]._replace(max_epochs=a.max_epochs), spec["hp"]) for name, spec in specs}
     confs = {name: {**t_conf, "T_p": a.teacher_samples, "cfg": c._asdict(), "hyper": hp,
-                    **({"residual": True} if name == "residual" else {})} for name, (c, hp) in cfgs.items()}
+                    **({"residual": True, "grid": RESIDUAL_GRID} if name == "residual" else {})}
+             for name, (c, hp) in cfgs.items()}
     return t_conf, cfgs, confs
 
 
@@ -234,10 +244,18 @@ def main(argv=None) -> dict:
             if cfg.method == "pkd":
                 ptm = jax.vmap(lambda k: sample_ptm(k, theta, a.teacher_samples, arm.limits))(
                     jnp.stack([jax.random.fold_in(jax.random.fold_in(key, 5), s) for s in range(a.seeds)]))
-            if name == "residual":   # tau_hat = PTM + net: the net learns tau - PTM (teacher samples: 0)
-                sys_s, val_s = (jax.vmap(lambda x: residual_samples(theta, x))(v) for v in (sys_s, val_s))
-                ptm = jax.vmap(lambda x: residual_samples(theta, x))(ptm)
-            res, t = train_many(cfg, keys, hyper(**hp), sys_s, ptm, val_s, axes=(0, None, 0, 0, 0))
+            if name == "residual":
+                # tau_hat = PTM + net, the net trained on tau - PTM (teacher samples: zero targets),
+                # the lambda grid in the same vmapped call and per seed the schedule best on validation
+                # (docs/beyond.md); the test set is not used
+                _, verr, _, res, t = train_grid(cfg, hp, RESIDUAL_GRID, keys, sys_s, val_s, {}, REVOLUTE, ptm,
+                                                residual_theta=theta)
+                choice = choose_on_valid(verr)
+                rows = np.arange(a.seeds) * len(RESIDUAL_GRID) + choice
+                res = jax.tree.map(lambda x: x[rows], res)
+                t = {**t, "grid_choice": choice.tolist()}
+            else:
+                res, t = train_many(cfg, keys, hyper(**hp), sys_s, ptm, val_s, axes=(0, None, 0, 0, 0))
             settings0, _ = gc.settings_from_dvrk(None)
             files = []
             for s in range(a.seeds):
@@ -246,7 +264,8 @@ def main(argv=None) -> dict:
                                  arm.limits, settings0,
                                  {"arm": "simulated MTM", "method": name, "seed": s, "cfg": cfg._asdict(), "hyper": hp,
                                   **({"residual_of": "teacher PTM theta in OUT/cells (teacher), add PTM+- to the "
-                                                     "net's tau+-"} if name == "residual" else {}),
+                                                     "net's tau+-", "grid_entry": RESIDUAL_GRID[int(choice[s])]}
+                                     if name == "residual" else {}),
                                   "best_epoch": int(res.best_epoch[s]), "stop_epoch": int(res.stop_epoch[s])})
                 files.append(str(f))
             cell = {"files": files, "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist(),

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax import controller as gc
-from pkd_jax.deploy import export_model, load_model
+from pkd_jax.deploy import export_ensemble, export_model, load_model
 from pkd_jax.encoding import encoded_dim
 from pkd_jax.model import predict_both
 from pkd_jax.nets import dual_init
@@ -33,6 +33,7 @@ from pkd_jax.normalisation import Stats
 from pkd_jax.robots import MTM_LIMITS
 from pkd_jax.sampling import sample_q
 from pkd_jax.sweep import atomic_write_json, progress
+from pkd_jax.teacher import PTMParams
 
 REV = (True,) * 6
 
@@ -77,6 +78,9 @@ def main(argv=None) -> dict:
     else:
         path = Path(a.model)
     m = load_model(path)
+    if m.members != 1 or m.ptm is not None:
+        ap.error(f"--model {path}: an ensemble / residual file; the JAX comparison needs one member "
+                 f"(ensembles are timed by the built-in residual-ensemble row)")
     params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), m.params)
     stats = Stats(*(jnp.asarray(x, jnp.float32) for x in m.stats))
     rev = tuple(bool(r) for r in m.revolute)
@@ -100,6 +104,16 @@ def main(argv=None) -> dict:
     def jax_pred_device(q):
         return jax.block_until_ready(jit_pred(q))
 
+    # the best learner of docs/beyond.md as one file: 10 residual members on a PTM (random values)
+    ks = jax.random.split(jax.random.PRNGKey(2), 10)
+    members = [dual_init(k, (encoded_dim(REV), 30, 30, 30, 6)) for k in ks]
+    ens_params = jax.tree.map(lambda *x: jnp.stack(x), *members)
+    ens_stats = jax.tree.map(lambda x: jnp.broadcast_to(x, (10,) + x.shape), stats)
+    theta = PTMParams(0.05 * jax.random.normal(ks[0], (10,)), 0.02 * jax.random.normal(ks[1], (6, 5)),
+                      0.02 * jax.random.normal(ks[2], (6, 5)))
+    me = load_model(export_ensemble(Path(tempfile.mkdtemp()) / "ens.npz", ens_params, ens_stats, REV, MTM_LIMITS,
+                                    settings, {"note": "random residual-ensemble, latency only"}, base=theta))
+
     progress(f"timing {a.calls} single-sample calls per predictor on {platform.processor() or platform.machine()}, "
              f"JAX {jax.default_backend()}")
     rows = [
@@ -108,6 +122,7 @@ def main(argv=None) -> dict:
         _row("jax.jit predict_both -> numpy", _time_calls(jax_pred, [(q,) for q in qs], a.warmup)),
         _row("jax.jit predict_both (device)", _time_calls(jax_pred_device, [(q,) for q in qs], a.warmup)),
         _row("jax.jit command -> numpy", _time_calls(jax_cmd, list(zip(qs, dqs)), a.warmup)),
+        _row("numpy residual-ensemble (10) command", _time_calls(me.command, list(zip(qs, dqs)), a.warmup)),
     ]
     # agreement of the two on the timed inputs (sanity)
     diff = max(float(np.max(np.abs(m.command(q, dq) - jax_cmd(q, dq)))) for q, dq in zip(qs[:200], dqs[:200]))

@@ -22,11 +22,11 @@ import numpy as np
 
 from pkd_jax.controller import settings_from_dvrk
 from pkd_jax.data import REVOLUTE, load_arm_dir
-from pkd_jax.deploy import export_model
+from pkd_jax.deploy import export_ensemble, export_model
 from pkd_jax.metrics import rrmse
 from pkd_jax.plots import bars_per_joint, curves
-from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, grid_rows, progress, summarise,
-                           train_grid, write_table)
+from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, choose_on_valid, grid_rows, progress,
+                           summarise, train_grid, write_table)
 from pkd_jax.teacher import from_dvrk_json, identify, ptm_predict, sample_ptm
 from pkd_jax.train import TrainConfig
 
@@ -83,7 +83,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-epochs", type=int, default=2000)
     ap.add_argument("--no-ablation", action="store_true", help="skip the normalisation ablation")
     ap.add_argument("--export", metavar="DIR", default=None,
-                    help="write the PKD model (the seed best on validation) as DIR/<arm>_PKD.npz (pkd_jax.deploy)")
+                    help="write the PKD model (the seed best on validation) as DIR/<arm>_PKD.npz and, with --beyond, "
+                         "the residual-ensemble as DIR/<arm>_residual-ensemble.npz (pkd_jax.deploy)")
     ap.add_argument("--beyond", action="store_true",
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
     a = ap.parse_args(argv)
@@ -138,8 +139,9 @@ def main(argv=None) -> dict:
         cfg = cfg._replace(max_epochs=a.max_epochs)
         conf = {**base, "cfg": cfg._asdict(), "hyper": hp, "grid": g, "residual": residual}
         cell = store.get(name, conf)
-        export_path = None if a.export is None else Path(a.export) / f"{arm.name}_PKD.npz"
-        if name == "PKD" and export_path is not None and not export_path.exists():
+        export_name = {"PKD": "PKD", "residual": "residual-ensemble"}.get(name)
+        export_path = None if a.export is None or export_name is None else Path(a.export) / f"{arm.name}_{export_name}.npz"
+        if export_path is not None and not export_path.exists():
             cell = None  # the trained parameters are needed again
         if cell is None:
             progress(f"training {name}: {a.seeds} seeds x {len(g)} settings in one vmapped call")
@@ -156,6 +158,18 @@ def main(argv=None) -> dict:
                               "valid_split": valid_name, "controller_defaulted": defaulted})
                 progress(f"exported the PKD model of seed {best} to {export_path} "
                          f"(controller settings defaulted: {defaulted or 'none'})")
+            if name == "residual" and export_path is not None:
+                # the residual-ensemble row as ONE predictor: every seed's schedule chosen on validation,
+                # the mean of their nets on top of the PTM
+                choice = choose_on_valid(verr)
+                runs = np.arange(a.seeds) * len(g) + choice
+                sel = lambda tree: jax.tree.map(lambda x: x[runs], tree)  # noqa: E731
+                settings, defaulted = settings_from_dvrk(arm.gc_controller)
+                export_ensemble(export_path, sel(res.params), sel(res.stats), REVOLUTE, arm.limits, settings,
+                                {"arm": arm.name, "method": "residual-ensemble", "seeds": a.seeds,
+                                 "grid_choice": [g[int(c)] for c in choice], "hyper": hp, "valid_split": valid_name,
+                                 "ptm": ptm_info, "controller_defaulted": defaulted}, base=theta)
+                progress(f"exported the residual-ensemble ({a.seeds} members on the PTM) to {export_path}")
             cell = {"rows": rows, "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist(),
                     "best_epoch": np.asarray(res.best_epoch).tolist()}
             store.put(name, cell, conf)

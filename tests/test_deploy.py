@@ -100,8 +100,8 @@ def _rewrite(src, dst, drop=(), **replace):
 
 def test_bad_files_raise(saved, tmp_path):
     path = saved[0]
-    with pytest.raises(ModelFileError, match="format version 2"):
-        load_model(_rewrite(path, tmp_path / "v2.npz", format_version=np.asarray(FORMAT_VERSION + 1)))
+    with pytest.raises(ModelFileError, match=f"format version {FORMAT_VERSION + 1}, this code reads versions 1 and"):
+        load_model(_rewrite(path, tmp_path / "v3.npz", format_version=np.asarray(FORMAT_VERSION + 1)))
     for name in ("sigma_out", "neg_W2", "gc_alpha", "revolute", "format_version"):
         with pytest.raises(ModelFileError, match=f"missing array '{name}'"):
             load_model(_rewrite(path, tmp_path / f"no_{name}.npz", drop=(name,)))
@@ -143,3 +143,89 @@ def test_export_refuses_batched_member(saved, tmp_path):
         export_model(tmp_path / "r.npz", params, stats, (True,) * 5, MTM_LIMITS, settings, {})
     assert not list(tmp_path.glob("*.npz"))
     assert json.loads(json.dumps(load_model(saved[0]).meta)) == {"arm": "sim", "method": "PKD"}
+
+
+# ------------------------------------------------------------------ format 2: ensembles, residual
+def _theta(key):
+    from pkd_jax.teacher import PTMParams
+    k1, k2, k3 = jax.random.split(key, 3)
+    return PTMParams(0.05 * jax.random.normal(k1, (10,)), 0.02 * jax.random.normal(k2, (6, 5)),
+                     0.02 * jax.random.normal(k3, (6, 5)))
+
+
+def _stack(members):
+    return jax.tree.map(lambda *x: jnp.stack(x), *members)
+
+
+def test_ensemble_with_ptm_base_equals_jax(tmp_path):
+    """A 3-member residual ensemble: numpy = PTM+- + mean of the members' tau+- (JAX), float64."""
+    from pkd_jax.deploy import export_ensemble
+    from pkd_jax.teacher import ptm_both
+    members = [_member(jax.random.PRNGKey(10 + i)) for i in range(3)]
+    params, stats = _stack([m[0] for m in members]), _stack([m[1] for m in members])
+    theta = _theta(jax.random.PRNGKey(20))
+    settings, _ = gc.settings_from_dvrk(None)
+    path = export_ensemble(tmp_path / "res_ens", params, stats, REV, MTM_LIMITS, settings, {"method": "residual-ensemble"},
+                           base=theta)
+    assert path.suffix == ".npz"
+    m = load_model(path)
+    assert m.members == 3 and m.ptm is not None and m.meta == {"method": "residual-ensemble"}
+    q = np.asarray(sample_q(jax.random.PRNGKey(21), 16, MTM_LIMITS), np.float64)
+    with jax.enable_x64(True):
+        f64 = lambda t: jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), t)  # noqa: E731
+        outs = [predict_both(f64(p), f64(s), jnp.asarray(q), REV) for p, s in members]
+        bp, bn = ptm_both(f64(theta), jnp.asarray(q))
+        want_p = np.asarray(sum(o[0] for o in outs) / 3 + bp)
+        want_n = np.asarray(sum(o[1] for o in outs) / 3 + bn)
+    for i in range(len(q)):
+        tp, tn = m.predict_both(q[i])
+        np.testing.assert_allclose(tp, want_p[i], atol=1e-10, rtol=0)
+        np.testing.assert_allclose(tn, want_n[i], atol=1e-10, rtol=0)
+    # the PTM part alone: the complex-step gravity term equals jax's jacfwd regressor
+    pc, pd = m.ptm_split(q[0])
+    np.testing.assert_allclose(pc + pd, np.asarray(bp)[0], atol=1e-12)
+    np.testing.assert_allclose(pc - pd, np.asarray(bn)[0], atol=1e-12)
+
+
+def test_one_member_ensemble_equals_format_1(tmp_path, saved):
+    from pkd_jax.deploy import export_ensemble
+    path1, params, stats, settings = saved
+    one = jax.tree.map(lambda x: x[None], (params, stats))
+    m2 = load_model(export_ensemble(tmp_path / "one.npz", *one, REV, MTM_LIMITS, settings))
+    m1 = load_model(path1)
+    assert m2.members == 1 and m2.ptm is None
+    q = np.asarray(sample_q(jax.random.PRNGKey(4), 8, MTM_LIMITS))
+    for x in q:
+        np.testing.assert_allclose(m2.predict_both(x), m1.predict_both(x), atol=1e-12)
+    with pytest.raises(ValueError, match="no PTM base"):
+        m2.ptm_split(q[0])
+
+
+def test_format_2_bad_input(tmp_path):
+    from pkd_jax.deploy import export_ensemble
+    members = [_member(jax.random.PRNGKey(30 + i)) for i in range(2)]
+    params, stats = _stack([m[0] for m in members]), _stack([m[1] for m in members])
+    theta = _theta(jax.random.PRNGKey(31))
+    settings, _ = gc.settings_from_dvrk(None)
+    with pytest.raises(ValueError, match="leading member axis"):
+        export_ensemble(tmp_path / "x.npz", *members[0], REV, MTM_LIMITS, settings)
+    with pytest.raises(ValueError, match="basis 'dh7'"):
+        export_ensemble(tmp_path / "x.npz", params, stats, REV, MTM_LIMITS, settings, base=theta, basis="dh7")
+    with pytest.raises(ModelFileError, match="ptm_theta_g"):
+        export_ensemble(tmp_path / "x.npz", params, stats, REV, MTM_LIMITS, settings,
+                        base=theta._replace(theta_g=jnp.zeros(9)))
+    with pytest.raises(ModelFileError, match="ptm_theta_pos"):
+        export_ensemble(tmp_path / "x.npz", params, stats, REV, MTM_LIMITS, settings,
+                        base=theta._replace(theta_pos=jnp.full((6, 5), jnp.nan)))
+    path = export_ensemble(tmp_path / "ok.npz", params, stats, REV, MTM_LIMITS, settings, base=theta)
+    z = dict(np.load(path, allow_pickle=False))
+    for drop, msg in (("ptm_theta_neg", "PTM base incomplete"), ("members", "missing array 'members'")):
+        bad = {k: v for k, v in z.items() if k != drop}
+        np.savez(tmp_path / "bad.npz", **bad)
+        with pytest.raises(ModelFileError, match=msg):
+            load_model(tmp_path / "bad.npz")
+    for name, value, msg in (("members", np.asarray(3), "pos_W0"), ("mu_in", z["mu_in"][0], "mu_in"),
+                             ("format_version", np.asarray(1), "format-2 array")):
+        np.savez(tmp_path / "bad.npz", **{**z, name: value})
+        with pytest.raises(ModelFileError, match=msg):
+            load_model(tmp_path / "bad.npz")

@@ -120,6 +120,22 @@ def test_real_mtm_smoke(tmp_path, data_dir):
     assert (tmp_path / "results.csv").is_file()
 
 
+def test_real_mtm_exports_the_residual_ensemble(tmp_path, data_dir):
+    """--beyond --export: the residual-ensemble file reproduces the results' residual-ensemble row."""
+    res = real_mtm.main(["--arm-dir", str(data_dir / "MTML_34863"), "--out", str(tmp_path), "--seeds", "2",
+                         "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation", "--beyond",
+                         "--export", str(tmp_path / "model")])
+    from pkd_jax.data import load_arm_dir
+    from pkd_jax.deploy import load_model
+    m = load_model(tmp_path / "model" / "MTML_34863_residual-ensemble.npz")
+    assert m.members == 2 and m.ptm is not None and m.meta["method"] == "residual-ensemble"
+    test = load_arm_dir(data_dir / "MTML_34863").splits["random/N40"]
+    q, u, tau = (np.asarray(x, np.float64) for x in (test.q, test.u, test.tau))
+    pred = np.stack([np.where(ui > 0.5, *m.predict_both(qi)) for qi, ui in zip(q, u)])
+    got = 100 * np.sqrt(np.mean((pred - tau) ** 2, 0) / np.mean(tau ** 2, 0)).mean()
+    assert abs(got - res["rrmse"]["N40"]["residual-ensemble"]["avg_mean"]) < 0.05
+
+
 def test_data_efficiency_beyond_rows(tmp_path):
     res = data_efficiency.main(["--out", str(tmp_path), "--seeds", "2", "--sizes", "5", "20", "--teacher-samples",
                                 "200", "--max-epochs", "4", "--test", "100", "--dense", "400", "--beyond"])
