@@ -56,12 +56,17 @@ def bench_training(a, arm, data):
     t0 = time.perf_counter()
     compiled = one.lower(keys[0], hp, at(sys_runs, 0), at(ptm, 0), at(val_runs, 0)).compile()
     t1 = time.perf_counter()
-    stops = []
+    stops, best_loop = [], []
     for i in range(r):
         out = jax.block_until_ready(compiled(keys[i], hp, at(sys_runs, i), at(ptm, i), at(val_runs, i)))
         stops.append(int(out.stop_epoch))
+        best_loop.append(float(np.nanmin(np.asarray(out.valid_curve))))
     t2 = time.perf_counter()
     same = bool(np.array_equal(np.asarray(res.stop_epoch), np.asarray(stops)))
+    # float32 sums in another order (batched vs single products) can move a near-tie of the
+    # validation loss, and so the stop epoch; the best validation losses show how far apart
+    best_vmap = np.nanmin(np.asarray(res.valid_curve, np.float64), axis=1)
+    rel = np.abs(best_vmap - np.asarray(best_loop)) / np.maximum(np.abs(best_vmap), 1e-12)
     return {"method": a.method, "runs": r, "T_s": list(sizes), "T_p": a.teacher_samples if ptm is not None else 0,
             "max_epochs": a.max_epochs,
             "vmap": {"compile_s": tv["compile_s"], "run_s": tv["run_s"]},
@@ -69,7 +74,8 @@ def bench_training(a, arm, data):
             "ratio_total": (t1 - t0 + t2 - t1) / (tv["compile_s"] + tv["run_s"]),
             "ratio_run": (t2 - t1) / tv["run_s"],
             "epochs_vmap_max": int(np.max(res.stop_epoch)), "epochs_loop_sum": int(np.sum(stops)),
-            "same_stop_epochs": same}
+            "same_stop_epochs": same, "stop_epochs_vmap": np.asarray(res.stop_epoch).tolist(),
+            "stop_epochs_loop": stops, "best_valid_loss_max_rel_diff": float(rel.max())}
 
 
 def bench_gravity(a, arm):
@@ -124,7 +130,8 @@ def main(argv=None):
             print(f"  {m:<6} {c:10.1f} {r:8.1f} {c + r:8.1f}")
         print(f"  loop / vmap: total {t['ratio_total']:.2f}x, run {t['ratio_run']:.2f}x; "
               f"epochs: vmap max {t['epochs_vmap_max']} x {t['runs']} members, loop sum {t['epochs_loop_sum']}; "
-              f"same stop epochs: {t['same_stop_epochs']}")
+              f"same stop epochs: {t['same_stop_epochs']}; best validation loss max rel. diff "
+              f"{t['best_valid_loss_max_rel_diff']:.1e}")
     return out
 
 
