@@ -137,7 +137,7 @@ LFS = dict(cfg=TrainConfig(method="lfs"), hp=dict(lr=0.06, weight_decay=1e-4))
 """LfS settings of the simulated study (and of the simulated drift test)."""
 PKD = dict(cfg=TrainConfig(method="pkd", mix="convex"),
            hp=dict(lr=0.01, weight_decay=1e-4, lam0=1.0, lam1=0.5, lam_steps=100.0))
-"""PKD settings: convex loss (eq. 13), lambda from 1 to 0.5 over 100 epochs."""
+"""PKD settings: convex loss (eq. 24), lambda from 1 to 0.5 over 100 epochs."""
 PKD_PAPER = dict(lam0=1.0, lam1=0.5, lam_steps=100.0)
 """The paper's PKD schedule: the baseline row "PKD", entry 0 of every grid."""
 GRID = [dict(lam0=1.0, lam1=0.8, lam_steps=100.0), dict(lam0=1.0, lam1=0.2, lam_steps=100.0),
