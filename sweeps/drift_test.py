@@ -56,7 +56,8 @@ RESIDUAL_PATIENCE = 100
 """Early-stopping patience of the residual student. With lambda near 1 the first epochs pull the
 correction towards 0 (the teacher samples' targets), so its validation loss only improves
 after 30-50 epochs: with the study's patience of 30 every member stopped at epoch 30 and kept
-its initial nets (measured on the drift grid; with patience 400 the best epochs were 102-399)."""
+its initial nets (seen in this script's own cells: stop epochs [30, 30]); with patience 400 (a one-off
+run on one seed, not a command of the repo) the best epochs were 102-399."""
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dfnn4gcc"
 QUICK = dict(points=4, real_points=1, seeds=1, max_epochs=120, teacher_samples=3000, dense=1200, test=600,
              physics_dt=0.002, settle=0.2)
