@@ -19,7 +19,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from pkd_jax.metrics import rrmse
 from pkd_jax.model import predict
 from pkd_jax.teacher import psi_mtm, ptm_predict, residual_samples
-from pkd_jax.train import Hyper, TrainConfig, check_samples, hyper, make_train, validate_hyper
+from pkd_jax.train import Hyper, TrainConfig, check_samples, hyper, make_stepper, make_train, validate_hyper
 from pkd_jax.types import Samples
 
 
@@ -91,9 +91,61 @@ def _gather(tree, n_runs: int):
     return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[:n_runs]), tree)
 
 
+def _buckets(n: int, levels: int = 6) -> list[int]:
+    """Batch sizes a chunked call compiles for: n, n/2, n/4, ... (``levels`` of them)."""
+    return sorted({max(1, -(-n // 2 ** i)) for i in range(levels)})
+
+
+def _train_chunked(cfg: TrainConfig, args, axes, chunk: int):
+    """:func:`train_many` with compaction: every ``chunk`` epochs, members that stopped leave
+    the batch (their state is kept), so the cost follows the sum of the members' epochs, not
+    their count times the slowest one's. The running members are padded to the next of
+    :func:`_buckets` (repeating one of them), so at most six batch sizes are compiled."""
+    st = make_stepper(cfg)
+    n_runs = int(args[0].shape[0])
+    t_comp, t_run = 0.0, 0.0
+    t0 = time.perf_counter()
+    start = jax.jit(jax.vmap(st.start, in_axes=axes)).lower(*args).compile()
+    t_comp += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(start(*args))
+    t_run += time.perf_counter() - t0
+    adv_axes = (0,) + tuple(axes[1:]) + (None,)
+    adv = jax.jit(jax.vmap(st.advance, in_axes=adv_axes))
+    running = jax.jit(jax.vmap(st.running))
+    compiled = {}
+    sizes = _buckets(n_runs)
+    active = np.flatnonzero(np.asarray(running(state)))
+    until, chunks = 0, 0
+    while active.size:
+        until += int(chunk)
+        size = next(b for b in sizes if b >= active.size)
+        idx = np.concatenate([active, np.full(size - active.size, active[0])])
+        sub = [jax.tree.map(lambda x: x[idx], a) if (a is not None and ax == 0) else a
+               for a, ax in zip([state] + list(args[1:]), adv_axes)]
+        until_a = jnp.int32(until)
+        if size not in compiled:
+            t0 = time.perf_counter()
+            compiled[size] = adv.lower(*sub, until_a).compile()
+            t_comp += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        new = jax.block_until_ready(compiled[size](*sub, until_a))
+        t_run += time.perf_counter() - t0
+        state = jax.tree.map(lambda x, y: x.at[active].set(y[:active.size]), state, new)
+        active = active[np.asarray(running(new))[:active.size]]
+        chunks += 1
+    return st.finish(state), {"compile_s": t_comp, "run_s": t_run, "runs": n_runs, "devices": 1,
+                              "chunk": int(chunk), "chunks": chunks, "batch_sizes": sorted(compiled)}
+
+
 def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples,
-               axes=(0, None, None, None, None), shard: bool | None = None):
+               axes=(0, None, None, None, None), shard: bool | None = None, chunk: int | None = None):
     """One ``jit(vmap(train))`` call. ``axes`` are vmap in_axes for (key, hyper, sys, ptm, valid).
+
+    ``chunk``: instead of one call, advance all members ``chunk`` epochs at a time and drop the
+    members that stopped between the chunks (:func:`_train_chunked`; one device). Same
+    trainings, same result up to float32 summation order; worth it when stop epochs differ
+    a lot and the batch is compute-bound (the CPU). None (default): one call.
 
     ``shard``: split the runs over all local devices (a ``jax.sharding.Mesh`` with one axis,
     "runs"; the run count is padded to a multiple of the device count and the padding dropped
@@ -112,6 +164,12 @@ def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | N
         ptm, axes = None, axes[:3] + (None,) + axes[4:]
     n_runs = int(keys.shape[0])
     args = [keys, hp, sys, ptm, valid]
+    if chunk is not None:
+        if int(chunk) < 1:
+            raise ValueError(f"train_many: chunk must be >= 1 epochs (or None), got {chunk}")
+        if _run_mesh(shard) is not None:
+            raise ValueError("train_many: chunk (compaction) runs on one device; pass shard=False or chunk=None")
+        return _train_chunked(cfg, args, axes, int(chunk))
     mesh = _run_mesh(shard)
     if mesh is not None:
         args = _shard_args(mesh, args, axes, n_runs)
@@ -163,14 +221,22 @@ def ensemble_rrmse(pred: np.ndarray, target, mask=None) -> np.ndarray:
 
 
 def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Samples, valid: Samples,
-               tests: dict, revolute, ptm: Samples | None = None, residual_theta=None, psi=psi_mtm):
+               tests: dict, revolute, ptm: Samples | None = None, residual_theta=None, psi=psi_mtm,
+               chunk: int | None = None):
     """Train every member of a group (leading axis R0 of keys, sys, valid, ptm) with every
     setting of ``grid`` (dicts of Hyper fields over ``hp0``) in ONE vmapped call.
+
+    A grid entry may also hold ``"T_p"``: that run uses only the first T_p of the member's
+    teacher samples (the others get mask 0, also in the normalisation statistics), so T^p is
+    chosen on validation like lambda (:func:`with_teacher_sizes`).
 
     Run r = member * len(grid) + g; the settings of a member share its data, teacher samples
     and initialisation. ``residual_theta``: train a residual student tau_hat = PTM + net on
     targets minus the teacher (its teacher samples become zero targets); ``psi`` is that
-    teacher's potential basis (default the MTM's).
+    teacher's potential basis (default the MTM's). Give a residual student
+    ``cfg.zero_output_layer=True`` (as :data:`pkd_jax.simstudy.RESIDUAL` does): it then starts
+    as its teacher, and early stopping can keep the teacher but never untrained random nets.
+    ``chunk``: compaction every ``chunk`` epochs (:func:`train_many`).
     ``tests`` maps names to test sets. Returns (err, verr, pred, TrainResult, timing): per test
     name err[name] (R0, G, n) RRMSE and pred[name] (R0, G, N, n) predictions; verr (R0, G) the
     avg validation RRMSE in N*m.
@@ -179,14 +245,23 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
     r0 = int(keys.shape[0])
     rep = lambda tree: None if tree is None else jax.tree.map(lambda x: jnp.repeat(x, n_g, axis=0), tree)  # noqa: E731
     sys_r, val_r, ptm_r, keys_r = rep(sys), rep(valid), rep(ptm), rep(keys)
-    hp = stack_hyper([hyper(**{**hp0, **g}) for _ in range(r0) for g in grid])
+    hp = stack_hyper([hyper(**{**hp0, **{k: v for k, v in g.items() if k != "T_p"}}) for _ in range(r0) for g in grid])
+    if any("T_p" in g for g in grid):
+        if ptm_r is None:
+            raise ValueError("train_grid: a grid entry sets T_p but there are no teacher samples (ptm=None)")
+        n_p = int(ptm_r.q.shape[1])
+        tps = [int(g.get("T_p", n_p)) for g in grid]
+        if min(tps) < 1 or max(tps) > n_p:
+            raise ValueError(f"train_grid: grid T_p values {tps} must be in [1, {n_p}] (the teacher samples given)")
+        keep = jnp.asarray(np.tile(np.asarray(tps), r0))[:, None] > jnp.arange(n_p)[None, :]
+        ptm_r = ptm_r._replace(mask=ptm_r.mask * keep.astype(ptm_r.mask.dtype))
     off_val = None
     val_true = val_r
     if residual_theta is not None:
         sys_r, val_r = residual_samples(residual_theta, sys_r, psi), residual_samples(residual_theta, val_r, psi)
         ptm_r = None if ptm_r is None else residual_samples(residual_theta, ptm_r, psi)
         off_val = ptm_predict(residual_theta, val_true.q, val_true.u, psi)
-    res, t = train_many(cfg, keys_r, hp, sys_r, ptm_r, val_r, axes=(0, 0, 0, 0, 0))
+    res, t = train_many(cfg, keys_r, hp, sys_r, ptm_r, val_r, axes=(0, 0, 0, 0, 0), chunk=chunk)
     err, pred = {}, {}
     for name, test in tests.items():
         off = None if residual_theta is None else ptm_predict(residual_theta, test.q, test.u, psi)
@@ -195,6 +270,16 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
         pred[name] = np.asarray(p).reshape(r0, n_g, *p.shape[1:])
     verr = valid_rrmse_runs(res, val_true, revolute, off_val).reshape(r0, n_g)
     return err, verr, pred, res, t
+
+
+def with_teacher_sizes(grid: Sequence[dict], t_p: Sequence[int], full: int) -> list[dict]:
+    """The grid crossed with teacher sample counts: ``grid`` itself (all ``full`` teacher
+    samples; entry 0 stays the baseline), then every entry again for each T^p in ``t_p`` other
+    than ``full`` (``{**entry, "T_p": n}``, see :func:`train_grid`)."""
+    extra = sorted({int(n) for n in t_p} - {int(full)})
+    if extra and (extra[0] < 1 or extra[-1] > full):
+        raise ValueError(f"with_teacher_sizes: T^p values {extra} must be in [1, {full}] (the teacher samples drawn)")
+    return list(grid) + [{**g, "T_p": n} for n in extra for g in grid]
 
 
 def grid_rows(err: np.ndarray, verr: np.ndarray, pred: np.ndarray, test: Samples) -> dict:

@@ -36,6 +36,9 @@ class TrainConfig(NamedTuple):
     normalise_inputs: bool = True       # eq. 11-12
     normalise_outputs: bool = True      # eq. 13-14
     decoupled_wd: bool = False          # AdamW-style decay instead of coupled L2 in the gradient
+    zero_output_layer: bool = False     # output layers start at 0: the net starts at the target mean
+                                        # (the residual student then starts as its teacher)
+    stop_after_ramp: bool = False       # PKD: no early stop before epoch lam_steps (the lambda ramp's end)
 
 
 class Hyper(NamedTuple):
@@ -119,18 +122,33 @@ def check_samples(s: Samples, dof: int, what: str) -> None:
         raise ValueError(f"{what}: a data set has no rows with mask 1")
 
 
-def make_train(cfg: TrainConfig):
-    """Return ``train(key, hyper, sys, ptm, valid) -> TrainResult``, pure and jit/vmap-able.
+def init_params(key: jax.Array, cfg: TrainConfig) -> DualNet:
+    """The initial dual net of ``cfg``: the paper's uniform init (:func:`pkd_jax.nets.dual_init`);
+    with ``cfg.zero_output_layer`` the last layer's weights and biases of both nets are 0 (same
+    hidden layers), so the prediction starts at the target mean in physical units."""
+    sizes = (encoded_dim(cfg.revolute), *cfg.hidden, len(cfg.revolute))
+    params = dual_init(key, sizes)
+    if cfg.zero_output_layer:
+        params = DualNet(*[net[:-1] + [tuple(jnp.zeros_like(a) for a in net[-1])] for net in params])
+    return params
 
-    - ``sys``: measured data D_sys; ``ptm``: teacher samples D_PTM (ignored by LfS, may then
-      be None); ``valid``: early-stopping set. Rows with mask 0 are padding.
-    - Full-batch Adam, one step per epoch; lambda(epoch) from ``hyper`` (PKD).
-    - Early stopping: stop after ``patience`` epochs without a new best validation loss,
-      return the best parameters. Under vmap, members that stopped stay frozen.
-    """
+
+class Stepper(NamedTuple):
+    """:func:`make_train` in three pure pieces, so training can pause and resume (and a
+    sweep can drop members that stopped, :func:`pkd_jax.sweep.train_many` ``chunk``):
+    ``finish(advance(start(key, hp, sys, ptm, valid), hp, sys, ptm, valid, until))`` trains
+    to epoch ``until`` (or the stop); with ``until >= max_epochs`` it is ``train``."""
+
+    start: object      # (key, hp, sys, ptm, valid) -> state
+    advance: object    # (state, hp, sys, ptm, valid, until) -> state
+    finish: object     # state -> TrainResult
+    running: object    # state -> bool: not yet stopped (early stopping or max_epochs)
+
+
+def make_stepper(cfg: TrainConfig) -> Stepper:
+    """The pure pieces of :func:`make_train` (see :class:`Stepper`); the state is a dict pytree
+    (epoch, params, Adam state, best params and loss, wait, curves, stats)."""
     validate_config(cfg)
-    dof = len(cfg.revolute)
-    sizes = (encoded_dim(cfg.revolute), *cfg.hidden, dof)
     pkd = cfg.method == "pkd"
 
     def prepare(sys, ptm):
@@ -146,8 +164,7 @@ def make_train(cfg: TrainConfig):
     def norm(stats, s):
         return normalise_in(stats, encode(s.q, cfg.revolute)), normalise_out(stats, s.tau)
 
-    def train(key, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples) -> TrainResult:
-        stats = prepare(sys, ptm)
+    def losses(stats, hp, sys, ptm, valid):
         xs, ys = norm(stats, sys)
         xv, yv = norm(stats, valid)
         if pkd:
@@ -166,14 +183,24 @@ def make_train(cfg: TrainConfig):
         def valid_loss(params):
             return masked_loss(cfg.loss, dual_apply(params, xv, valid.u), yv, valid.mask)
 
-        params = dual_init(key, sizes)
-        nan = jnp.full((cfg.max_epochs,), jnp.nan, jnp.float32)
-        init = dict(epoch=jnp.int32(0), params=params, opt=adam_init(params), best=params,
-                    best_loss=valid_loss(params), best_epoch=jnp.int32(-1), wait=jnp.int32(0),
-                    tc=nan, vc=nan)
+        return data_loss, valid_loss
 
-        def cond(c):
-            return (c["epoch"] < cfg.max_epochs) & (c["wait"] < cfg.patience)
+    def start(key, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples) -> dict:
+        stats = prepare(sys, ptm)
+        _, valid_loss = losses(stats, hp, sys, ptm, valid)
+        params = init_params(key, cfg)
+        nan = jnp.full((cfg.max_epochs,), jnp.nan, jnp.float32)
+        min_epochs = jnp.ceil(hp.lam_steps).astype(jnp.int32) if (pkd and cfg.stop_after_ramp) else jnp.int32(0)
+        return dict(epoch=jnp.int32(0), params=params, opt=adam_init(params), best=params,
+                    best_loss=valid_loss(params), best_epoch=jnp.int32(-1), wait=jnp.int32(0),
+                    tc=nan, vc=nan, stats=stats, min_epochs=min_epochs)
+
+    def running(c):
+        patient = (c["wait"] < cfg.patience) | (c["epoch"] < c["min_epochs"])
+        return (c["epoch"] < cfg.max_epochs) & patient
+
+    def advance(c, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples, until) -> dict:
+        data_loss, valid_loss = losses(c["stats"], hp, sys, ptm, valid)
 
         def body(c):
             e = c["epoch"]
@@ -186,9 +213,32 @@ def make_train(cfg: TrainConfig):
                         best_loss=jnp.where(better, vl, c["best_loss"]),
                         best_epoch=jnp.where(better, e, c["best_epoch"]),
                         wait=jnp.where(better, 0, c["wait"] + 1),
-                        tc=c["tc"].at[e].set(l), vc=c["vc"].at[e].set(vl))
+                        tc=c["tc"].at[e].set(l), vc=c["vc"].at[e].set(vl), stats=c["stats"],
+                        min_epochs=c["min_epochs"])
 
-        c = jax.lax.while_loop(cond, body, init)
-        return TrainResult(c["best"], stats, c["tc"], c["vc"], c["best_epoch"], c["epoch"])
+        return jax.lax.while_loop(lambda c: running(c) & (c["epoch"] < until), body, c)
+
+    def finish(c) -> TrainResult:
+        return TrainResult(c["best"], c["stats"], c["tc"], c["vc"], c["best_epoch"], c["epoch"])
+
+    return Stepper(start, advance, finish, running)
+
+
+def make_train(cfg: TrainConfig):
+    """Return ``train(key, hyper, sys, ptm, valid) -> TrainResult``, pure and jit/vmap-able.
+
+    - ``sys``: measured data D_sys; ``ptm``: teacher samples D_PTM (ignored by LfS, may then
+      be None); ``valid``: early-stopping set. Rows with mask 0 are padding.
+    - Full-batch Adam, one step per epoch; lambda(epoch) from ``hyper`` (PKD).
+    - Early stopping: stop after ``patience`` epochs without a new best validation loss,
+      return the best parameters (with ``cfg.stop_after_ramp``, PKD never stops before epoch
+      ``lam_steps``: while lambda ramps the objective is still moving). Under vmap, members
+      that stopped stay frozen.
+    """
+    st = make_stepper(cfg)
+
+    def train(key, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples) -> TrainResult:
+        c = st.start(key, hp, sys, ptm, valid)
+        return st.finish(st.advance(c, hp, sys, ptm, valid, cfg.max_epochs))
 
     return train

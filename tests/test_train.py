@@ -5,8 +5,8 @@ import pytest
 
 from pkd_jax.metrics import rms, rrmse
 from pkd_jax.model import predict
-from pkd_jax.sweep import pad, stack, train_many
-from pkd_jax.train import TrainConfig, hyper, make_train, validate_hyper
+from pkd_jax.sweep import pad, stack, take, train_grid, train_many, with_teacher_sizes
+from pkd_jax.train import Hyper, TrainConfig, hyper, init_params, make_train, validate_hyper
 from pkd_jax.types import Samples
 
 CFG = dict(revolute=(True, True), hidden=(8, 8), max_epochs=200, patience=5)
@@ -48,6 +48,70 @@ def test_vmap_over_seeds_equals_separate_calls(sets, method):
             np.testing.assert_allclose(a[i], b, rtol=1e-2, atol=2e-3)
     # members stop at different epochs, so freezing after the stop was exercised
     assert len(set(stops)) > 1 or max(stops) < CFG["max_epochs"]
+
+
+def test_zero_output_layer_starts_at_the_target_mean(sets):
+    sys, ptm, valid = sets
+    cfg = TrainConfig(method="pkd", **{**CFG, "max_epochs": 3, "patience": 1})
+    key = jax.random.PRNGKey(3)
+    uni, zero = init_params(key, cfg), init_params(key, cfg._replace(zero_output_layer=True))
+    for net_u, net_z in zip(uni, zero):
+        for (wu, bu), (wz, bz) in zip(net_u[:-1], net_z[:-1]):   # same hidden layers
+            np.testing.assert_array_equal(wu, wz)
+            np.testing.assert_array_equal(bu, bz)
+        assert np.all(np.asarray(net_z[-1][0]) == 0) and np.all(np.asarray(net_z[-1][1]) == 0)
+        assert np.any(np.asarray(net_u[-1][0]) != 0)
+    # a net that cannot move (lr 1e-12) predicts the mean of all training targets, teacher included
+    res = jax.jit(make_train(cfg._replace(zero_output_layer=True)))(key, hyper(lr=1e-12), sys, ptm, valid)
+    mean = np.concatenate([sys.tau, ptm.tau]).mean(0)
+    got = np.asarray(predict(res.params, res.stats, valid.q, valid.u, cfg.revolute))
+    np.testing.assert_allclose(got, np.broadcast_to(mean, got.shape), atol=1e-5)
+    res_u = jax.jit(make_train(cfg))(key, hyper(lr=1e-12), sys, ptm, valid)
+    assert np.abs(np.asarray(predict(res_u.params, res_u.stats, valid.q, valid.u, cfg.revolute)) - mean).max() > 1e-2
+
+
+def test_stop_after_ramp_waits_for_the_lambda_ramp(sets):
+    sys, ptm, valid = sets
+    cfg = TrainConfig(method="pkd", **{**CFG, "patience": 1})
+    hp = hyper(lr=0.3, lam0=1.0, lam1=0.0, lam_steps=40.3)
+    key = jax.random.PRNGKey(5)
+    plain = jax.jit(make_train(cfg))(key, hp, sys, ptm, valid)
+    waited = jax.jit(make_train(cfg._replace(stop_after_ramp=True)))(key, hp, sys, ptm, valid)
+    assert int(plain.stop_epoch) < 41 <= int(waited.stop_epoch)
+    # the same trajectory up to the first stop; after the ramp, patience 1 applies again
+    n = int(plain.stop_epoch)
+    np.testing.assert_allclose(waited.valid_curve[:n], plain.valid_curve[:n], rtol=1e-5)
+    vc = np.asarray(waited.valid_curve)[:int(waited.stop_epoch)]
+    assert int(waited.stop_epoch) == 41 or vc[-1] >= vc[:-1].min()
+    # LfS has no ramp: the flag changes nothing
+    lfs = TrainConfig(method="lfs", **{**CFG, "patience": 1})
+    a = jax.jit(make_train(lfs))(key, hp, sys, ptm, valid)
+    b = jax.jit(make_train(lfs._replace(stop_after_ramp=True)))(key, hp, sys, ptm, valid)
+    assert int(a.stop_epoch) == int(b.stop_epoch)
+
+
+@pytest.mark.parametrize("method", ["lfs", "pkd"])
+def test_chunked_compaction_equals_one_call(sets, method):
+    sys, ptm, valid = sets
+    cfg = TrainConfig(method=method, **CFG)
+    n = 6
+    keys = jax.random.split(jax.random.PRNGKey(11), n)
+    hp = Hyper(*(jnp.stack([jnp.asarray(v, jnp.float32)] * n) for v in hyper(lr=0.1, lam0=0.8, lam1=0.3,
+                                                                              lam_steps=20)))
+    hp = hp._replace(lr=jnp.linspace(0.02, 0.2, n))   # members stop at different epochs
+    axes = (0, 0, None, None, None)
+    one, _ = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes)
+    chunked, t = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, chunk=7)
+    stops = np.asarray(one.stop_epoch)
+    assert len(set(stops.tolist())) > 2                      # compaction had members to drop
+    assert t["chunks"] == -(-stops.max() // 7) and len(t["batch_sizes"]) > 1
+    np.testing.assert_array_equal(chunked.stop_epoch, one.stop_epoch)
+    np.testing.assert_array_equal(chunked.best_epoch, one.best_epoch)
+    np.testing.assert_allclose(chunked.valid_curve, one.valid_curve, rtol=1e-4, atol=1e-6)
+    for a, b in zip(jax.tree.leaves((chunked.params, chunked.stats)), jax.tree.leaves((one.params, one.stats))):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="chunk"):
+        train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, chunk=0)
 
 
 def test_padding_does_not_change_training(sets):
@@ -144,3 +208,28 @@ def test_bad_samples_are_rejected_with_the_set_named(sets):
         train_many(cfg, jax.random.split(jax.random.PRNGKey(0), 2), hyper(), bad, ptm, valid)
     with pytest.raises(ValueError, match=r"valid: q must be"):
         train_many(cfg, jax.random.split(jax.random.PRNGKey(0), 2), hyper(), sys, ptm, valid._replace(q=valid.q[:, :1]))
+
+
+def test_grid_entry_T_p_equals_training_on_the_first_T_p_teacher_samples(sets):
+    sys, ptm, valid = sets
+    cfg = TrainConfig(method="pkd", **CFG)
+    hp0 = dict(lr=0.05, lam0=0.9, lam1=0.3, lam_steps=20.0)
+    keys = jax.random.split(jax.random.PRNGKey(4), 2)
+    per = lambda s: jax.tree.map(lambda x: jnp.stack([x, x]), s)  # noqa: E731
+    grid = with_teacher_sizes([{}, {"lam1": 0.1}], [100], 256)
+    assert grid == [{}, {"lam1": 0.1}, {"T_p": 100}, {"lam1": 0.1, "T_p": 100}]
+    _, verr, _, res, _ = train_grid(cfg, hp0, grid, keys, per(sys), per(valid), {}, cfg.revolute, per(ptm))
+    for g, entry in enumerate(grid):
+        n = entry.get("T_p", 256)
+        ref, _ = train_many(cfg, keys, hyper(**{**hp0, **{k: v for k, v in entry.items() if k != "T_p"}}),
+                            sys, take(ptm, n), valid)
+        got = jax.tree.map(lambda x: x[g::len(grid)], res)
+        np.testing.assert_array_equal(got.stop_epoch, ref.stop_epoch)
+        np.testing.assert_allclose(got.valid_curve, ref.valid_curve, rtol=1e-4, atol=1e-6)
+        for a, b in zip(jax.tree.leaves(got.stats), jax.tree.leaves(ref.stats)):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(verr[:, 0], verr[:, 2])      # fewer teacher samples: another model
+    with pytest.raises(ValueError, match="T_p"):
+        train_grid(cfg, hp0, [{"T_p": 300}], keys, per(sys), per(valid), {}, cfg.revolute, per(ptm))
+    with pytest.raises(ValueError, match="T\\^p values"):
+        with_teacher_sizes([{}], [0], 256)
