@@ -21,7 +21,7 @@ from pkd_jax.metrics import rrmse
 from pkd_jax.sampling import sample_q, sample_u
 from pkd_jax.plots import curves, data_efficiency
 from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, grid_rows, progress, stack, take,
-                           train_grid, write_table)
+                           train_grid, with_teacher_sizes, write_table)
 from pkd_jax.teacher import PTMParams, identify, psi_mtm, ptm_predict, sample_ptm
 from pkd_jax.train import TrainConfig
 from pkd_jax.types import Samples
@@ -147,6 +147,17 @@ seed and T^s on the validation set ("PKD-val"; the additive form L_sys + l L_ptm
 one with l' = l / (1 + l) and the loss scaled, which Adam nearly ignores)."""
 
 
+RESIDUAL = dict(cfg=PKD["cfg"]._replace(zero_output_layer=True, stop_after_ramp=True), hp=PKD["hp"])
+"""The residual student tau_hat = PTM + net (--beyond): PKD's settings and grid, output layers that
+start at 0 (the student starts as its teacher) and no early stop before the lambda ramp ends.
+With lambda near 1 the first epochs pull the correction towards 0, so the validation loss first
+gets worse: with the plain patience of 30, 22-31 % of the simulated residual runs stopped at
+epoch 30 and kept their initial nets (3-seed quick run: 10 of 15 runs at T^s = 1000, avg RRMSE
+8.6 % = the teacher's; waiting for the ramp: 2.2-2.4 %, see docs/beyond.md)."""
+RESIDUAL_GRID = [PKD_PAPER] + GRID
+"""The residual student's lambda schedules, chosen per seed and T^s on validation."""
+
+
 class StudyConfig(NamedTuple):
     """One simulated data-efficiency study (the options of ``sweeps/data_efficiency.py``)."""
 
@@ -164,6 +175,8 @@ class StudyConfig(NamedTuple):
     noise: object = sim.NoiseLevels()   # None: noiseless training and validation data
     seed: int = 0
     beyond: bool = False                # PKD-val, seed ensembles, the residual student
+    chunk: int | None = 50              # compaction every `chunk` epochs (train_many); None: one call
+    choose_tp: tuple = ()               # --beyond: T^p values (< T_p) crossed with the grids, chosen on validation
     quick: bool = False                 # recorded only
 
 
@@ -180,7 +193,8 @@ def _train_cell(cfg, hp0: dict, grid: list[dict], theta, residual: bool, ctx: di
     if theta is not None:
         ptm = jax.vmap(lambda k: sample_ptm(k, theta, ctx["T_p"], ctx["limits"], psi))(ctx["seed_keys"])
     err, verr, pred, res, t = train_grid(cfg, hp0, grid, ctx["run_keys"], ctx["sys_runs"], ctx["val_runs"],
-                                         {"test": test}, cfg.revolute, ptm, theta if residual else None, psi)
+                                         {"test": test}, cfg.revolute, ptm, theta if residual else None, psi,
+                                         chunk=ctx["chunk"])
     err, pred = err["test"], pred["test"]
     n_t, n_g = len(sizes), len(grid)
     err, verr = err.reshape(seeds, n_t, n_g, -1), verr.reshape(seeds, n_t, n_g)
@@ -243,15 +257,19 @@ def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm,
     base = {**(config_extra or {}), "seeds": seeds, "T_s": list(sizes), "T_p": sc.T_p, "max_epochs": sc.max_epochs,
             "test": sc.test, "dense": sc.dense, "pool": sc.pool, "valid_frac": sc.valid_frac,
             "valid_min": sc.valid_min, "noise": None if sc.noise is None else sc.noise._asdict(), "seed": sc.seed}
-    grid = [PKD_PAPER] + (GRID if sc.beyond else [])
+    if sc.choose_tp and not sc.beyond:
+        raise ValueError("StudyConfig.choose_tp needs beyond=True (T^p is chosen on validation with the grid)")
+    grid = with_teacher_sizes([PKD_PAPER] + (GRID if sc.beyond else []), sc.choose_tp, sc.T_p)
+    resid_grid = with_teacher_sizes(RESIDUAL_GRID, sc.choose_tp, sc.T_p)
     lfs = dict(cfg=LFS["cfg"]._replace(revolute=revolute), hp=LFS["hp"])
     pkd = dict(cfg=PKD["cfg"]._replace(revolute=revolute), hp=PKD["hp"])
+    resid = dict(cfg=RESIDUAL["cfg"]._replace(revolute=revolute), hp=RESIDUAL["hp"])
     cells = [("LfS", None, lfs, [{}], False)]
     cells += [(f"PKD_{t}", t, pkd, grid, False) for t in teachers]
     if sc.beyond:
-        cells += [(f"residual_{t}", t, pkd, grid, True) for t in teachers]
+        cells += [(f"residual_{t}", t, resid, resid_grid, True) for t in teachers]
     ctx = dict(seeds=seeds, sizes=sizes, run_keys=run_keys, seed_keys=seed_keys, sys_runs=sys_runs, val_runs=val_runs,
-               test=data.test, T_p=sc.T_p, limits=arm.limits, psi=psi, label=label)
+               test=data.test, T_p=sc.T_p, limits=arm.limits, psi=psi, label=label, chunk=sc.chunk)
     timing, rows_of = {}, {}
     for i, (name, teacher, spec, g, residual) in enumerate(cells):
         cfg = spec["cfg"]._replace(max_epochs=sc.max_epochs)
@@ -289,7 +307,8 @@ def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm,
             rows["residual"] = _column(rows_of[f"residual_{tname}"]["val"])
             rows["residual-ensemble"] = _column(rows_of[f"residual_{tname}"]["val_ens"])
             extra = {"PKD-val_choice": rows_of[f"PKD_{tname}"]["choice"],
-                     "residual_choice": rows_of[f"residual_{tname}"]["choice"], "grid": grid}
+                     "residual_choice": rows_of[f"residual_{tname}"]["choice"], "grid": grid,
+                     "residual_grid": resid_grid}
         res_t[tname] = {"T_s": list(sizes), **rows, **extra,
                         "teacher": {"perturbation": "theta * (1 + scale * z), z ~ N(0, 1) fixed",
                                     "scale": tinfo["scale"], "target_avg_rrmse": tinfo["target"],
@@ -313,7 +332,7 @@ def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm,
                **(results_extra or {}),
                "config": {**base, "LfS": {"cfg": lfs["cfg"]._asdict(), "hyper": LFS["hp"]},
                           "PKD": {"cfg": pkd["cfg"]._asdict(), "hyper": {**PKD["hp"], **PKD_PAPER}},
-                          "beyond_grid": grid if sc.beyond else None,
+                          "beyond_grid": grid if sc.beyond else None, "chunk": sc.chunk,
                           "device": str(jax.devices()[0]), "quick": sc.quick}}
     atomic_write_json(out / "results.json", results)
     atomic_write_csv(out / "results.csv", csv_rows)

@@ -55,6 +55,10 @@ def parse(argv, quick: dict = QUICK, description: str = __doc__):
     ap.add_argument("--seed", type=int, default=0, help="master seed")
     ap.add_argument("--beyond", action="store_true",
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
+    ap.add_argument("--chunk", type=int, default=50,
+                    help="drop stopped members from the vmapped batch every CHUNK epochs (0: one call)")
+    ap.add_argument("--choose-tp", type=int, nargs="+", default=(), metavar="T_P",
+                    help="with --beyond: also these T^p (<= --teacher-samples) for every schedule, chosen on validation")
     a = ap.parse_args(argv)
     q = a.quick
     a.seeds = a.seeds if a.seeds is not None else (QUICK["seeds"] if q else 10)
@@ -67,6 +71,12 @@ def parse(argv, quick: dict = QUICK, description: str = __doc__):
     for name in ("seeds", "teacher_samples", "max_epochs", "test", "dense", "valid_min", "pool"):
         if getattr(a, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    if a.choose_tp and not a.beyond:
+        ap.error("--choose-tp needs --beyond")
+    if a.choose_tp and not all(1 <= t <= a.teacher_samples for t in a.choose_tp):
+        ap.error(f"--choose-tp values must be in [1, --teacher-samples = {a.teacher_samples}], got {list(a.choose_tp)}")
+    if a.chunk < 0:
+        ap.error(f"--chunk must be >= 0 epochs (0: one call), got {a.chunk}")
     if min(a.sizes) < 1 or len(set(a.sizes)) != len(a.sizes):
         ap.error(f"--sizes must be distinct positive integers, got {a.sizes}")
     a.sizes = tuple(sorted(a.sizes))
@@ -84,7 +94,8 @@ def study_config(a, noise=sim.NoiseLevels()) -> StudyConfig:
     return StudyConfig(seeds=a.seeds, sizes=a.sizes, T_p=a.teacher_samples, max_epochs=a.max_epochs, test=a.test,
                        dense=a.dense, pool=a.pool, valid_frac=a.valid_frac, valid_min=a.valid_min,
                        low_bias=a.low_bias, high_bias=a.high_bias, noise=None if a.no_noise else noise, seed=a.seed,
-                       beyond=a.beyond, quick=a.quick)
+                       beyond=a.beyond, quick=a.quick, chunk=a.chunk or None,
+                       choose_tp=tuple(a.choose_tp))
 
 
 def main(argv=None) -> dict:

@@ -40,7 +40,7 @@ from pkd_jax.data import load_drift_points
 from pkd_jax.deploy import export_model, load_model
 from pkd_jax.plots import bars_per_joint
 from pkd_jax.sampling import sample_q, sample_u, within
-from pkd_jax.simstudy import GRID, LFS, PKD, PKD_PAPER, avg_rrmse, teacher_of_bias
+from pkd_jax.simstudy import LFS, PKD, RESIDUAL, RESIDUAL_GRID, avg_rrmse, teacher_of_bias
 from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, choose_on_valid, progress, stack,
                            train_grid, train_many,
                            write_table)
@@ -50,14 +50,6 @@ from pkd_jax.types import Samples
 
 
 REVOLUTE = (True,) * 6
-RESIDUAL_GRID = [PKD_PAPER] + GRID
-"""The residual student's lambda schedules (--beyond), chosen per seed on validation."""
-RESIDUAL_PATIENCE = 100
-"""Early-stopping patience of the residual student. With lambda near 1 the first epochs pull the
-correction towards 0 (the teacher samples' targets), so its validation loss only improves
-after 30-50 epochs: with the study's patience of 30 every member stopped at epoch 30 and kept
-its initial nets (seen in this script's own cells: stop epochs [30, 30]); with patience 400 (a one-off
-run on one seed, not a command of the repo) the best epochs were 102-399."""
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dfnn4gcc"
 QUICK = dict(points=4, real_points=1, seeds=1, max_epochs=120, teacher_samples=3000, dense=1200, test=600,
              physics_dt=0.002, settle=0.2)
@@ -185,8 +177,7 @@ def cell_configs(a):
     base = {"seed": a.seed, "seeds": a.seeds, "valid": a.valid, "dense": a.dense, "test": a.test,
             "grid": "4 per joint x 2 directions", "noise": sim.NoiseLevels()._asdict()}
     t_conf = {**base, "low_bias": a.low_bias}
-    residual = dict(cfg=PKD["cfg"]._replace(patience=RESIDUAL_PATIENCE), hp=PKD["hp"])
-    specs = (("LfS", LFS), ("PKD", PKD)) + ((("residual", residual),) if a.beyond else ())
+    specs = (("LfS", LFS), ("PKD", PKD)) + ((("residual", RESIDUAL),) if a.beyond else ())
     cfgs = {name: (spec["cfg"]._replace(max_epochs=a.max_epochs), spec["hp"]) for name, spec in specs}
     confs = {name: {**t_conf, "T_p": a.teacher_samples, "cfg": c._asdict(), "hyper": hp,
                     **({"residual": True, "grid": RESIDUAL_GRID} if name == "residual" else {})}

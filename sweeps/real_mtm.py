@@ -26,7 +26,7 @@ from pkd_jax.deploy import export_ensemble, export_model
 from pkd_jax.metrics import rrmse
 from pkd_jax.plots import bars_per_joint, curves
 from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, choose_on_valid, grid_rows, progress,
-                           summarise, train_grid, write_table)
+                           summarise, train_grid, with_teacher_sizes, write_table)
 from pkd_jax.teacher import from_dvrk_json, identify, ptm_predict, sample_ptm
 from pkd_jax.train import TrainConfig
 
@@ -40,6 +40,10 @@ GRID = [dict(lam0=1.0, lam1=0.5, lam_steps=30.0), dict(lam0=0.5, lam1=0.1, lam_s
         dict(lam0=0.2, lam1=0.0, lam_steps=50.0), dict(lam0=4.0, lam1=3.0, lam_steps=30.0)]
 """--beyond: additive lambda schedules trained with the reference one in the same vmapped call;
 "PKD-val" picks per seed the one with the lowest RRMSE on the validation split."""
+RESIDUAL = dict(cfg=PKD["cfg"]._replace(zero_output_layer=True, stop_after_ramp=True), hp=PKD["hp"])
+"""--beyond: the residual student PTM + net, PKD's settings and grid; its output layers start at 0
+(it starts as its teacher) and it does not stop before its lambda ramp ends (as
+pkd_jax.simstudy.RESIDUAL)."""
 ABLATION = {"none": (False, False), "input": (True, False), "output": (False, True), "both": (True, True)}
 
 
@@ -87,9 +91,19 @@ def main(argv=None) -> dict:
                          "the residual-ensemble as DIR/<arm>_residual-ensemble.npz (pkd_jax.deploy)")
     ap.add_argument("--beyond", action="store_true",
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
+    ap.add_argument("--chunk", type=int, default=50,
+                    help="drop stopped members from the vmapped batch every CHUNK epochs (0: one call)")
+    ap.add_argument("--choose-tp", type=int, nargs="+", default=(), metavar="T_P",
+                    help="with --beyond: also these T^p (<= --teacher-samples) for every schedule, chosen on validation")
     a = ap.parse_args(argv)
+    if a.choose_tp and not a.beyond:
+        ap.error("--choose-tp needs --beyond")
+    if a.choose_tp and not all(1 <= t <= a.teacher_samples for t in a.choose_tp):
+        ap.error(f"--choose-tp values must be in [1, --teacher-samples = {a.teacher_samples}], got {list(a.choose_tp)}")
     if a.seeds < 1:
         ap.error("--seeds must be >= 1")
+    if a.chunk < 0:
+        ap.error(f"--chunk must be >= 0 epochs (0: one call), got {a.chunk}")
     if a.teacher_samples < 1:
         ap.error("--teacher-samples must be >= 1")
 
@@ -121,7 +135,7 @@ def main(argv=None) -> dict:
         rrmse_table[k]["PTM"] = rrmse_table_ptm[k]
     timing, choices = {}, {}
 
-    grid = [PKD_REF] + (GRID if a.beyond else [])
+    grid = with_teacher_sizes([PKD_REF] + (GRID if a.beyond else []), a.choose_tp, a.teacher_samples)
     cells = [("LfS", LFS["cfg"], LFS["hp"], [{}], False), ("PKD", PKD["cfg"], PKD["hp"], grid, False)]
     if not a.no_ablation:
         for name, (ni, no) in ABLATION.items():
@@ -129,7 +143,7 @@ def main(argv=None) -> dict:
                 cells.append((f"PKD_norm_{name}", PKD["cfg"]._replace(normalise_inputs=ni, normalise_outputs=no),
                               PKD["hp"], [{}], False))
     if a.beyond:
-        cells.append(("residual", PKD["cfg"], PKD["hp"], grid, True))
+        cells.append(("residual", RESIDUAL["cfg"], RESIDUAL["hp"], grid, True))
 
     def per_seed(s):
         return jax.tree.map(lambda x: jnp.broadcast_to(x, (a.seeds,) + x.shape), s)
@@ -147,7 +161,7 @@ def main(argv=None) -> dict:
             progress(f"training {name}: {a.seeds} seeds x {len(g)} settings in one vmapped call")
             err, verr, pred, res, t = train_grid(cfg, hp, g, init_keys, per_seed(train), per_seed(valid), tests,
                                                  REVOLUTE, ptm_sets if cfg.method == "pkd" else None,
-                                                 theta if residual else None)
+                                                 theta if residual else None, chunk=a.chunk or None)
             rows = {k: grid_rows(err[k], verr, pred[k], s) for k, s in tests.items()}
             if name == "PKD" and export_path is not None:
                 best = int(np.argmin(verr[:, 0]))  # the paper's schedule, the seed best on validation
