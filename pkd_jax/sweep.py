@@ -134,6 +134,9 @@ def _train_chunked(cfg: TrainConfig, args, axes, chunk: int):
         state = jax.tree.map(lambda x, y: x.at[active].set(y[:active.size]), state, new)
         active = active[np.asarray(running(new))[:active.size]]
         chunks += 1
+        if until % (10 * int(chunk)) == 0 or not active.size:
+            progress(f"  epoch {until}: {active.size} of {n_runs} members still training "
+                     f"({t_run:.0f} s run, {t_comp:.0f} s compile)")
     return st.finish(state), {"compile_s": t_comp, "run_s": t_run, "runs": n_runs, "devices": 1,
                               "chunk": int(chunk), "chunks": chunks, "batch_sizes": sorted(compiled)}
 

@@ -26,7 +26,7 @@ from pkd_jax.deploy import export_ensemble, export_model
 from pkd_jax.metrics import rrmse
 from pkd_jax.plots import bars_per_joint, curves
 from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, choose_on_valid, grid_rows, progress,
-                           summarise, train_grid, with_teacher_sizes, write_table)
+                           ensemble_rrmse, summarise, train_grid, with_teacher_sizes, write_table)
 from pkd_jax.teacher import from_dvrk_json, identify, ptm_predict, sample_ptm
 from pkd_jax.train import TrainConfig
 
@@ -133,7 +133,7 @@ def main(argv=None) -> dict:
     rrmse_table_ptm = {k: summarise(np.asarray(rrmse(ptm_predict(theta, s.q, s.u), s.tau))[None]) for k, s in tests.items()}
     for k in tests:
         rrmse_table[k]["PTM"] = rrmse_table_ptm[k]
-    timing, choices = {}, {}
+    timing, choices, confs = {}, {}, {}
 
     grid = with_teacher_sizes([PKD_REF] + (GRID if a.beyond else []), a.choose_tp, a.teacher_samples)
     cells = [("LfS", LFS["cfg"], LFS["hp"], [{}], False), ("PKD", PKD["cfg"], PKD["hp"], grid, False)]
@@ -152,11 +152,14 @@ def main(argv=None) -> dict:
     for name, cfg, hp, g, residual in cells:
         cfg = cfg._replace(max_epochs=a.max_epochs)
         conf = {**base, "cfg": cfg._asdict(), "hyper": hp, "grid": g, "residual": residual}
+        confs[name] = conf
         cell = store.get(name, conf)
         export_name = {"PKD": "PKD", "residual": "residual-ensemble"}.get(name)
         export_path = None if a.export is None or export_name is None else Path(a.export) / f"{arm.name}_{export_name}.npz"
         if export_path is not None and not export_path.exists():
             cell = None  # the trained parameters are needed again
+        if cell is not None and a.beyond and name in ("PKD", "residual") and "ens_pred" not in cell:
+            cell = None  # stored before the ensembles' predictions were kept
         if cell is None:
             progress(f"training {name}: {a.seeds} seeds x {len(g)} settings in one vmapped call")
             err, verr, pred, res, t = train_grid(cfg, hp, g, init_keys, per_seed(train), per_seed(valid), tests,
@@ -186,6 +189,11 @@ def main(argv=None) -> dict:
                 progress(f"exported the residual-ensemble ({a.seeds} members on the PTM) to {export_path}")
             cell = {"rows": rows, "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist(),
                     "best_epoch": np.asarray(res.best_epoch).tolist()}
+            if name in ("PKD", "residual") and a.beyond:
+                # the ensemble's mean prediction per test split, for the PKD + residual combination
+                pick = choose_on_valid(verr)
+                cell["ens_pred"] = {k: pred[k][np.arange(a.seeds), pick].mean(0).astype(np.float32).tolist()
+                                    for k in tests}
             store.put(name, cell, conf)
             cell = store.get(name, conf)
             n_g = len(g)
@@ -212,6 +220,13 @@ def main(argv=None) -> dict:
             if a.beyond and name == "PKD":
                 rrmse_table[k]["PKD-val"], rrmse_table[k]["ensemble"] = r["val"], r["val_ens"]
                 choices[k] = {"PKD-val": r["choice"]}
+
+    if a.beyond:
+        # PKD-val ensemble and residual-ensemble together: the mean of all 2 x seeds members
+        ens = {name: store.get(name, confs[name])["ens_pred"] for name in ("PKD", "residual")}
+        for k, ts in tests.items():
+            both = np.stack([np.asarray(ens["PKD"][k]), np.asarray(ens["residual"][k])])
+            rrmse_table[k]["PKD+residual-ensemble"] = summarise(ensemble_rrmse(both, ts.tau, ts.mask)[None])
 
     results = {"arm": arm.name, "rrmse": rrmse_table, "timing": timing,
                "config": {**base, "LfS": {"cfg": LFS["cfg"]._asdict(), "hyper": LFS["hp"]},

@@ -124,7 +124,11 @@ def test_real_mtm_exports_the_residual_ensemble(tmp_path, data_dir):
     """--beyond --export: the residual-ensemble file reproduces the results' residual-ensemble row."""
     res = real_mtm.main(["--arm-dir", str(data_dir / "MTML_34863"), "--out", str(tmp_path), "--seeds", "2",
                          "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation", "--beyond",
-                         "--export", str(tmp_path / "model")])
+                         "--choose-tp", "150", "--export", str(tmp_path / "model")])
+    # --choose-tp crosses the 5 schedules with T^p 300 and 150; choices index that grid
+    grid = res["config"]["beyond_grid"]
+    assert len(grid) == 10 and grid[0] == real_mtm.PKD_REF and grid[5] == {**real_mtm.PKD_REF, "T_p": 150}
+    assert max(max(c["PKD-val"]) for c in res["choices"].values()) < 10
     from pkd_jax.data import load_arm_dir
     from pkd_jax.deploy import load_model
     m = load_model(tmp_path / "model" / "MTML_34863_residual-ensemble.npz")
@@ -134,6 +138,12 @@ def test_real_mtm_exports_the_residual_ensemble(tmp_path, data_dir):
     pred = np.stack([np.where(ui > 0.5, *m.predict_both(qi)) for qi, ui in zip(q, u)])
     got = 100 * np.sqrt(np.mean((pred - tau) ** 2, 0) / np.mean(tau ** 2, 0)).mean()
     assert abs(got - res["rrmse"]["N40"]["residual-ensemble"]["avg_mean"]) < 0.05
+    # the PKD + residual combination is the mean of the two ensembles' mean predictions
+    cells = {n: json.loads((tmp_path / "cells" / f"{n}.json").read_text()) for n in ("PKD", "residual")}
+    cells = {n: c.get("cell", c) for n, c in cells.items()}
+    both = 0.5 * (np.asarray(cells["PKD"]["ens_pred"]["N40"]) + np.asarray(cells["residual"]["ens_pred"]["N40"]))
+    want = 100 * np.sqrt(np.mean((both - tau) ** 2, 0) / np.mean(tau ** 2, 0)).mean()
+    assert abs(want - res["rrmse"]["N40"]["PKD+residual-ensemble"]["avg_mean"]) < 0.01
 
 
 def test_data_efficiency_beyond_rows(tmp_path):
