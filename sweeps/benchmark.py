@@ -1,9 +1,10 @@
-"""Benchmark: one vmapped training call vs the same trainings one at a time, and the
+"""Benchmark: one vmapped training call vs the chunked call (stopped members dropped every
+``--chunk`` epochs) vs the same trainings one at a time, and the
 throughput of the ground-truth gravity (MJX vs plain MuJoCo vs the pure-JAX DH gradient).
 
     python sweeps/benchmark.py --out results/bench [--seeds 3 --sizes 10 100 1000 --max-epochs 200]
 
-Both modes train the same cells of the simulated data-efficiency study (same data, keys,
+All three modes train the same cells of the simulated data-efficiency study (same data, keys,
 early stopping); the loop compiles once (all cells share padded shapes) and calls ``jit(train)``
 per cell. Times are wall seconds on this machine, split into compile and run; quote the ratio,
 not the absolute numbers (noisy machines). Writes ``OUT/benchmark.json`` and prints a table.
@@ -50,6 +51,7 @@ def bench_training(a, arm, data):
     if a.method == "pkd":
         ptm = jax.vmap(lambda k: sample_ptm(k, theta, a.teacher_samples, arm.limits))(keys)
     res, tv = train_many(cfg, keys, hp, sys_runs, ptm, val_runs, axes=(0, None, 0, 0, 0))
+    res_c, tc = train_many(cfg, keys, hp, sys_runs, ptm, val_runs, axes=(0, None, 0, 0, 0), chunk=a.chunk)
 
     one = jax.jit(make_train(cfg))
     at = lambda tree, i: None if tree is None else jax.tree.map(lambda x: x[i], tree)  # noqa: E731
@@ -71,6 +73,11 @@ def bench_training(a, arm, data):
             "max_epochs": a.max_epochs,
             "vmap": {"compile_s": tv["compile_s"], "run_s": tv["run_s"]},
             "loop": {"compile_s": t1 - t0, "run_s": t2 - t1},
+            "chunked": {"compile_s": tc["compile_s"], "run_s": tc["run_s"], "chunk": a.chunk,
+                        "batch_sizes": tc["batch_sizes"]},
+            "ratio_chunked_run": tc["run_s"] / tv["run_s"],
+            "ratio_chunked_total": (tc["compile_s"] + tc["run_s"]) / (tv["compile_s"] + tv["run_s"]),
+            "chunked_same_stop_epochs": bool(np.array_equal(np.asarray(res_c.stop_epoch), np.asarray(res.stop_epoch))),
             "ratio_total": (t1 - t0 + t2 - t1) / (tv["compile_s"] + tv["run_s"]),
             "ratio_run": (t2 - t1) / tv["run_s"],
             "epochs_vmap_max": int(np.max(res.stop_epoch)), "epochs_loop_sum": int(np.sum(stops)),
@@ -104,6 +111,7 @@ def main(argv=None):
     ap.add_argument("--batches", type=int, nargs="+", default=[1024, 30000])
     ap.add_argument("--mujoco-configs", type=int, default=5000, help="configurations timed with plain mujoco")
     ap.add_argument("--skip-training", action="store_true")
+    ap.add_argument("--chunk", type=int, default=50, help="epochs between compactions in the chunked mode")
     a = ap.parse_args(argv)
     arm = sim.load_arm()
     out = {"device": str(jax.devices()[0]), "backend": jax.default_backend()}
@@ -125,9 +133,12 @@ def main(argv=None):
         t = out["training"]
         print(f"training {t['method']}: {t['runs']} runs (T^s {t['T_s']}, T^p {t['T_p']}, <= {t['max_epochs']} epochs)")
         print(f"  {'mode':<6} {'compile s':>10} {'run s':>8} {'total s':>8}")
-        for m in ("vmap", "loop"):
+        for m in ("vmap", "chunked", "loop"):
             c, r = t[m]["compile_s"], t[m]["run_s"]
-            print(f"  {m:<6} {c:10.1f} {r:8.1f} {c + r:8.1f}")
+            print(f"  {m:<7} {c:10.1f} {r:8.1f} {c + r:8.1f}")
+        print(f"  chunked (every {t['chunked']['chunk']} epochs, batch sizes {t['chunked']['batch_sizes']}) / vmap: "
+              f"total {t['ratio_chunked_total']:.2f}x, run {t['ratio_chunked_run']:.2f}x; "
+              f"same stop epochs: {t['chunked_same_stop_epochs']}")
         print(f"  loop / vmap: total {t['ratio_total']:.2f}x, run {t['ratio_run']:.2f}x; "
               f"epochs: vmap max {t['epochs_vmap_max']} x {t['runs']} members, loop sum {t['epochs_loop_sum']}; "
               f"same stop epochs: {t['same_stop_epochs']}; best validation loss max rel. diff "
