@@ -237,8 +237,9 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
     and initialisation. ``residual_theta``: train a residual student tau_hat = PTM + net on
     targets minus the teacher (its teacher samples become zero targets); ``psi`` is that
     teacher's potential basis (default the MTM's). Give a residual student
-    ``cfg.zero_output_layer=True`` (as :data:`pkd_jax.simstudy.RESIDUAL` does): it then starts
-    as its teacher, and early stopping can keep the teacher but never untrained random nets.
+    ``cfg.stop_after_ramp=True`` and ``cfg.zero_output_layer=True``, as
+    :data:`pkd_jax.simstudy.RESIDUAL` does: with lambda near 1 its validation loss first gets
+    worse, so without the wait early stopping ends many runs at their initial nets.
     ``chunk``: compaction every ``chunk`` epochs (:func:`train_many`).
     ``tests`` maps names to test sets. Returns (err, verr, pred, TrainResult, timing): per test
     name err[name] (R0, G, n) RRMSE and pred[name] (R0, G, N, n) predictions; verr (R0, G) the
