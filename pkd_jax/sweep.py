@@ -116,7 +116,7 @@ def _train_chunked(cfg: TrainConfig, args, axes, chunk: int):
     compiled = {}
     sizes = _buckets(n_runs)
     active = np.flatnonzero(np.asarray(running(state)))
-    until, chunks = 0, 0
+    until, chunks, computed = 0, 0, 0
     while active.size:
         until += int(chunk)
         size = next(b for b in sizes if b >= active.size)
@@ -134,11 +134,17 @@ def _train_chunked(cfg: TrainConfig, args, axes, chunk: int):
         state = jax.tree.map(lambda x, y: x.at[active].set(y[:active.size]), state, new)
         active = active[np.asarray(running(new))[:active.size]]
         chunks += 1
+        computed += size * min(int(chunk), cfg.max_epochs - (until - int(chunk)))
         if until % (10 * int(chunk)) == 0 or not active.size:
             progress(f"  epoch {until}: {active.size} of {n_runs} members still training "
                      f"({t_run:.0f} s run, {t_comp:.0f} s compile)")
-    return st.finish(state), {"compile_s": t_comp, "run_s": t_run, "runs": n_runs, "devices": 1,
-                              "chunk": int(chunk), "chunks": chunks, "batch_sizes": sorted(compiled)}
+    res = st.finish(state)
+    until_max = int(np.max(np.asarray(res.stop_epoch)))   # what one lock-step call would have run
+    return res, {"compile_s": t_comp, "run_s": t_run, "runs": n_runs, "devices": 1, "chunk": int(chunk),
+                 "chunks": chunks, "batch_sizes": sorted(compiled),
+                 "member_epochs_at_most": computed,            # batch size x chunk length, summed
+                 "member_epochs_one_call": n_runs * until_max,  # runs x the slowest run's epochs
+                 "member_epochs_useful": int(np.sum(np.asarray(res.stop_epoch)))}
 
 
 def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples,
