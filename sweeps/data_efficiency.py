@@ -55,8 +55,9 @@ def parse(argv, quick: dict = QUICK, description: str = __doc__):
     ap.add_argument("--seed", type=int, default=0, help="master seed")
     ap.add_argument("--beyond", action="store_true",
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
-    ap.add_argument("--chunk", type=int, default=50,
-                    help="drop stopped members from the vmapped batch every CHUNK epochs (0: one call)")
+    ap.add_argument("--chunk", type=int, default=None,
+                    help="drop stopped members from the vmapped batch every CHUNK epochs (0: one call; "
+                         "default 50, with --quick 0: its cells are too small to repay the extra compiles)")
     ap.add_argument("--choose-tp", type=int, nargs="+", default=(), metavar="T_P",
                     help="with --beyond: also these T^p (<= --teacher-samples) for every schedule, chosen on validation")
     a = ap.parse_args(argv)
@@ -68,6 +69,7 @@ def parse(argv, quick: dict = QUICK, description: str = __doc__):
     a.test = a.test if a.test is not None else (QUICK["test"] if q else 20000)
     a.dense = a.dense if a.dense is not None else (QUICK["dense"] if q else 20000)
     a.pool = a.pool if a.pool is not None else max(a.sizes)
+    a.chunk = a.chunk if a.chunk is not None else (0 if q else 50)
     for name in ("seeds", "teacher_samples", "max_epochs", "test", "dense", "valid_min", "pool"):
         if getattr(a, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
