@@ -282,6 +282,25 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
     return err, verr, pred, res, t
 
 
+def add_run_options(ap, chunk_default: int | None = 50) -> None:
+    """``--chunk`` and ``--choose-tp`` of the study scripts (checked by :func:`check_run_options`)."""
+    ap.add_argument("--chunk", type=int, default=chunk_default,
+                    help="drop stopped members from the vmapped batch every CHUNK epochs (0: one call; "
+                         f"default {chunk_default if chunk_default is not None else '50, with --quick 0'})")
+    ap.add_argument("--choose-tp", type=int, nargs="+", default=(), metavar="T_P",
+                    help="with --beyond: also these T^p (<= --teacher-samples) for every schedule, chosen on validation")
+
+
+def check_run_options(ap, a) -> None:
+    """``ap.error`` naming a bad ``--chunk`` / ``--choose-tp`` (needs ``a.beyond``, ``a.teacher_samples``)."""
+    if a.choose_tp and not a.beyond:
+        ap.error("--choose-tp needs --beyond")
+    if a.choose_tp and not all(1 <= t <= a.teacher_samples for t in a.choose_tp):
+        ap.error(f"--choose-tp values must be in [1, --teacher-samples = {a.teacher_samples}], got {list(a.choose_tp)}")
+    if a.chunk < 0:
+        ap.error(f"--chunk must be >= 0 epochs (0: one call), got {a.chunk}")
+
+
 def with_teacher_sizes(grid: Sequence[dict], t_p: Sequence[int], full: int) -> list[dict]:
     """The grid crossed with teacher sample counts: ``grid`` itself (all ``full`` teacher
     samples; entry 0 stays the baseline), then every entry again for each T^p in ``t_p`` other

@@ -25,6 +25,7 @@ import sys
 
 from pkd_jax import sim
 from pkd_jax.simstudy import GRID, LFS, PKD, PKD_PAPER, StudyConfig, run_study
+from pkd_jax.sweep import add_run_options, check_run_options
 
 DEFAULT_SIZES = (10, 50, 100, 500, 1000, 5000)
 QUICK = dict(seeds=2, sizes=(10, 100, 1000), teacher_samples=5000, max_epochs=300, test=2000, dense=5000)
@@ -55,11 +56,7 @@ def parse(argv, quick: dict = QUICK, description: str = __doc__):
     ap.add_argument("--seed", type=int, default=0, help="master seed")
     ap.add_argument("--beyond", action="store_true",
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
-    ap.add_argument("--chunk", type=int, default=None,
-                    help="drop stopped members from the vmapped batch every CHUNK epochs (0: one call; "
-                         "default 50, with --quick 0: its cells are too small to repay the extra compiles)")
-    ap.add_argument("--choose-tp", type=int, nargs="+", default=(), metavar="T_P",
-                    help="with --beyond: also these T^p (<= --teacher-samples) for every schedule, chosen on validation")
+    add_run_options(ap, chunk_default=None)
     a = ap.parse_args(argv)
     q = a.quick
     a.seeds = a.seeds if a.seeds is not None else (QUICK["seeds"] if q else 10)
@@ -73,12 +70,7 @@ def parse(argv, quick: dict = QUICK, description: str = __doc__):
     for name in ("seeds", "teacher_samples", "max_epochs", "test", "dense", "valid_min", "pool"):
         if getattr(a, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
-    if a.choose_tp and not a.beyond:
-        ap.error("--choose-tp needs --beyond")
-    if a.choose_tp and not all(1 <= t <= a.teacher_samples for t in a.choose_tp):
-        ap.error(f"--choose-tp values must be in [1, --teacher-samples = {a.teacher_samples}], got {list(a.choose_tp)}")
-    if a.chunk < 0:
-        ap.error(f"--chunk must be >= 0 epochs (0: one call), got {a.chunk}")
+    check_run_options(ap, a)
     if min(a.sizes) < 1 or len(set(a.sizes)) != len(a.sizes):
         ap.error(f"--sizes must be distinct positive integers, got {a.sizes}")
     a.sizes = tuple(sorted(a.sizes))

@@ -25,7 +25,7 @@ from pkd_jax.data import REVOLUTE, load_arm_dir
 from pkd_jax.deploy import export_ensemble, export_model
 from pkd_jax.metrics import rrmse
 from pkd_jax.plots import bars_per_joint, curves
-from pkd_jax.sweep import (CellStore, atomic_write_csv, atomic_write_json, choose_on_valid, grid_rows, progress,
+from pkd_jax.sweep import (CellStore, add_run_options, check_run_options, atomic_write_csv, atomic_write_json, choose_on_valid, grid_rows, progress,
                            ensemble_rrmse, summarise, train_grid, with_teacher_sizes, write_table)
 from pkd_jax.teacher import from_dvrk_json, identify, ptm_predict, sample_ptm
 from pkd_jax.train import TrainConfig
@@ -91,19 +91,11 @@ def main(argv=None) -> dict:
                          "the residual-ensemble as DIR/<arm>_residual-ensemble.npz (pkd_jax.deploy)")
     ap.add_argument("--beyond", action="store_true",
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
-    ap.add_argument("--chunk", type=int, default=50,
-                    help="drop stopped members from the vmapped batch every CHUNK epochs (0: one call)")
-    ap.add_argument("--choose-tp", type=int, nargs="+", default=(), metavar="T_P",
-                    help="with --beyond: also these T^p (<= --teacher-samples) for every schedule, chosen on validation")
+    add_run_options(ap)
     a = ap.parse_args(argv)
-    if a.choose_tp and not a.beyond:
-        ap.error("--choose-tp needs --beyond")
-    if a.choose_tp and not all(1 <= t <= a.teacher_samples for t in a.choose_tp):
-        ap.error(f"--choose-tp values must be in [1, --teacher-samples = {a.teacher_samples}], got {list(a.choose_tp)}")
     if a.seeds < 1:
         ap.error("--seeds must be >= 1")
-    if a.chunk < 0:
-        ap.error(f"--chunk must be >= 0 epochs (0: one call), got {a.chunk}")
+    check_run_options(ap, a)
     if a.teacher_samples < 1:
         ap.error("--teacher-samples must be >= 1")
 

@@ -58,6 +58,15 @@ def test_cli_rejects_impossible_configs(capsys):
         data_efficiency.parse(["--out", "x", "--low-bias", "60", "--high-bias", "50"])
     with pytest.raises(SystemExit):
         data_efficiency.parse(["--out", "x", "--seeds", "0"])
+    with pytest.raises(SystemExit):
+        data_efficiency.parse(["--out", "x", "--choose-tp", "100"])
+    assert "--choose-tp needs --beyond" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        data_efficiency.parse(["--out", "x", "--beyond", "--choose-tp", "40000"])
+    assert "--choose-tp values must be in [1, --teacher-samples = 30000]" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        data_efficiency.parse(["--out", "x", "--chunk", "-1"])
+    assert "--chunk must be >= 0" in capsys.readouterr().err
 
 
 def test_teacher_of_bias_hits_the_target_and_zero_scale_is_identity():
