@@ -31,10 +31,13 @@ step() {  # name, seconds, command...
   timeout "$limit" "$@" > "$RUN/$name.log" 2>&1
   echo "$name rc=$? wall=$(( $(date +%s) - s ))s: $*" | tee -a "$OUT/steps.txt"
 }
-step bench 110 python3 sweeps/benchmark.py --out "$RUN/bench" --seeds 10 --sizes 10 100 1000 \
+step bench 90 python3 sweeps/benchmark.py --out "$RUN/bench" --seeds 10 --sizes 10 100 1000 \
   --max-epochs 500 --batches 30000 1000000
-step sim 170 python3 sweeps/data_efficiency.py --out "$RUN/sim" --chunk 0
-step real 150 python3 sweeps/real_mtm.py --arm-dir "$DATA/MTML_34863" --out "$RUN/real" --beyond --no-ablation --chunk 0
-step drift 110 python3 sweeps/drift_study.py --out "$RUN/drift" --data-dir "$DATA"
+step sim 120 python3 sweeps/data_efficiency.py --out "$RUN/sim" --chunk 0
+step real 110 python3 sweeps/real_mtm.py --arm-dir "$DATA/MTML_34863" --out "$RUN/real" --beyond --no-ablation --chunk 0
+step drift 80 python3 sweeps/drift_study.py --out "$RUN/drift" --data-dir "$DATA"
+# the simulated --beyond study (issue 12) with the time left; its cells come back under $OUT so
+# that a CPU run with the same --out resumes whatever did not finish here
+step simbeyond 150 python3 sweeps/data_efficiency.py --out "$OUT/simbeyond" --beyond --chunk 0
 (cd "$RUN" && find . \( -name '*.log' -o -name '*.json' -o -name '*.csv' -o -name 'table.txt' \) -not -path '*/cells/*' \
   | tar czf "$OUT/all.tgz" -T -)
