@@ -132,7 +132,8 @@ def _git(*args: str) -> str | None:
 
 
 def provenance(argv: list[str] | None = None) -> dict:
-    """What produced a result: git commit and whether the tree was dirty, the command line,
+    """What produced a result: git commit (``$PKD_JAX_COMMIT`` for a tree without git) and whether
+    the tree was dirty, the command line,
     Python / JAX / jaxlib / numpy / scipy / mujoco / mujoco-mjx versions, the device(s).
     Imports JAX lazily (this module stays free of numerics)."""
     import jax
@@ -148,7 +149,10 @@ def provenance(argv: list[str] | None = None) -> dict:
             return None
 
     status = _git("status", "--porcelain", "--untracked-files=no")
-    return {"commit": _git("rev-parse", "HEAD"), "dirty": None if status is None else bool(status),
+    commit = _git("rev-parse", "HEAD")
+    if commit is None:  # an exported tree (git archive) run where git is absent: its stated commit
+        commit = os.environ.get("PKD_JAX_COMMIT") or None
+    return {"commit": commit, "dirty": None if status is None else bool(status),
             "command": " ".join([Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python",
                                  *(sys.argv[1:] if argv is None else argv)]),
             "python": platform.python_version(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,

@@ -17,11 +17,12 @@ SITE=/tmp/site
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target "$SITE" "$WHL"/*.whl || exit 1
 python3 -c "import matplotlib" 2>/dev/null || \
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target "$SITE" "$WHL"/mpl/*.whl
+[ -f COMMIT ] && export PKD_JAX_COMMIT="$(cat COMMIT)"  # the exported tree's commit, for provenance
 export PYTHONPATH="$SITE:$PWD" PYTHONUNBUFFERED=1 MPLBACKEND=Agg
 RUN=/tmp/gpu_run
 mkdir -p "$RUN"
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
-  git rev-parse HEAD 2>/dev/null || echo "commit: unknown (no .git)"
+  git rev-parse HEAD 2>/dev/null || echo "commit ${PKD_JAX_COMMIT:-unknown (no .git)}"
   python3 -c "import sys, jax, jaxlib, mujoco, numpy; print(sys.version.split()[0], 'jax', jax.__version__, 'jaxlib', jaxlib.__version__, 'mujoco', mujoco.__version__, 'numpy', numpy.__version__, jax.devices())"
 } > "$OUT/gpu.txt" 2>&1
 
