@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 
-def add_run_options(ap, chunk_default: int | None = 50) -> None:
-    """``--chunk`` and ``--choose-tp`` of the study scripts (checked by :func:`check_run_options`)."""
-    ap.add_argument("--chunk", type=int, default=chunk_default,
-                    help="drop stopped members from the vmapped batch every CHUNK epochs (0: one call; "
-                         f"default {chunk_default if chunk_default is not None else '50, with --quick 0'})")
+def add_run_options(ap) -> None:
+    """``--chunk``, ``--group`` and ``--choose-tp`` of the study scripts (checked by
+    :func:`check_run_options`)."""
+    ap.add_argument("--chunk", type=int, default=0,
+                    help="train all members in one vmapped batch and drop the stopped ones every CHUNK epochs "
+                         "(0, the default: no chunks; then --group applies)")
+    ap.add_argument("--group", default="auto",
+                    help="members trained in lock-step, the groups one after another in the same call: 'auto' "
+                         "(default: groups of about 15000 training rows on a CPU, all members on a GPU), 'all' "
+                         "(one vmapped call) or a number (pkd_jax.runner.train_many)")
     ap.add_argument("--choose-tp", type=int, nargs="+", default=(), metavar="T_P",
                     help="with --beyond: also these T^p (<= --teacher-samples) for every schedule, chosen on validation")
 
@@ -20,6 +25,24 @@ def check_run_options(ap, a) -> None:
         ap.error(f"--choose-tp values must be in [1, --teacher-samples = {a.teacher_samples}], got {list(a.choose_tp)}")
     if a.chunk < 0:
         ap.error(f"--chunk must be >= 0 epochs (0: one call), got {a.chunk}")
+    a.group = parse_group(ap, a.group)
+    if a.chunk and a.group not in ("auto", None):
+        ap.error(f"--chunk {a.chunk} drops members from one vmapped batch; it cannot be combined with --group {a.group}")
+
+
+def parse_group(ap, text):
+    """``--group``: "auto", "all" (-> None) or an int >= 1; ``ap.error`` otherwise."""
+    if text in ("auto", None):
+        return text
+    if text == "all":
+        return None
+    try:
+        g = int(text)
+    except (TypeError, ValueError):
+        g = 0
+    if g < 1:
+        ap.error(f"--group must be 'auto', 'all' or an integer >= 1, got {text!r}")
+    return g
 
 
 class UserError(Exception):

@@ -161,7 +161,7 @@ def cell_spec(ln: Learner, prof: Profile, *, revolute: tuple, max_epochs: int, b
 
 def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Samples, valid: Samples,
                tests: dict, revolute, ptm: Samples | None = None, residual_theta=None, psi=psi_mtm,
-               chunk: int | None = None):
+               chunk: int | None = None, group="auto"):
     """Train every member of a group (leading axis R0 of keys, sys, valid, ptm) with every
     setting of ``grid`` (dicts of Hyper fields over ``hp0``) in ONE vmapped call.
 
@@ -176,7 +176,8 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
     ``cfg.stop_after_ramp=True`` and ``cfg.zero_output_layer=True``, as
     the registry's ``residual`` learner does: with lambda near 1 its validation loss first gets
     worse, so without the wait early stopping ends many runs at their initial nets.
-    ``chunk``: compaction every ``chunk`` epochs (:func:`train_many`).
+    ``chunk``: compaction every ``chunk`` epochs; ``group``: members in lock-step groups
+    (:func:`train_many`).
     ``tests`` maps names to test sets. Returns (err, verr, pred, TrainResult, timing): per test
     name err[name] (R0, G, n) RRMSE and pred[name] (R0, G, N, n) predictions; verr (R0, G) the
     avg validation RRMSE in N*m.
@@ -201,7 +202,7 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
         sys_r, val_r = residual_samples(residual_theta, sys_r, psi), residual_samples(residual_theta, val_r, psi)
         ptm_r = None if ptm_r is None else residual_samples(residual_theta, ptm_r, psi)
         off_val = ptm_predict(residual_theta, val_true.q, val_true.u, psi)
-    res, t = train_many(cfg, keys_r, hp, sys_r, ptm_r, val_r, axes=(0, 0, 0, 0, 0), chunk=chunk)
+    res, t = train_many(cfg, keys_r, hp, sys_r, ptm_r, val_r, axes=(0, 0, 0, 0, 0), chunk=chunk, group=group)
     err, pred = {}, {}
     for name, test in tests.items():
         off = None if residual_theta is None else ptm_predict(residual_theta, test.q, test.u, psi)

@@ -49,7 +49,8 @@ class RealConfig(NamedTuple):
     max_epochs: int = 2000
     ablation: bool = True
     beyond: bool = False
-    chunk: int | None = 50
+    chunk: int | None = None      # compaction every `chunk` epochs of one vmapped call (train_many)
+    group: object = "auto"        # members in lock-step groups (train_many); None: one vmapped call
     choose_tp: tuple = ()
     export: str | None = None
     keep_outliers: bool = False   # train and validate on rows pkd_jax.quality flags (default: excluded)
@@ -197,7 +198,8 @@ def train_cell(st: RealStudy, ln: Learner, spec: tuple, out: Path) -> dict:
     sets = {**st.tests, VALID: st.valid}   # the validation split too: the rows' validation scores
     err, verr, pred, res, t = train_grid(cfg, hp, grid, st.init_keys, _per_seed(st, st.train), _per_seed(st, st.valid),
                                          sets, REVOLUTE, st.ptm_sets if uses_teacher(ln) else None,
-                                         st.theta if ln.residual else None, chunk=st.rc.chunk)
+                                         st.theta if ln.residual else None, chunk=st.rc.chunk,
+                                         group=st.rc.group)
     if export_path(st, ln.name) is not None:
         _export(st, ln, res, verr, grid, hp)
     pick = choose_on_valid(verr)

@@ -38,7 +38,7 @@ def _row(err: np.ndarray) -> dict:
 
 
 def replay(sets: cal.SimSets, limits, seeds: int = 10, max_epochs: int = 2000, T_p: int = 30000,
-           chunk: int | None = 50, learners=("LfS", "PKD")) -> dict:
+           chunk: int | None = None, learners=("LfS", "PKD")) -> dict:
     """{"PTM": {"avg", "per_joint", "noiseless": {...}, "lsq"}, learner: {"avg_mean", "avg_std",
     "per_joint_mean", ..., "noiseless": {...}, "timing", "stop_epoch"}} on the measured test set
     (RRMSE %, the noiseless one under "noiseless")."""

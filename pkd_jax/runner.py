@@ -140,9 +140,74 @@ def _train_chunked(cfg: TrainConfig, args, axes, chunk: int):
                  "member_epochs_useful": int(np.sum(np.asarray(res.stop_epoch)))}
 
 
+GROUP_ROWS = 15000
+"""``group="auto"`` on a CPU: about this many training rows (D_sys + D_PTM, padded) per
+lock-step group. Measured (docs/performance.md, ``sweeps/benchmark.py``): on the 2-core CPU
+one member of 35000 rows per group trains fastest (a batched product of many members is
+slower per member than one member's plain product, and every member then stops on its own),
+while members of a few thousand rows gain from being vmapped in twos to fives."""
+
+
+def resolve_group(group, n_runs: int, rows: int, chunk=None, mesh=None) -> int | None:
+    """The lock-step group size of :func:`train_many`: None = all members in one vmapped call.
+
+    ``group``: "auto" (a CPU: ``max(1, GROUP_ROWS // rows)`` members per group, all of them
+    when that is at least ``n_runs``; other backends, a chunked call or a mesh: all), None, or
+    an int >= 1."""
+    if group == "auto":
+        if chunk is not None or mesh is not None or jax.default_backend() != "cpu":
+            return None
+        b = max(1, GROUP_ROWS // max(int(rows), 1))
+        return None if b >= n_runs else b
+    if group is None:
+        return None
+    if isinstance(group, str) or int(group) < 1:
+        raise ValueError(f"train_many: group must be 'auto', None or an int >= 1, got {group!r}")
+    if chunk is not None or mesh is not None:
+        raise ValueError("train_many: group (members in sequence) works with one device and no chunk; "
+                         "pass group=None to chunk or shard")
+    return None if int(group) >= n_runs else int(group)
+
+
+def _train_grouped(cfg: TrainConfig, args, axes, group: int):
+    """:func:`train_many` with the members in lock-step groups of ``group``, the groups one
+    after another inside ONE jitted call (``jax.lax.map(..., batch_size=group)``): a group
+    runs until its slowest member stops, so with ``group=1`` every member trains exactly its own
+    epochs. Same trainings as the vmapped call, up to float32 summation order."""
+    train = make_train(cfg)
+    mapped = [i for i, (a, ax) in enumerate(zip(args, axes)) if a is not None and ax == 0]
+
+    def run(*xs):
+        def one(z):
+            full = list(xs)
+            for i, zi in zip(mapped, z):
+                full[i] = zi
+            return train(*full)
+        return jax.lax.map(one, tuple(xs[i] for i in mapped), batch_size=None if group == 1 else group)
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(run).lower(*args).compile()
+    t1 = time.perf_counter()
+    res = jax.block_until_ready(compiled(*args))
+    t2 = time.perf_counter()
+    stops = np.asarray(res.stop_epoch)
+    n = stops.size
+    groups = [stops[i:i + group] for i in range(0, n - n % group, group)] + ([stops[n - n % group:]] if n % group else [])
+    return res, {"compile_s": t1 - t0, "run_s": t2 - t1, "runs": n, "devices": 1, "group": int(group),
+                 "member_epochs_at_most": int(sum(len(g) * g.max() for g in groups)),
+                 "member_epochs_one_call": int(n * stops.max()), "member_epochs_useful": int(stops.sum())}
+
+
 def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples,
-               axes=(0, None, None, None, None), shard: bool | None = None, chunk: int | None = None):
+               axes=(0, None, None, None, None), shard: bool | None = None, chunk: int | None = None,
+               group="auto"):
     """One ``jit(vmap(train))`` call. ``axes`` are vmap in_axes for (key, hyper, sys, ptm, valid).
+
+    ``group``: members trained in lock-step (:func:`resolve_group`): "auto" (default) picks
+    groups of about ``GROUP_ROWS`` training rows on a CPU, one group of all members (the plain
+    vmapped call) elsewhere; an int: groups of that many members, run one after another in the
+    same jitted call (:func:`_train_grouped`); None: one vmapped call. A change of execution,
+    not of the trainings (same results up to float32 summation order).
 
     ``chunk``: instead of one call, advance all members ``chunk`` epochs at a time and drop the
     members that stopped between the chunks (:func:`_train_chunked`; one device). Same
@@ -155,7 +220,8 @@ def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | N
     there is more than one device. The training code does not change: vmap over the leading
     axis is embarrassingly parallel and XLA partitions it.
 
-    Returns ``(TrainResult, timing)`` with timing = {"compile_s", "run_s", "runs", "devices"}.
+    Returns ``(TrainResult, timing)`` with timing = {"compile_s", "run_s", "runs", "devices"}
+    (plus the member-epoch counts and "group" or "chunk" where those modes ran).
     """
     validate_config(cfg)
     dof = len(cfg.revolute)
@@ -168,6 +234,10 @@ def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | N
         ptm, axes = None, axes[:3] + (None,) + axes[4:]
     n_runs = int(keys.shape[0])
     args = [keys, hp, sys, ptm, valid]
+    rows = sum(int(s.q.shape[-2]) for s in (sys, ptm) if s is not None)
+    g = resolve_group(group, n_runs, rows, chunk, _run_mesh(shard))
+    if g is not None:
+        return _train_grouped(cfg, args, axes, g)
     if chunk is not None:
         if int(chunk) < 1:
             raise ValueError(f"train_many: chunk must be >= 1 epochs (or None), got {chunk}")

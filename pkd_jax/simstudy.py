@@ -168,7 +168,8 @@ class StudyConfig(NamedTuple):
     noise: object = sim.NoiseLevels()   # None: noiseless training and validation data
     seed: int = 0
     beyond: bool = False                # PKD-val, seed ensembles, the residual student
-    chunk: int | None = 50              # compaction every `chunk` epochs (train_many); None: one call
+    chunk: int | None = None            # compaction every `chunk` epochs of one vmapped call (train_many)
+    group: object = "auto"              # members in lock-step groups (train_many); None: one vmapped call
     choose_tp: tuple = ()               # --beyond: T^p values (< T_p) crossed with the grids, chosen on validation
     learners: tuple = ()                # names of the registry's learners to run (default: all of the study)
     quick: bool = False                 # recorded only
@@ -269,7 +270,8 @@ def train_cell(st: Study, ln: Learner, teacher: str | None, spec: tuple, out: Pa
     pooled = {f"valid_{t}": pooled_valid(st, j) for j, t in enumerate(sizes)}
     err, verr, pred, res, t = train_grid(cfg, hp0, grid, st.run_keys, st.sys_runs, st.val_runs,
                                          {"test": test, **pooled}, cfg.revolute, ptm,
-                                         theta if ln.residual else None, st.psi, chunk=st.sc.chunk)
+                                         theta if ln.residual else None, st.psi, chunk=st.sc.chunk,
+                                         group=st.sc.group)
     n_t, n_g = len(sizes), len(grid)
     verr = verr.reshape(seeds, n_t, n_g)
     by_size = lambda a: a.reshape(seeds, n_t, n_g, *a.shape[2:])  # noqa: E731
@@ -330,7 +332,7 @@ def assemble(st: Study, cells: list, done: dict, prof: Profile = SIM) -> dict:
                                     "calibrated_on": "dense", "dense_avg_rrmse": round(100 * tinfo["rrmse"], 3)}}
     config = {**st.base, **{ln: {"cfg": prof.cfg[ln]._replace(revolute=(True,) * n_j)._asdict(), "hyper": prof.hp[ln]}
                             for ln in prof.cfg},
-              "grids": {k: v for k, v in prof.grid.items()}, "beyond": st.sc.beyond, "chunk": st.sc.chunk,
+              "grids": {k: v for k, v in prof.grid.items()}, "beyond": st.sc.beyond, "chunk": st.sc.chunk, "group": st.sc.group,
               "quick": st.sc.quick, "device": str(jax.devices()[0])}
     return {"teachers": res_t, "timing": {k: done[k]["timing"] for k in done} | {"data_s": st.t_data},
             "best_ptm_avg_rrmse": round(100 * float(st.best_joint.mean()), 3),

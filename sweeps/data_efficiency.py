@@ -131,7 +131,7 @@ def parse(argv, quick: dict = QUICK, description: str = __doc__, mjcf: bool = Fa
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
     ap.add_argument("--learners", nargs="+", default=(), metavar="NAME",
                     help="run only these learners of the registry (pkd_jax.methods.LEARNERS; default: all)")
-    add_run_options(ap, chunk_default=None)
+    add_run_options(ap)
     if mjcf:
         ap.add_argument("--arm", default="ideal", choices=tuple(ARMS),
                         help="the built-in simulated MTM: 'ideal' (the original) or 'twin' (calibrated to the real "
@@ -148,7 +148,6 @@ def parse(argv, quick: dict = QUICK, description: str = __doc__, mjcf: bool = Fa
     a.test = a.test if a.test is not None else (QUICK["test"] if q else 20000)
     a.dense = a.dense if a.dense is not None else (QUICK["dense"] if q else 20000)
     a.pool = a.pool if a.pool is not None else max(a.sizes)
-    a.chunk = a.chunk if a.chunk is not None else (0 if q else 50)
     for name in ("seeds", "teacher_samples", "max_epochs", "test", "dense", "valid_min", "pool"):
         if getattr(a, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
@@ -172,7 +171,7 @@ def study_config(a, noise=sim.NoiseLevels()) -> StudyConfig:
     return StudyConfig(seeds=a.seeds, sizes=a.sizes, T_p=a.teacher_samples, max_epochs=a.max_epochs, test=a.test,
                        dense=a.dense, pool=a.pool, valid_frac=a.valid_frac, valid_min=a.valid_min,
                        low_bias=a.low_bias, high_bias=a.high_bias, noise=None if a.no_noise else noise, seed=a.seed,
-                       beyond=a.beyond, quick=a.quick, chunk=a.chunk or None,
+                       beyond=a.beyond, quick=a.quick, chunk=a.chunk or None, group=a.group,
                        choose_tp=tuple(a.choose_tp), learners=tuple(a.learners))
 
 

@@ -101,7 +101,7 @@ def test_chunked_compaction_equals_one_call(sets, method):
                                                                               lam_steps=20)))
     hp = hp._replace(lr=jnp.linspace(0.02, 0.2, n))   # members stop at different epochs
     axes = (0, 0, None, None, None)
-    one, _ = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes)
+    one, _ = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=None)
     chunked, t = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, chunk=7)
     stops = np.asarray(one.stop_epoch)
     assert len(set(stops.tolist())) > 2                      # compaction had members to drop
@@ -113,6 +113,49 @@ def test_chunked_compaction_equals_one_call(sets, method):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="chunk"):
         train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, chunk=0)
+
+
+@pytest.mark.parametrize("method", ["lfs", "pkd"])
+def test_lockstep_groups_equal_separate_calls_and_one_vmapped_call(sets, method):
+    """group=1 (members one after another in one jitted call) is the loop over jit(train);
+    group=4 of 6 members (a remainder group of 2) matches the vmapped call as batched sums do."""
+    sys, ptm, valid = sets
+    cfg = TrainConfig(method=method, **CFG)
+    n = 6
+    keys = jax.random.split(jax.random.PRNGKey(12), n)
+    hp = Hyper(*(jnp.stack([jnp.asarray(v, jnp.float32)] * n) for v in hyper(lr=0.1, lam0=0.8, lam1=0.3,
+                                                                              lam_steps=20)))
+    hp = hp._replace(lr=jnp.linspace(0.02, 0.2, n))
+    axes = (0, 0, None, None, None)
+    seq, t1 = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=1)
+    train = jax.jit(make_train(cfg))
+    for i in range(n):
+        single = train(keys[i], jax.tree.map(lambda x: x[i], hp), sys, ptm, valid)
+        assert int(seq.stop_epoch[i]) == int(single.stop_epoch)
+        np.testing.assert_allclose(seq.valid_curve[i], single.valid_curve, rtol=1e-5, atol=1e-7)
+    stops = np.asarray(seq.stop_epoch)
+    assert t1["group"] == 1 and t1["member_epochs_at_most"] == t1["member_epochs_useful"] == stops.sum()
+    assert t1["member_epochs_one_call"] == n * stops.max()
+    one, _ = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=None)
+    grouped, t4 = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=4)
+    assert t4["member_epochs_at_most"] == 4 * stops[:4].max() + 2 * stops[4:].max()
+    np.testing.assert_array_equal(grouped.stop_epoch, one.stop_epoch)
+    np.testing.assert_allclose(grouped.valid_curve, one.valid_curve, rtol=1e-2, atol=2e-4)  # float32 order
+    for bad in (0, -1, "x"):
+        with pytest.raises(ValueError, match="group"):
+            train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=bad)
+    with pytest.raises(ValueError, match="group"):
+        train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=2, chunk=5)
+
+
+def test_auto_group_follows_the_rows_on_a_cpu():
+    from pkd_jax.runner import GROUP_ROWS, resolve_group
+    assert jax.default_backend() == "cpu"
+    assert resolve_group("auto", 60, 35000) == 1                       # the full study's PKD cell
+    assert resolve_group("auto", 60, 5000) == GROUP_ROWS // 5000        # its LfS cell
+    assert resolve_group("auto", 30, 300) is None                      # small members: one vmapped call
+    assert resolve_group("auto", 60, 35000, chunk=50) is None          # chunks need the vmapped batch
+    assert resolve_group(7, 6, 100) is None and resolve_group(None, 6, 100) is None
 
 
 def test_padding_does_not_change_training(sets):
