@@ -13,6 +13,9 @@ def add_run_options(ap) -> None:
                     help="members trained in lock-step, the groups one after another in the same call: 'auto' "
                          "(default: groups of about 15000 training rows on a CPU, all members on a GPU), 'all' "
                          "(one vmapped call) or a number (pkd_jax.runner.train_many)")
+    ap.add_argument("--teacher-batch", type=int, default=0, metavar="N",
+                    help="PKD's teacher loss on a fresh subset of N teacher samples per epoch (0, the default: "
+                         "all of them, as the paper; a change of the algorithm, docs/performance.md)")
     ap.add_argument("--choose-tp", type=int, nargs="+", default=(), metavar="T_P",
                     help="with --beyond: also these T^p (<= --teacher-samples) for every schedule, chosen on validation")
 
@@ -25,6 +28,8 @@ def check_run_options(ap, a) -> None:
         ap.error(f"--choose-tp values must be in [1, --teacher-samples = {a.teacher_samples}], got {list(a.choose_tp)}")
     if a.chunk < 0:
         ap.error(f"--chunk must be >= 0 epochs (0: one call), got {a.chunk}")
+    if a.teacher_batch < 0:
+        ap.error(f"--teacher-batch must be >= 0 (0: all teacher samples), got {a.teacher_batch}")
     a.group = parse_group(ap, a.group)
     if a.chunk and a.group not in ("auto", None):
         ap.error(f"--chunk {a.chunk} drops members from one vmapped batch; it cannot be combined with --group {a.group}")

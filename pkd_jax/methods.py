@@ -147,11 +147,14 @@ def with_teacher_sizes(grid: Sequence[dict], t_p: Sequence[int], full: int) -> l
 
 
 def cell_spec(ln: Learner, prof: Profile, *, revolute: tuple, max_epochs: int, beyond: bool,
-              T_p: int = 0, choose_tp: Sequence[int] = ()) -> tuple[TrainConfig, dict, list[dict]]:
+              T_p: int = 0, choose_tp: Sequence[int] = (), teacher_batch: int = 0) -> tuple[TrainConfig, dict, list[dict]]:
     """(TrainConfig, Hyper fields, grid) of learner ``ln`` in a study of profile ``prof``.
     A teacher objective's grid (more than the paper's entry) is crossed with ``choose_tp``
-    (:func:`with_teacher_sizes`)."""
+    (:func:`with_teacher_sizes`); ``teacher_batch`` > 0 sets ``TrainConfig.teacher_batch`` of
+    teacher objectives (teacher minibatches, off by default)."""
     cfg = prof.cfg[ln.objective]._replace(revolute=tuple(revolute), max_epochs=int(max_epochs), **dict(ln.flags))
+    if teacher_batch and OBJECTIVES[ln.objective].teacher:
+        cfg = cfg._replace(teacher_batch=int(teacher_batch))
     full = list(prof.grid[ln.objective])
     grid = full if (ln.grid == "always" or (ln.grid == "beyond" and beyond)) else full[:1]
     if OBJECTIVES[ln.objective].teacher and len(grid) > 1:

@@ -51,6 +51,7 @@ class RealConfig(NamedTuple):
     beyond: bool = False
     chunk: int | None = None      # compaction every `chunk` epochs of one vmapped call (train_many)
     group: object = "auto"        # members in lock-step groups (train_many); None: one vmapped call
+    teacher_batch: int = 0        # teacher minibatches of PKD (TrainConfig.teacher_batch); 0: full batch
     choose_tp: tuple = ()
     export: str | None = None
     keep_outliers: bool = False   # train and validate on rows pkd_jax.quality flags (default: excluded)
@@ -136,7 +137,8 @@ def study_cells(st: RealStudy, prof: Profile = REAL) -> list[tuple[str, Learner,
     """(key, learner, (cfg, hp, grid), stored configuration) of every cell: the registry's
     learners, then the normalisation ablation of PKD."""
     rc = st.rc
-    kw = dict(revolute=REVOLUTE, max_epochs=rc.max_epochs, beyond=rc.beyond, T_p=rc.T_p, choose_tp=rc.choose_tp)
+    kw = dict(revolute=REVOLUTE, max_epochs=rc.max_epochs, beyond=rc.beyond, T_p=rc.T_p, choose_tp=rc.choose_tp,
+              teacher_batch=rc.teacher_batch)
     lns = learners(rc.beyond, rc.learners)
     if rc.ablation:
         pkd = learner("PKD")

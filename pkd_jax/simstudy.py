@@ -170,6 +170,7 @@ class StudyConfig(NamedTuple):
     beyond: bool = False                # PKD-val, seed ensembles, the residual student
     chunk: int | None = None            # compaction every `chunk` epochs of one vmapped call (train_many)
     group: object = "auto"              # members in lock-step groups (train_many); None: one vmapped call
+    teacher_batch: int = 0              # teacher minibatches of PKD (TrainConfig.teacher_batch); 0: full batch
     choose_tp: tuple = ()               # --beyond: T^p values (< T_p) crossed with the grids, chosen on validation
     learners: tuple = ()                # names of the registry's learners to run (default: all of the study)
     quick: bool = False                 # recorded only
@@ -235,7 +236,7 @@ def study_cells(st: Study, prof: Profile = SIM) -> list[tuple[str, Learner, str 
     out = []
     for ln in learners(st.sc.beyond, st.sc.learners):
         spec = cell_spec(ln, prof, revolute=(True,) * st.arm.n, max_epochs=st.sc.max_epochs, beyond=st.sc.beyond,
-                         T_p=st.sc.T_p, choose_tp=st.sc.choose_tp)
+                         T_p=st.sc.T_p, choose_tp=st.sc.choose_tp, teacher_batch=st.sc.teacher_batch)
         for t in (st.teachers if uses_teacher(ln) else [None]):
             cfg, hp, grid = spec
             conf = {**st.base, "cfg": config_record(cfg), "hyper": hp, "grid": grid, "residual": ln.residual,

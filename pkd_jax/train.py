@@ -57,6 +57,8 @@ class TrainConfig(NamedTuple):
     stop_after_ramp: bool = False       # PKD: no early stop before epoch lam_steps (the lambda ramp's end)
     net: str = "dual"                   # architecture (pkd_jax.model.ARCHITECTURES): "dual" (eq. 19),
                                         # "potential" / "potential+free" (pkd_jax.potential)
+    teacher_batch: int = 0              # PKD: L_ptm on a fresh subset of this many teacher samples per
+                                        # epoch (0: all of them, the paper); a change of the algorithm
 
 
 def config_record(cfg: TrainConfig) -> dict:
@@ -110,6 +112,8 @@ def validate_config(cfg: TrainConfig) -> None:
         raise ValueError("TrainConfig.revolute is empty")
     if cfg.net not in ARCHITECTURES:
         raise ValueError(f"TrainConfig.net={cfg.net!r}; choose one of {tuple(ARCHITECTURES)}")
+    if int(cfg.teacher_batch) < 0:
+        raise ValueError(f"TrainConfig.teacher_batch={cfg.teacher_batch}: must be >= 0 (0: full batch)")
     if cfg.zero_output_layer and cfg.net != "dual":
         raise ValueError(f"TrainConfig.zero_output_layer is implemented for net='dual' only, not {cfg.net!r}")
 
@@ -177,6 +181,7 @@ class TrainState(NamedTuple):
     vc: jnp.ndarray          # (max_epochs,) validation loss per epoch
     stats: Stats             # normalisation statistics (fixed at the start)
     min_epochs: jnp.ndarray  # no early stop before this epoch (``stop_after_ramp``)
+    key: jax.Array           # the run's key (``teacher_batch``: the order of the teacher samples)
 
 
 class Stepper(NamedTuple):
@@ -210,34 +215,49 @@ def make_stepper(cfg: TrainConfig) -> Stepper:
         both, y = ARCHITECTURES[cfg.net].bind(stats, s.q, cfg.revolute), normalise_out(stats, s.tau)
         return lambda params: masked_loss(cfg.loss, select(s.u, *both(params)), y, s.mask)
 
-    def losses(stats, hp, sys, ptm, valid):
+    def teacher_windows(key, ptm: Samples):
+        """``cfg.teacher_batch`` = N < T^p: epoch -> the teacher samples of that epoch, a window
+        of N rows of one random permutation of D_PTM (from the run's key), moving N rows an
+        epoch and wrapping around, so every teacher sample is used once per T^p / N epochs.
+        Padding rows (mask 0, e.g. a smaller T^p of the grid) stay masked in their windows."""
+        n_p, n = int(ptm.q.shape[0]), int(cfg.teacher_batch)
+        perm = jax.random.permutation(jax.random.fold_in(key, 0x7EAC), n_p)
+        ring = jax.tree.map(lambda a: jnp.concatenate([a[perm], a[perm[:n]]]), ptm)
+        return lambda epoch: jax.tree.map(
+            lambda a: jax.lax.dynamic_slice_in_dim(a, (epoch * n) % n_p, n), ring)
+
+    def losses(stats, hp, sys, ptm, valid, key=None):
         terms = [set_loss(stats, s) for s in fit_sets(sys, ptm)]
         valid_loss = set_loss(stats, valid)
+        window = None
+        if obj.teacher and 0 < int(cfg.teacher_batch) < int(ptm.q.shape[0]):
+            window = teacher_windows(key, ptm)
 
         def data_loss(params, epoch):
             l_sys = terms[0](params)
             if obj.teacher:
-                l_sys = pkd_mix(l_sys, terms[1](params), lam_schedule(epoch, hp.lam0, hp.lam1, hp.lam_steps), cfg.mix)
+                l_ptm = terms[1](params) if window is None else set_loss(stats, window(epoch))(params)
+                l_sys = pkd_mix(l_sys, l_ptm, lam_schedule(epoch, hp.lam0, hp.lam1, hp.lam_steps), cfg.mix)
             return l_sys + hp.l2 * l2_norm(params)
 
         return data_loss, valid_loss
 
     def start(key, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples) -> TrainState:
         stats = prepare(sys, ptm)
-        _, valid_loss = losses(stats, hp, sys, ptm, valid)
+        _, valid_loss = losses(stats, hp, sys, ptm, valid, key)
         params = init_params(key, cfg)
         nan = jnp.full((cfg.max_epochs,), jnp.nan, jnp.float32)
         ramp = obj.teacher and cfg.stop_after_ramp
         min_epochs = jnp.ceil(hp.lam_steps).astype(jnp.int32) if ramp else jnp.int32(0)
         return TrainState(jnp.int32(0), params, adam_init(params), params, valid_loss(params), jnp.int32(-1),
-                          jnp.int32(0), nan, nan, stats, min_epochs)
+                          jnp.int32(0), nan, nan, stats, min_epochs, key)
 
     def running(c: TrainState):
         patient = (c.wait < cfg.patience) | (c.epoch < c.min_epochs)
         return (c.epoch < cfg.max_epochs) & patient
 
     def advance(c: TrainState, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples, until) -> TrainState:
-        data_loss, valid_loss = losses(c.stats, hp, sys, ptm, valid)
+        data_loss, valid_loss = losses(c.stats, hp, sys, ptm, valid, c.key)
 
         def body(c: TrainState) -> TrainState:
             e = c.epoch

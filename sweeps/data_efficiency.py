@@ -172,6 +172,7 @@ def study_config(a, noise=sim.NoiseLevels()) -> StudyConfig:
                        dense=a.dense, pool=a.pool, valid_frac=a.valid_frac, valid_min=a.valid_min,
                        low_bias=a.low_bias, high_bias=a.high_bias, noise=None if a.no_noise else noise, seed=a.seed,
                        beyond=a.beyond, quick=a.quick, chunk=a.chunk or None, group=a.group,
+                       teacher_batch=a.teacher_batch,
                        choose_tp=tuple(a.choose_tp), learners=tuple(a.learners))
 
 

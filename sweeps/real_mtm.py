@@ -53,7 +53,8 @@ def main(argv=None) -> dict:
     t0 = time.time()
     a = parse(argv)
     rc = RealConfig(seeds=a.seeds, T_p=a.teacher_samples, max_epochs=a.max_epochs, ablation=not a.no_ablation,
-                    beyond=a.beyond, chunk=a.chunk or None, group=a.group, choose_tp=tuple(a.choose_tp), export=a.export,
+                    beyond=a.beyond, chunk=a.chunk or None, group=a.group,
+                    teacher_batch=a.teacher_batch, choose_tp=tuple(a.choose_tp), export=a.export,
                     keep_outliers=a.keep_outliers, learners=tuple(a.learners))
     out = Path(a.out)
     store = CellStore(out)

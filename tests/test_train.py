@@ -277,3 +277,24 @@ def test_grid_entry_T_p_equals_training_on_the_first_T_p_teacher_samples(sets):
         train_grid(cfg, hp0, [{"T_p": 300}], keys, per(sys), per(valid), {}, cfg.revolute, per(ptm))
     with pytest.raises(ValueError, match="T\\^p values"):
         with_teacher_sizes([{}], [0], 256)
+
+
+def test_teacher_batch_windows_partition_the_teacher_samples(sets):
+    """teacher_batch = T^p / 4 with lambda = 1 and a net that cannot move: each epoch's loss is
+    L_ptm on a quarter of D_PTM, four consecutive epochs cover it once (their mean is the full-
+    batch loss), and the next four repeat the same windows; N >= T^p is the full batch."""
+    sys, ptm, valid = sets
+    n_p = int(ptm.q.shape[0])
+    cfg = TrainConfig(method="pkd", **{**CFG, "max_epochs": 8, "patience": 100})
+    hp = hyper(lr=1e-12, lam0=1.0, lam1=1.0, lam_steps=0.0)
+    key = jax.random.PRNGKey(4)
+    full = jax.jit(make_train(cfg))(key, hp, sys, ptm, valid)
+    mini = jax.jit(make_train(cfg._replace(teacher_batch=n_p // 4)))(key, hp, sys, ptm, valid)
+    tf, tm = np.asarray(full.train_curve), np.asarray(mini.train_curve)
+    assert np.ptp(tm[:4]) > 1e-4 * tm[:4].mean()                 # the windows differ ...
+    np.testing.assert_allclose(tm[:4].mean(), tf[0], rtol=1e-5)  # ... and partition D_PTM
+    np.testing.assert_allclose(tm[4:8], tm[:4], rtol=1e-6)
+    same = jax.jit(make_train(cfg._replace(teacher_batch=n_p)))(key, hp, sys, ptm, valid)
+    np.testing.assert_array_equal(np.asarray(same.train_curve), tf)
+    with pytest.raises(ValueError, match="teacher_batch"):
+        make_train(cfg._replace(teacher_batch=-1))
