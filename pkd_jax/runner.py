@@ -169,21 +169,84 @@ def resolve_group(group, n_runs: int, rows: int, chunk=None, mesh=None) -> int |
     return None if int(group) >= n_runs else int(group)
 
 
-def _train_grouped(cfg: TrainConfig, args, axes, group: int):
+def row_buckets(n_sys: np.ndarray, other_rows: int, max_buckets: int = 3, tol: float = 0.05,
+                min_saved: int = 30000) -> list[np.ndarray]:
+    """Members grouped by their real D_sys rows, so that each group is padded only to its own
+    largest T^s (not the cell's): start with one bucket per distinct row count, then merge the
+    neighbours whose merge costs least (extra padded rows, relative to the bucket's rows incl.
+    ``other_rows`` = the teacher samples) until at most ``max_buckets`` remain and every further
+    merge would cost >= ``tol`` and >= ``min_saved`` member-rows per epoch. Returns index arrays,
+    smallest rows first. Each bucket is one more compiled training loop (about 3 s on the 2-core
+    CPU, the time of some 6e6 row-epochs there), hence the small ``max_buckets`` and ``min_saved``."""
+    n_sys = np.asarray(n_sys, np.int64)
+    sizes = sorted(set(n_sys.tolist()))
+    buckets = [[v] for v in sizes]
+    count = {v: int((n_sys == v).sum()) for v in sizes}
+
+    def cost(i):   # merging bucket i into i + 1: its members padded to the next bucket's rows
+        lo, hi = buckets[i], buckets[i + 1]
+        n = sum(count[v] for v in lo)
+        return n * (max(hi) - max(lo)) / max(1, sum(count[v] for v in lo + hi) * (max(hi) + other_rows))
+
+    def saved(i):
+        return sum(count[v] for v in buckets[i]) * (max(buckets[i + 1]) - max(buckets[i]))
+
+    while len(buckets) > 1:
+        costs = [cost(i) for i in range(len(buckets) - 1)]
+        i = int(np.argmin(costs))
+        small = [j for j in range(len(costs)) if saved(j) < min_saved]
+        if small:
+            i = small[0]
+        elif len(buckets) <= max_buckets and costs[i] >= tol:
+            break
+        buckets[i:i + 2] = [buckets[i] + buckets[i + 1]]
+    return [np.flatnonzero(np.isin(n_sys, b)) for b in buckets]
+
+
+def _rows_used(s: Samples) -> np.ndarray:
+    """Per member of a stacked set: 1 + the index of its last row with mask 1."""
+    m = np.asarray(s.mask) > 0
+    return np.where(m.any(-1), m.shape[-1] - np.argmax(m[..., ::-1], axis=-1), 1)
+
+
+def _train_grouped(cfg: TrainConfig, args, axes, group: int, bucket: bool = True):
     """:func:`train_many` with the members in lock-step groups of ``group``, the groups one
     after another inside ONE jitted call (``jax.lax.map(..., batch_size=group)``): a group
     runs until its slowest member stops, so with ``group=1`` every member trains exactly its own
-    epochs. Same trainings as the vmapped call, up to float32 summation order."""
+    epochs. With ``bucket`` (and per-member D_sys), members are first split by their real D_sys
+    rows (:func:`row_buckets`) and each bucket's D_sys and validation sets are cut to the bucket's
+    last real row: padding rows (mask 0) change nothing but cost time. Same trainings as the
+    vmapped call, up to float32 summation order."""
     train = make_train(cfg)
+    n_runs = int(args[0].shape[0])
     mapped = [i for i, (a, ax) in enumerate(zip(args, axes)) if a is not None and ax == 0]
+    buckets = [np.arange(n_runs)]
+    if bucket and axes[2] == 0:
+        other = int(args[3].q.shape[-2]) if (args[3] is not None) else 0
+        buckets = row_buckets(_rows_used(args[2]), other)
+    cuts = []                                  # per bucket: rows kept of sys (2) and valid (4)
+    for b in buckets:
+        cut = {}
+        for i in (2, 4):
+            if args[i] is not None and axes[i] == 0:
+                cut[i] = int(_rows_used(args[i])[b].max())
+        cuts.append(cut)
 
     def run(*xs):
-        def one(z):
-            full = list(xs)
-            for i, zi in zip(mapped, z):
-                full[i] = zi
-            return train(*full)
-        return jax.lax.map(one, tuple(xs[i] for i in mapped), batch_size=None if group == 1 else group)
+        outs = []
+        for b, cut in zip(buckets, cuts):
+            part = {i: jax.tree.map(lambda x: x[b], xs[i]) for i in mapped}
+            for i, n in cut.items():
+                part[i] = jax.tree.map(lambda x, n=n: x[:, :n], part[i])
+
+            def one(z):
+                full = list(xs)
+                for i, zi in zip(mapped, z):
+                    full[i] = zi
+                return train(*full)
+            outs.append(jax.lax.map(one, tuple(part[i] for i in mapped), batch_size=None if group == 1 else group))
+        order = np.argsort(np.concatenate(buckets))
+        return jax.tree.map(lambda *o: jnp.concatenate(o)[order], *outs)
 
     t0 = time.perf_counter()
     compiled = jax.jit(run).lower(*args).compile()
@@ -191,11 +254,15 @@ def _train_grouped(cfg: TrainConfig, args, axes, group: int):
     res = jax.block_until_ready(compiled(*args))
     t2 = time.perf_counter()
     stops = np.asarray(res.stop_epoch)
-    n = stops.size
-    groups = [stops[i:i + group] for i in range(0, n - n % group, group)] + ([stops[n - n % group:]] if n % group else [])
-    return res, {"compile_s": t1 - t0, "run_s": t2 - t1, "runs": n, "devices": 1, "group": int(group),
-                 "member_epochs_at_most": int(sum(len(g) * g.max() for g in groups)),
-                 "member_epochs_one_call": int(n * stops.max()), "member_epochs_useful": int(stops.sum())}
+    at_most = 0
+    for b in buckets:
+        sb = stops[b]
+        at_most += sum(len(sb[i:i + group]) * sb[i:i + group].max() for i in range(0, len(sb), group))
+    return res, {"compile_s": t1 - t0, "run_s": t2 - t1, "runs": n_runs, "devices": 1, "group": int(group),
+                 "row_buckets": [{"members": int(len(b)), **{("sys_rows" if i == 2 else "valid_rows"): n
+                                                            for i, n in c.items()}} for b, c in zip(buckets, cuts)],
+                 "member_epochs_at_most": int(at_most),
+                 "member_epochs_one_call": int(n_runs * stops.max()), "member_epochs_useful": int(stops.sum())}
 
 
 def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples,

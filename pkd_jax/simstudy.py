@@ -390,7 +390,7 @@ def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm,
     done = run_cells(CellStore(out), [(c[0], c[4]) for c in cells],
                      lambda k: train_cell(st, by_key[k][1], by_key[k][2], by_key[k][3], out, k),
                      lambda k: f"{sc.seeds} seeds x {len(sc.sizes)} sizes x {g(k)} settings = "
-                               f"{sc.seeds * len(sc.sizes) * g(k)} trainings in one vmapped call")
+                               f"{sc.seeds * len(sc.sizes) * g(k)} trainings in one jitted call")
     results = assemble(st, cells, done, prof)
     results["timing"]["wall_s"] = time.time() - t_start
     results.update(results_extra or {})

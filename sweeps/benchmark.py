@@ -1,5 +1,7 @@
 """Benchmark: one vmapped training call vs the chunked call (stopped members dropped every
-``--chunk`` epochs) vs the same trainings one at a time, and the
+``--chunk`` epochs) vs the grouped call (members in lock-step groups, ``--group``, the groups
+one after another in one jitted call: the default on a CPU) vs the same trainings one at a time
+in a Python loop, and the
 throughput of the ground-truth gravity (MJX vs plain MuJoCo vs the pure-JAX DH gradient).
 
     python sweeps/benchmark.py --out results/bench [--seeds 3 --sizes 10 100 1000 --max-epochs 200]
@@ -20,7 +22,7 @@ import jax
 import numpy as np
 
 from pkd_jax import sim
-from pkd_jax.cli import run_cli
+from pkd_jax.cli import parse_group, run_cli
 from pkd_jax.sampling import sample_q
 from pkd_jax.runner import train_many
 from pkd_jax.simstudy import SIM, make_study_sets, n_valid, stack_runs
@@ -51,8 +53,9 @@ def bench_training(a, arm, data):
     ptm = None
     if a.method == "pkd":
         ptm = jax.vmap(lambda k: sample_ptm(k, theta, a.teacher_samples, arm.limits))(keys)
-    res, tv = train_many(cfg, keys, hp, sys_runs, ptm, val_runs, axes=(0, None, 0, 0, 0))
+    res, tv = train_many(cfg, keys, hp, sys_runs, ptm, val_runs, axes=(0, None, 0, 0, 0), group=None)
     res_c, tc = train_many(cfg, keys, hp, sys_runs, ptm, val_runs, axes=(0, None, 0, 0, 0), chunk=a.chunk)
+    res_g, tg = train_many(cfg, keys, hp, sys_runs, ptm, val_runs, axes=(0, None, 0, 0, 0), group=a.group)
 
     one = jax.jit(make_train(cfg))
     at = lambda tree, i: None if tree is None else jax.tree.map(lambda x: x[i], tree)  # noqa: E731
@@ -76,6 +79,10 @@ def bench_training(a, arm, data):
             "loop": {"compile_s": t1 - t0, "run_s": t2 - t1},
             "chunked": {"compile_s": tc["compile_s"], "run_s": tc["run_s"], "chunk": a.chunk,
                         "batch_sizes": tc["batch_sizes"]},
+            "grouped": {"compile_s": tg["compile_s"], "run_s": tg["run_s"], "group": tg.get("group"),
+                        "requested": a.group},
+            "ratio_loop_over_grouped_run": (t2 - t1) / tg["run_s"],
+            "ratio_loop_over_grouped_total": (t2 - t0) / (tg["compile_s"] + tg["run_s"]),
             "ratio_chunked_run": tc["run_s"] / tv["run_s"],
             "ratio_chunked_total": (tc["compile_s"] + tc["run_s"]) / (tv["compile_s"] + tv["run_s"]),
             "chunked_same_stop_epochs": bool(np.array_equal(np.asarray(res_c.stop_epoch), np.asarray(res.stop_epoch))),
@@ -83,7 +90,8 @@ def bench_training(a, arm, data):
             "ratio_run": (t2 - t1) / tv["run_s"],
             "epochs_vmap_max": int(np.max(res.stop_epoch)), "epochs_loop_sum": int(np.sum(stops)),
             "same_stop_epochs": same, "stop_epochs_vmap": np.asarray(res.stop_epoch).tolist(),
-            "stop_epochs_loop": stops, "best_valid_loss_max_rel_diff": float(rel.max())}
+            "stop_epochs_loop": stops, "best_valid_loss_max_rel_diff": float(rel.max()),
+            "grouped_same_stop_epochs_as_loop": bool(np.array_equal(np.asarray(res_g.stop_epoch), np.asarray(stops)))}
 
 
 def bench_gravity(a, arm):
@@ -113,7 +121,10 @@ def main(argv=None):
     ap.add_argument("--mujoco-configs", type=int, default=5000, help="configurations timed with plain mujoco")
     ap.add_argument("--skip-training", action="store_true")
     ap.add_argument("--chunk", type=int, default=50, help="epochs between compactions in the chunked mode")
+    ap.add_argument("--group", default="auto",
+                    help="lock-step group size of the grouped mode: 'auto' (pkd_jax.runner.resolve_group) or a number")
     a = ap.parse_args(argv)
+    a.group = parse_group(ap, a.group)
     arm = sim.load_arm()
     out = {"device": str(jax.devices()[0]), "backend": jax.default_backend()}
     progress("gravity throughput")
@@ -134,12 +145,14 @@ def main(argv=None):
         t = out["training"]
         print(f"training {t['method']}: {t['runs']} runs (T^s {t['T_s']}, T^p {t['T_p']}, <= {t['max_epochs']} epochs)")
         print(f"  {'mode':<6} {'compile s':>10} {'run s':>8} {'total s':>8}")
-        for m in ("vmap", "chunked", "loop"):
+        for m in ("vmap", "chunked", "grouped", "loop"):
             c, r = t[m]["compile_s"], t[m]["run_s"]
             print(f"  {m:<7} {c:10.1f} {r:8.1f} {c + r:8.1f}")
         print(f"  chunked (every {t['chunked']['chunk']} epochs, batch sizes {t['chunked']['batch_sizes']}) / vmap: "
               f"total {t['ratio_chunked_total']:.2f}x, run {t['ratio_chunked_run']:.2f}x; "
               f"same stop epochs: {t['chunked_same_stop_epochs']}")
+        print(f"  loop / grouped (groups of {t['grouped']['group'] or 'all'} members): total "
+              f"{t['ratio_loop_over_grouped_total']:.2f}x, run {t['ratio_loop_over_grouped_run']:.2f}x")
         print(f"  loop / vmap: total {t['ratio_total']:.2f}x, run {t['ratio_run']:.2f}x; "
               f"epochs: vmap max {t['epochs_vmap_max']} x {t['runs']} members, loop sum {t['epochs_loop_sum']}; "
               f"same stop epochs: {t['same_stop_epochs']}; best validation loss max rel. diff "

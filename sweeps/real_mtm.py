@@ -66,7 +66,7 @@ def main(argv=None) -> dict:
         if p is not None and not p.exists():
             store.path(key).unlink(missing_ok=True)  # the trained parameters are needed again
     done = run_cells(store, [(c[0], c[3]) for c in cells], lambda k: train_cell(st, by_key[k][1], by_key[k][2], out),
-                     lambda k: f"{a.seeds} seeds x {len(by_key[k][2][2])} settings in one vmapped call")
+                     lambda k: f"{a.seeds} seeds x {len(by_key[k][2][2])} settings in one jitted call")
     results = assemble(st, cells, done)
     results["wall_s"] = round(time.time() - t0, 1)
     results["provenance"] = provenance(argv)

@@ -298,3 +298,38 @@ def test_teacher_batch_windows_partition_the_teacher_samples(sets):
     np.testing.assert_array_equal(np.asarray(same.train_curve), tf)
     with pytest.raises(ValueError, match="teacher_batch"):
         make_train(cfg._replace(teacher_batch=-1))
+
+
+def test_row_buckets_pad_each_group_to_its_own_largest_set():
+    from pkd_jax.runner import row_buckets
+    full = np.tile([10, 50, 100, 500, 1000, 5000], 10)              # the full study's PKD cell
+    b = row_buckets(full, 30000)
+    assert [sorted(set(full[i].tolist())) for i in b] == [[10, 50, 100, 500, 1000], [5000]]
+    assert sorted(np.concatenate(b).tolist()) == list(range(60))
+    quick = np.tile([10, 100, 1000], 2)                             # too small to pay another compile
+    assert [len(i) for i in row_buckets(quick, 5000)] == [6]
+    assert [len(i) for i in row_buckets(np.full(7, 64), 0)] == [7]
+
+
+def test_bucketed_groups_equal_separate_calls_on_their_padded_sets(monkeypatch):
+    """Members of 8 and 200 real rows, all padded to 200: the grouped call cuts the small
+    members' sets to 8 rows (a bucket of its own), and still trains as jit(train) on the
+    padded sets does."""
+    cfg = TrainConfig(method="lfs", **{**CFG, "max_epochs": 60})
+    big = toy(jax.random.PRNGKey(20), 200)
+    sets = [take(big, 8)] * 4 + [big] * 2
+    sys = stack(sets)
+    valid = stack([take(toy(jax.random.PRNGKey(21), 40), n) for n in (4, 4, 4, 4, 40, 40)])
+    keys = jax.random.split(jax.random.PRNGKey(22), 6)
+    hp = Hyper(*(jnp.stack([jnp.asarray(v, jnp.float32)] * 6) for v in hyper(lr=0.05)))
+    import pkd_jax.runner as runner
+    old = runner.row_buckets
+    monkeypatch.setattr(runner, "row_buckets", lambda n, o: old(n, o, min_saved=0))  # small data: split anyway
+    res, t = train_many(cfg, keys, hp, sys, None, valid, axes=(0, 0, 0, 0, 0), group=1)
+    assert [b["sys_rows"] for b in t["row_buckets"]] == [8, 200] and [b["valid_rows"] for b in t["row_buckets"]] == [4, 40]
+    train = jax.jit(make_train(cfg))
+    at = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    for i in range(6):
+        single = train(keys[i], at(hp, i), at(sys, i), None, at(valid, i))
+        assert int(res.stop_epoch[i]) == int(single.stop_epoch)
+        np.testing.assert_allclose(res.valid_curve[i], single.valid_curve, rtol=1e-4, atol=1e-6)
