@@ -209,33 +209,37 @@ def _rows_used(s: Samples) -> np.ndarray:
     return np.where(m.any(-1), m.shape[-1] - np.argmax(m[..., ::-1], axis=-1), 1)
 
 
-def _train_grouped(cfg: TrainConfig, args, axes, group: int, bucket: bool = True):
+def _train_grouped(cfg: TrainConfig, args, axes, group: int, bucket: bool = True, auto: bool = False):
     """:func:`train_many` with the members in lock-step groups of ``group``, the groups one
     after another inside ONE jitted call (``jax.lax.map(..., batch_size=group)``): a group
     runs until its slowest member stops, so with ``group=1`` every member trains exactly its own
     epochs. With ``bucket`` (and per-member D_sys), members are first split by their real D_sys
     rows (:func:`row_buckets`) and each bucket's D_sys and validation sets are cut to the bucket's
-    last real row: padding rows (mask 0) change nothing but cost time. Same trainings as the
-    vmapped call, up to float32 summation order."""
+    last real row: padding rows (mask 0) change nothing but cost time. ``auto``: each bucket's
+    group size follows its own rows (``GROUP_ROWS``). A bucket's member count is padded to a
+    multiple of its group by repeating its last member (dropped from the result), so each
+    bucket compiles one training loop. Same trainings as the vmapped call, up to float32
+    summation order."""
     train = make_train(cfg)
     n_runs = int(args[0].shape[0])
     mapped = [i for i, (a, ax) in enumerate(zip(args, axes)) if a is not None and ax == 0]
+    other = int(args[3].q.shape[-2]) if args[3] is not None else 0
     buckets = [np.arange(n_runs)]
     if bucket and axes[2] == 0:
-        other = int(args[3].q.shape[-2]) if (args[3] is not None) else 0
         buckets = row_buckets(_rows_used(args[2]), other)
-    cuts = []                                  # per bucket: rows kept of sys (2) and valid (4)
+    plan = []                                  # per bucket: member indices (padded), group, rows kept
     for b in buckets:
-        cut = {}
-        for i in (2, 4):
-            if args[i] is not None and axes[i] == 0:
-                cut[i] = int(_rows_used(args[i])[b].max())
-        cuts.append(cut)
+        cut = {i: int(_rows_used(args[i])[b].max()) for i in (2, 4) if args[i] is not None and axes[i] == 0}
+        rows = cut.get(2, int(args[2].q.shape[-2])) + other
+        g = max(1, GROUP_ROWS // max(rows, 1)) if auto else int(group)
+        g = -(-len(b) // -(-len(b) // min(g, len(b))))   # as many groups, as even as possible
+        idx = np.concatenate([b, np.repeat(b[-1:], -len(b) % g)])
+        plan.append((b, idx, g, cut))
 
     def run(*xs):
         outs = []
-        for b, cut in zip(buckets, cuts):
-            part = {i: jax.tree.map(lambda x: x[b], xs[i]) for i in mapped}
+        for b, idx, g, cut in plan:
+            part = {i: jax.tree.map(lambda x: x[idx], xs[i]) for i in mapped}
             for i, n in cut.items():
                 part[i] = jax.tree.map(lambda x, n=n: x[:, :n], part[i])
 
@@ -244,7 +248,8 @@ def _train_grouped(cfg: TrainConfig, args, axes, group: int, bucket: bool = True
                 for i, zi in zip(mapped, z):
                     full[i] = zi
                 return train(*full)
-            outs.append(jax.lax.map(one, tuple(part[i] for i in mapped), batch_size=None if group == 1 else group))
+            res = jax.lax.map(one, tuple(part[i] for i in mapped), batch_size=None if g == 1 else g)
+            outs.append(jax.tree.map(lambda x, n=len(b): x[:n], res))
         order = np.argsort(np.concatenate(buckets))
         return jax.tree.map(lambda *o: jnp.concatenate(o)[order], *outs)
 
@@ -255,12 +260,14 @@ def _train_grouped(cfg: TrainConfig, args, axes, group: int, bucket: bool = True
     t2 = time.perf_counter()
     stops = np.asarray(res.stop_epoch)
     at_most = 0
-    for b in buckets:
-        sb = stops[b]
-        at_most += sum(len(sb[i:i + group]) * sb[i:i + group].max() for i in range(0, len(sb), group))
-    return res, {"compile_s": t1 - t0, "run_s": t2 - t1, "runs": n_runs, "devices": 1, "group": int(group),
-                 "row_buckets": [{"members": int(len(b)), **{("sys_rows" if i == 2 else "valid_rows"): n
-                                                            for i, n in c.items()}} for b, c in zip(buckets, cuts)],
+    for b, idx, g, _ in plan:
+        sb = stops[idx]
+        at_most += sum(g * sb[i:i + g].max() for i in range(0, len(sb), g))
+    return res, {"compile_s": t1 - t0, "run_s": t2 - t1, "runs": n_runs, "devices": 1,
+                 "group": max(g for _, _, g, _ in plan),
+                 "row_buckets": [{"members": int(len(b)), "group": int(g),
+                                  **{("sys_rows" if i == 2 else "valid_rows"): n for i, n in c.items()}}
+                                 for b, _, g, c in plan],
                  "member_epochs_at_most": int(at_most),
                  "member_epochs_one_call": int(n_runs * stops.max()), "member_epochs_useful": int(stops.sum())}
 
@@ -304,7 +311,7 @@ def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | N
     rows = sum(int(s.q.shape[-2]) for s in (sys, ptm) if s is not None)
     g = resolve_group(group, n_runs, rows, chunk, _run_mesh(shard))
     if g is not None:
-        return _train_grouped(cfg, args, axes, g)
+        return _train_grouped(cfg, args, axes, g, auto=group == "auto")
     if chunk is not None:
         if int(chunk) < 1:
             raise ValueError(f"train_many: chunk must be >= 1 epochs (or None), got {chunk}")

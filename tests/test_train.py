@@ -138,7 +138,7 @@ def test_lockstep_groups_equal_separate_calls_and_one_vmapped_call(sets, method)
     assert t1["member_epochs_one_call"] == n * stops.max()
     one, _ = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=None)
     grouped, t4 = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=4)
-    assert t4["member_epochs_at_most"] == 4 * stops[:4].max() + 2 * stops[4:].max()
+    assert t4["member_epochs_at_most"] == 4 * stops[:4].max() + 4 * stops[4:].max()   # 2 members + 2 repeats
     np.testing.assert_array_equal(grouped.stop_epoch, one.stop_epoch)
     np.testing.assert_allclose(grouped.valid_curve, one.valid_curve, rtol=1e-2, atol=2e-4)  # float32 order
     for bad in (0, -1, "x"):
