@@ -232,7 +232,9 @@ def _train_grouped(cfg: TrainConfig, args, axes, group: int, bucket: bool = True
         cut = {i: int(_rows_used(args[i])[b].max()) for i in (2, 4) if args[i] is not None and axes[i] == 0}
         rows = cut.get(2, int(args[2].q.shape[-2])) + other
         g = max(1, GROUP_ROWS // max(rows, 1)) if auto else int(group)
-        g = -(-len(b) // -(-len(b) // min(g, len(b))))   # as many groups, as even as possible
+        g = min(g, len(b))
+        if auto:                                         # as many groups, as even as possible
+            g = -(-len(b) // -(-len(b) // g))
         idx = np.concatenate([b, np.repeat(b[-1:], -len(b) % g)])
         plan.append((b, idx, g, cut))
 
