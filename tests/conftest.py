@@ -22,13 +22,6 @@ jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
-# The tests compile hundreds of small training programs and run each briefly, so LLVM's
-# optimisation of the generated code costs more than it saves (measured: the simulated selection
-# test 49 s -> 36 s alone). Set before the first computation, inherited by the CLI subprocesses;
-# the sweeps and benchmarks keep XLA's default. An XLA_FLAGS of the caller is kept and extended.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("PKD_DATA", REPO.parent / "shared" / "data" / "dfnn4gcc"))
 
