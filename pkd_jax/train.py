@@ -196,6 +196,17 @@ class Stepper(NamedTuple):
     running: Callable[[TrainState], jnp.ndarray]  # state -> bool: not yet stopped
 
 
+def teacher_windows(key: jax.Array, ptm: Samples, n: int):
+    """Teacher minibatches (``TrainConfig.teacher_batch`` = n < T^p): epoch -> the teacher
+    samples of that epoch, a window of n rows of one random permutation of D_PTM (from the run's
+    key), moving n rows an epoch and wrapping around, so every teacher sample is used once per
+    T^p / n epochs. Padding rows (mask 0, e.g. a smaller T^p of the grid) stay masked."""
+    n_p = int(ptm.q.shape[0])
+    perm = jax.random.permutation(jax.random.fold_in(key, 0x7EAC), n_p)
+    ring = jax.tree.map(lambda a: jnp.concatenate([a[perm], a[perm[:n]]]), ptm)
+    return lambda epoch: jax.tree.map(lambda a: jax.lax.dynamic_slice_in_dim(a, (epoch * n) % n_p, n), ring)
+
+
 def make_stepper(cfg: TrainConfig) -> Stepper:
     """The pure pieces of :func:`make_train` (see :class:`Stepper`), for the objective
     ``OBJECTIVES[cfg.method]``."""
@@ -215,23 +226,12 @@ def make_stepper(cfg: TrainConfig) -> Stepper:
         both, y = ARCHITECTURES[cfg.net].bind(stats, s.q, cfg.revolute), normalise_out(stats, s.tau)
         return lambda params: masked_loss(cfg.loss, select(s.u, *both(params)), y, s.mask)
 
-    def teacher_windows(key, ptm: Samples):
-        """``cfg.teacher_batch`` = N < T^p: epoch -> the teacher samples of that epoch, a window
-        of N rows of one random permutation of D_PTM (from the run's key), moving N rows an
-        epoch and wrapping around, so every teacher sample is used once per T^p / N epochs.
-        Padding rows (mask 0, e.g. a smaller T^p of the grid) stay masked in their windows."""
-        n_p, n = int(ptm.q.shape[0]), int(cfg.teacher_batch)
-        perm = jax.random.permutation(jax.random.fold_in(key, 0x7EAC), n_p)
-        ring = jax.tree.map(lambda a: jnp.concatenate([a[perm], a[perm[:n]]]), ptm)
-        return lambda epoch: jax.tree.map(
-            lambda a: jax.lax.dynamic_slice_in_dim(a, (epoch * n) % n_p, n), ring)
-
     def losses(stats, hp, sys, ptm, valid, key=None):
         terms = [set_loss(stats, s) for s in fit_sets(sys, ptm)]
         valid_loss = set_loss(stats, valid)
         window = None
         if obj.teacher and 0 < int(cfg.teacher_batch) < int(ptm.q.shape[0]):
-            window = teacher_windows(key, ptm)
+            window = teacher_windows(key, ptm, int(cfg.teacher_batch))
 
         def data_loss(params, epoch):
             l_sys = terms[0](params)

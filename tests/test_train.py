@@ -91,15 +91,20 @@ def test_stop_after_ramp_waits_for_the_lambda_ramp(sets):
     assert int(a.stop_epoch) == int(b.stop_epoch)
 
 
+def _spread_hyper(n: int) -> Hyper:
+    """n members whose learning rates (0.02 ... 0.2) make them stop at different epochs."""
+    hp = Hyper(*(jnp.stack([jnp.asarray(v, jnp.float32)] * n) for v in hyper(lr=0.1, lam0=0.8, lam1=0.3,
+                                                                              lam_steps=20)))
+    return hp._replace(lr=jnp.linspace(0.02, 0.2, n))
+
+
 @pytest.mark.parametrize("method", ["lfs", "pkd"])
 def test_chunked_compaction_equals_one_call(sets, method):
     sys, ptm, valid = sets
     cfg = TrainConfig(method=method, **CFG)
     n = 6
     keys = jax.random.split(jax.random.PRNGKey(11), n)
-    hp = Hyper(*(jnp.stack([jnp.asarray(v, jnp.float32)] * n) for v in hyper(lr=0.1, lam0=0.8, lam1=0.3,
-                                                                              lam_steps=20)))
-    hp = hp._replace(lr=jnp.linspace(0.02, 0.2, n))   # members stop at different epochs
+    hp = _spread_hyper(n)
     axes = (0, 0, None, None, None)
     one, _ = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=None)
     chunked, t = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, chunk=7)
@@ -123,9 +128,7 @@ def test_lockstep_groups_equal_separate_calls_and_one_vmapped_call(sets, method)
     cfg = TrainConfig(method=method, **CFG)
     n = 6
     keys = jax.random.split(jax.random.PRNGKey(12), n)
-    hp = Hyper(*(jnp.stack([jnp.asarray(v, jnp.float32)] * n) for v in hyper(lr=0.1, lam0=0.8, lam1=0.3,
-                                                                              lam_steps=20)))
-    hp = hp._replace(lr=jnp.linspace(0.02, 0.2, n))
+    hp = _spread_hyper(n)
     axes = (0, 0, None, None, None)
     seq, t1 = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=1)
     train = jax.jit(make_train(cfg))
