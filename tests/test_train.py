@@ -123,7 +123,8 @@ def test_chunked_compaction_equals_one_call(sets, method):
 @pytest.mark.parametrize("method", ["lfs", "pkd"])
 def test_lockstep_groups_equal_separate_calls_and_one_vmapped_call(sets, method):
     """group=1 (members one after another in one jitted call) is the loop over jit(train);
-    group=4 of 6 members (a remainder group of 2) matches the vmapped call as batched sums do."""
+    group=4 of 6 members (the second group padded with 2 repeats) matches the vmapped call as
+    batched sums do."""
     sys, ptm, valid = sets
     cfg = TrainConfig(method=method, **CFG)
     n = 6
