@@ -68,6 +68,19 @@ def test_cli_rejects_impossible_configs(capsys):
     with pytest.raises(SystemExit):
         data_efficiency.parse(["--out", "x", "--chunk", "-1"])
     assert "--chunk must be >= 0" in capsys.readouterr().err
+    for bad in ("0", "two"):
+        with pytest.raises(SystemExit):
+            data_efficiency.parse(["--out", "x", "--group", bad])
+        assert f"--group must be 'auto', 'all' or an integer >= 1, got '{bad}'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        data_efficiency.parse(["--out", "x", "--chunk", "5", "--group", "2"])
+    assert "cannot be combined with --group 2" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        data_efficiency.parse(["--out", "x", "--teacher-batch", "-3"])
+    assert "--teacher-batch must be >= 0" in capsys.readouterr().err
+    a = data_efficiency.parse(["--out", "x", "--group", "all", "--teacher-batch", "4096"])
+    assert a.group is None and data_efficiency.study_config(a).teacher_batch == 4096
+    assert data_efficiency.parse(["--out", "x"]).group == "auto"
 
 
 def test_teacher_of_bias_hits_the_target_and_zero_scale_is_identity():
