@@ -148,6 +148,11 @@ slower per member than one member's plain product, and every member then stops o
 while members of a few thousand rows gain from being vmapped in twos to fives."""
 
 
+def auto_group(rows: int) -> int:
+    """``group="auto"`` on a CPU: members per lock-step group for members of ``rows`` rows."""
+    return max(1, GROUP_ROWS // max(int(rows), 1))
+
+
 def resolve_group(group, n_runs: int, rows: int, chunk=None, mesh=None) -> int | None:
     """The lock-step group size of :func:`train_many`: None = all members in one vmapped call.
 
@@ -157,7 +162,7 @@ def resolve_group(group, n_runs: int, rows: int, chunk=None, mesh=None) -> int |
     if group == "auto":
         if chunk is not None or mesh is not None or jax.default_backend() != "cpu":
             return None
-        b = max(1, GROUP_ROWS // max(int(rows), 1))
+        b = auto_group(rows)
         return None if b >= n_runs else b
     if group is None:
         return None
@@ -209,11 +214,11 @@ def _rows_used(s: Samples) -> np.ndarray:
     return np.where(m.any(-1), m.shape[-1] - np.argmax(m[..., ::-1], axis=-1), 1)
 
 
-def _train_grouped(cfg: TrainConfig, args, axes, group: int, bucket: bool = True, auto: bool = False):
+def _train_grouped(cfg: TrainConfig, args, axes, group: int, auto: bool = False):
     """:func:`train_many` with the members in lock-step groups of ``group``, the groups one
     after another inside ONE jitted call (``jax.lax.map(..., batch_size=group)``): a group
     runs until its slowest member stops, so with ``group=1`` every member trains exactly its own
-    epochs. With ``bucket`` (and per-member D_sys), members are first split by their real D_sys
+    epochs. With a per-member D_sys, members are first split by their real D_sys
     rows (:func:`row_buckets`) and each bucket's D_sys and validation sets are cut to the bucket's
     last real row: padding rows (mask 0) change nothing but cost time. ``auto``: each bucket's
     group size follows its own rows (``GROUP_ROWS``). A bucket's member count is padded to a
@@ -225,13 +230,13 @@ def _train_grouped(cfg: TrainConfig, args, axes, group: int, bucket: bool = True
     mapped = [i for i, (a, ax) in enumerate(zip(args, axes)) if a is not None and ax == 0]
     other = int(args[3].q.shape[-2]) if args[3] is not None else 0
     buckets = [np.arange(n_runs)]
-    if bucket and axes[2] == 0:
+    if axes[2] == 0:
         buckets = row_buckets(_rows_used(args[2]), other)
     plan = []                                  # per bucket: member indices (padded), group, rows kept
     for b in buckets:
         cut = {i: int(_rows_used(args[i])[b].max()) for i in (2, 4) if args[i] is not None and axes[i] == 0}
         rows = cut.get(2, int(args[2].q.shape[-2])) + other
-        g = max(1, GROUP_ROWS // max(rows, 1)) if auto else int(group)
+        g = auto_group(rows) if auto else int(group)
         g = min(g, len(b))
         if auto:                                         # as many groups, as even as possible
             g = -(-len(b) // -(-len(b) // g))

@@ -227,11 +227,11 @@ def make_stepper(cfg: TrainConfig) -> Stepper:
         return lambda params: masked_loss(cfg.loss, select(s.u, *both(params)), y, s.mask)
 
     def losses(stats, hp, sys, ptm, valid, key=None):
-        terms = [set_loss(stats, s) for s in fit_sets(sys, ptm)]
-        valid_loss = set_loss(stats, valid)
         window = None
         if obj.teacher and 0 < int(cfg.teacher_batch) < int(ptm.q.shape[0]):
             window = teacher_windows(key, ptm, int(cfg.teacher_batch))
+        terms = [set_loss(stats, s) for s in (fit_sets(sys, ptm) if window is None else [sys])]
+        valid_loss = set_loss(stats, valid)
 
         def data_loss(params, epoch):
             l_sys = terms[0](params)
