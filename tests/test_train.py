@@ -91,21 +91,21 @@ def test_stop_after_ramp_waits_for_the_lambda_ramp(sets):
     assert int(a.stop_epoch) == int(b.stop_epoch)
 
 
-def _spread_hyper(n: int) -> Hyper:
-    """n members whose learning rates (0.02 ... 0.2) make them stop at different epochs."""
+def _six_members(method: str, seed: int):
+    """(cfg, keys, hyper, axes) of 6 members sharing the toy sets, whose learning rates
+    (0.02 ... 0.2) make them stop at different epochs."""
+    n = 6
     hp = Hyper(*(jnp.stack([jnp.asarray(v, jnp.float32)] * n) for v in hyper(lr=0.1, lam0=0.8, lam1=0.3,
                                                                               lam_steps=20)))
-    return hp._replace(lr=jnp.linspace(0.02, 0.2, n))
+    return (TrainConfig(method=method, **CFG), jax.random.split(jax.random.PRNGKey(seed), n),
+            hp._replace(lr=jnp.linspace(0.02, 0.2, n)), (0, 0, None, None, None))
 
 
 @pytest.mark.parametrize("method", ["lfs", "pkd"])
 def test_chunked_compaction_equals_one_call(sets, method):
     sys, ptm, valid = sets
-    cfg = TrainConfig(method=method, **CFG)
-    n = 6
-    keys = jax.random.split(jax.random.PRNGKey(11), n)
-    hp = _spread_hyper(n)
-    axes = (0, 0, None, None, None)
+    cfg, keys, hp, axes = _six_members(method, 11)
+    n = int(keys.shape[0])
     one, _ = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=None)
     chunked, t = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, chunk=7)
     stops = np.asarray(one.stop_epoch)
@@ -126,11 +126,8 @@ def test_lockstep_groups_equal_separate_calls_and_one_vmapped_call(sets, method)
     group=4 of 6 members (the second group padded with 2 repeats) matches the vmapped call as
     batched sums do."""
     sys, ptm, valid = sets
-    cfg = TrainConfig(method=method, **CFG)
-    n = 6
-    keys = jax.random.split(jax.random.PRNGKey(12), n)
-    hp = _spread_hyper(n)
-    axes = (0, 0, None, None, None)
+    cfg, keys, hp, axes = _six_members(method, 12)
+    n = int(keys.shape[0])
     seq, t1 = train_many(cfg, keys, hp, sys, ptm, valid, axes=axes, group=1)
     train = jax.jit(make_train(cfg))
     for i in range(n):
