@@ -1,5 +1,5 @@
-"""Small JAX helpers used across the package: tracer test, host-side dtype casts, a bounded
-compile cache under content keys."""
+"""Small JAX helpers used across the package: tracer test, host-side dtype casts, a per-member
+map that suits the backend, a bounded compile cache under content keys."""
 from __future__ import annotations
 
 from collections import OrderedDict
@@ -26,6 +26,16 @@ def cast_floats(tree, dtype):
         return x
 
     return jax.tree_util.tree_map(f, tree)
+
+
+def map_members(f: Callable, *trees):
+    """``f`` applied to every member (leading axis) of ``trees``, stacked: ``jax.lax.map`` on a
+    CPU (one member after another: plain 2-D products, about 3x faster there than the batched
+    products of vmap for the dual net's evaluation, docs/performance.md), ``jax.vmap`` on other
+    backends. The same numbers either way (each member's arithmetic is unchanged)."""
+    if jax.default_backend() == "cpu":
+        return jax.lax.map(lambda t: f(*t), trees)
+    return jax.vmap(f)(*trees)
 
 
 class CompileCache:

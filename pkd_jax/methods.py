@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.metrics import rrmse
-from pkd_jax.results import predict_runs, valid_rrmse_runs
+from pkd_jax.results import predict_runs, rrmse_runs, valid_rrmse_runs
 from pkd_jax.runner import stack_hyper, train_many
 from pkd_jax.teacher import psi_mtm, ptm_predict, residual_samples
 from pkd_jax.train import OBJECTIVES, TrainConfig, hyper
@@ -210,7 +210,7 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
     for name, test in tests.items():
         off = None if residual_theta is None else ptm_predict(residual_theta, test.q, test.u, psi)
         p = predict_runs(res, test.q, test.u, revolute, off)
-        err[name] = np.asarray(jax.vmap(lambda x: rrmse(x, test.tau, test.mask))(p)).reshape(r0, n_g, -1)
+        err[name] = np.asarray(rrmse_runs(p, test.tau, test.mask)).reshape(r0, n_g, -1)
         pred[name] = np.asarray(p).reshape(r0, n_g, *p.shape[1:])
     verr = valid_rrmse_runs(res, val_true, revolute, off_val).reshape(r0, n_g)
     return err, verr, pred, res, t

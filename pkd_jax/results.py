@@ -2,26 +2,46 @@
 ensembles and summaries (mean +- std over members, in percent)."""
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pkd_jax.jaxutil import map_members
 from pkd_jax.metrics import rrmse
 from pkd_jax.model import predict
 from pkd_jax.types import Samples
 
 
+@partial(jax.jit, static_argnums=4)
+def _predict_members(params, stats, q, u, revolute: tuple) -> jnp.ndarray:
+    """(R, N, n) predictions of R members at one (q, u) set, jitted once per shape: q and u are
+    arguments, not constants folded into a fresh program at every call."""
+    return map_members(lambda p, s: predict(p, s, q, u, revolute), params, stats)
+
+
+@partial(jax.jit, static_argnums=3)
+def _predict_own(params, stats, valid: Samples, revolute: tuple) -> jnp.ndarray:
+    """(R, N, n) predictions of member r on its own (stacked) set valid[r]."""
+    return map_members(lambda p, s, v: predict(p, s, v.q, v.u, revolute), params, stats, valid)
+
+
+@jax.jit
+def rrmse_runs(pred: jnp.ndarray, tau: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
+    """(R, n) RRMSE of R members' predictions (R, N, n) on one set (N, n) with row mask (N,)."""
+    return jax.vmap(lambda x: rrmse(x, tau, mask))(pred)
+
+
 def evaluate(res, test: Samples, revolute) -> np.ndarray:
     """RRMSE per member and joint, (R, n), of a vmapped TrainResult on one (unbatched) test set."""
-    f = jax.jit(jax.vmap(lambda p, s: rrmse(predict(p, s, test.q, test.u, revolute), test.tau, test.mask)))
-    return np.asarray(f(res.params, res.stats))
+    return np.asarray(rrmse_runs(predict_runs(res, test.q, test.u, revolute), test.tau, test.mask))
 
 
 def predict_runs(res, q, u, revolute, offset=None) -> jnp.ndarray:
     """(R, N, n) predictions of every member of a vmapped TrainResult at one (q, u) set.
     ``offset`` (N, n), e.g. the teacher's prediction of a residual learner, is added."""
-    f = jax.jit(jax.vmap(lambda p, s: predict(p, s, q, u, revolute)))
-    pred = f(res.params, res.stats)
+    pred = _predict_members(res.params, res.stats, jnp.asarray(q), jnp.asarray(u), tuple(bool(r) for r in revolute))
     return pred if offset is None else pred + offset
 
 
@@ -29,8 +49,7 @@ def valid_rrmse_runs(res, valid: Samples, revolute, offset=None) -> np.ndarray:
     """(R,) avg RRMSE of each member on its own (stacked, masked) validation set, in N*m
     space, so members trained with different teacher sets / statistics compare fairly.
     ``offset`` (R, N, n) is added to the predictions (residual learners)."""
-    f = jax.jit(jax.vmap(lambda p, s, v: predict(p, s, v.q, v.u, revolute)))
-    pred = f(res.params, res.stats, valid)
+    pred = _predict_own(res.params, res.stats, valid, tuple(bool(r) for r in revolute))
     if offset is not None:
         pred = pred + offset
     return np.asarray(jax.vmap(lambda a, v: rrmse(a, v.tau, v.mask).mean())(pred, valid))
