@@ -4,10 +4,11 @@ Each controller gives the holding torques after positive and after negative moti
 tau-), at the measured configuration; :func:`pkd_jax.controller.command` (paper eq. 21-23)
 turns them into the motor command. Kinds: the ground truth ("exact model", tau+- = g + eps_c
 +- d of the simulated arm), "gravity only" (tau+ = tau- = g), a PTM (the teacher, eq. 20), or
-dual nets (eq. 19; per member, as a seed ensemble, or as a residual learner PTM + net). For one
-rollout all PTMs, and all plain nets of one architecture, are stacked and evaluated as one
-vmapped group each (:func:`stack_payloads`, :func:`controller_torques`), so the rollout traces each
-model once.
+trained nets of any architecture of :data:`pkd_jax.model.ARCHITECTURES` (the dual net of eq. 19,
+the potential nets of :mod:`pkd_jax.potential`; per member, as a seed ensemble, or as a residual
+learner PTM + net). For one rollout all PTMs, and all plain nets of one architecture, are stacked
+and evaluated as one vmapped group each (:func:`stack_payloads`, :func:`controller_torques`), so
+the rollout traces each model once.
 """
 from __future__ import annotations
 
@@ -19,10 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.dynamics import Terms
-from pkd_jax.model import predict_both
+from pkd_jax.model import architecture_of, predict_both
 from pkd_jax.nets import DualNet
 from pkd_jax.normalisation import Stats
-from pkd_jax.teacher import PTMParams, ptm_both
+from pkd_jax.potential import PotentialNet
+from pkd_jax.teacher import PTMParams, psi_mtm, ptm_both
 
 KIND_EXACT, KIND_GRAVITY, KIND_PTM, KIND_NET = "exact", "gravity", "ptm", "net"
 
@@ -30,10 +32,11 @@ KIND_EXACT, KIND_GRAVITY, KIND_PTM, KIND_NET = "exact", "gravity", "ptm", "net"
 class Controller(NamedTuple):
     """One controller under test: ``kind`` in exact / gravity / ptm / net.
 
-    ``ptm``: a PTMParams (one member). ``net``: DualNet and Stats with a leading member axis
-    (R seeds, all of one architecture). ``combine="members"``: each member is tested on every
-    point (R x P environments); ``"mean"``: the seed ensemble, tau+- = the mean of the R
-    members' tau+- (P environments). ``base`` (a PTMParams): a residual learner,
+    ``ptm``: a PTMParams (one member). ``net``: params of any architecture of
+    :data:`pkd_jax.model.ARCHITECTURES` (a DualNet or a PotentialNet) and Stats, with a leading
+    member axis (R seeds, all of one architecture). ``combine="members"``: each member is
+    tested on every point (R x P environments); ``"mean"``: the seed ensemble, tau+- = the mean
+    of the R members' tau+- (P environments). ``base`` (a PTMParams): a residual learner,
     tau+- = PTM+-(q) + net+-(q).
     """
 
@@ -48,7 +51,7 @@ class Controller(NamedTuple):
     def models(self) -> int:
         """Trained nets in the controller (R), 1 for the others."""
         if self.kind == KIND_NET:
-            return int(np.shape(self.params.pos[0][0])[0])
+            return _member_count(self.params)
         return 1
 
     @property
@@ -76,15 +79,31 @@ def ptm_controller(theta: PTMParams, name: str = "PTM") -> Controller:
     return Controller(name, KIND_PTM, theta)
 
 
-def net_controller(params: DualNet, stats: Stats, name: str, base: PTMParams | None = None,
+def _member_count(params) -> int:
+    """R: the leading axis of the first weight matrix (any architecture)."""
+    return int(np.shape(jax.tree.leaves(params)[0])[0])
+
+
+def net_controller(params: DualNet | PotentialNet, stats: Stats, name: str, base: PTMParams | None = None,
                    combine: str = "members") -> Controller:
-    """Dual nets with a leading member axis (e.g. ``TrainResult.params`` of a vmapped run).
+    """Trained nets of one architecture of :data:`pkd_jax.model.ARCHITECTURES` (a DualNet or a
+    PotentialNet, e.g. ``TrainResult.params`` of a vmapped run) and their Stats, with a leading
+    member axis R on every leaf.
 
     ``combine="mean"``: the seed ensemble (one controller, the members' mean tau+-);
     ``base``: the teacher of a residual learner (tau+- = PTM+- + net+-)."""
-    if np.ndim(params.pos[0][0]) != 3:
+    if not isinstance(params, (DualNet, PotentialNet)):
+        raise ValueError(f"net_controller {name!r}: params must be a DualNet or a PotentialNet, "
+                         f"got {type(params).__name__}")
+    w0 = jax.tree.leaves(params)[0]
+    if np.ndim(w0) != 3:
         raise ValueError(f"net_controller {name!r}: params need a leading member axis (R, m, k), "
-                         f"got W0 of shape {np.shape(params.pos[0][0])}")
+                         f"got W0 of shape {np.shape(w0)}")
+    r = int(np.shape(w0)[0])
+    leads = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree.leaves((params, stats))}
+    if leads != {r}:
+        raise ValueError(f"net_controller {name!r}: every params and stats leaf needs the member axis of "
+                         f"{r}, got leading sizes {sorted(leads, key=str)}")
     if combine not in ("members", "mean"):
         raise ValueError(f"net_controller {name!r}: combine must be 'members' or 'mean', got {combine!r}")
     if base is not None and not isinstance(base, PTMParams):
@@ -93,7 +112,10 @@ def net_controller(params: DualNet, stats: Stats, name: str, base: PTMParams | N
 
 
 def model_groups(controllers: Sequence[Controller]) -> dict:
-    """{(kind, leaf shapes): [controller indices]} of the model-based controllers (PTM, nets)."""
+    """{(kind, signature): [controller indices]} of the model-based controllers (PTM, nets).
+
+    A plain net's signature is (architecture, pytree structure, per-member leaf shapes) of
+    (params, stats), so only nets of one architecture and one size share a group (and stack)."""
     groups: dict = {}
     for i, c in enumerate(controllers):
         if c.kind == KIND_PTM:
@@ -101,7 +123,9 @@ def model_groups(controllers: Sequence[Controller]) -> dict:
         elif c.kind == KIND_NET and not c.plain:
             sig = ("single", i)                       # ensembles and residual learners: alone
         elif c.kind == KIND_NET:
-            sig = tuple(np.shape(x)[1:] for x in jax.tree.leaves((c.params, c.stats)))
+            tree = (c.params, c.stats)
+            sig = (architecture_of(c.params), jax.tree.structure(tree),
+                   tuple(np.shape(x)[1:] for x in jax.tree.leaves(tree)))
         elif c.kind in (KIND_EXACT, KIND_GRAVITY):
             continue
         else:
@@ -111,8 +135,8 @@ def model_groups(controllers: Sequence[Controller]) -> dict:
 
 
 def stack_payloads(controllers: Sequence[Controller], dtype) -> tuple:
-    """Stacked parameters per group of :func:`model_groups` (PTMs along a new axis, nets along
-    their member axis); stacked on the host."""
+    """Stacked parameters per group of :func:`model_groups` (PTMs along a new axis, nets of one
+    architecture along their member axis); stacked on the host."""
     out = []
     dt = jnp.dtype(dtype)
     host = lambda tree: jax.tree.map(lambda x: np.asarray(x, dt), tree)  # noqa: E731
@@ -130,11 +154,12 @@ def stack_payloads(controllers: Sequence[Controller], dtype) -> tuple:
 
 
 def controller_torques(controllers: Sequence[Controller], payloads: tuple, T: Terms, q: jnp.ndarray,
-                       n_points: int, revolute=(True,) * 6) -> tuple[jnp.ndarray, jnp.ndarray]:
+                       n_points: int, revolute=(True,) * 6, psi=psi_mtm) -> tuple[jnp.ndarray, jnp.ndarray]:
     """(tau+, tau-) (E, n) of every environment: rows of controller i are
     ``[offs_i, offs_i + members_i * n_points)`` in controller order, member-major. The PTMs (and
     the nets) of all controllers are evaluated as one vmapped group each (``payloads`` from
-    :func:`stack_payloads`), so a rollout traces each model once. ``T`` holds the batched terms."""
+    :func:`stack_payloads`), so a rollout traces each model once. ``T`` holds the batched terms;
+    ``psi`` is the gravity basis of the PTMs and residual bases (eq. 20; default the MTM's)."""
     offs = np.concatenate([[0], np.cumsum([c.members * n_points for c in controllers])])
     tps, tns = [None] * len(controllers), [None] * len(controllers)
     for i, c in enumerate(controllers):
@@ -148,12 +173,13 @@ def controller_torques(controllers: Sequence[Controller], payloads: tuple, T: Te
         pl = payloads[gi]
         if kind == KIND_NET and not controllers[idx[0]].plain:
             i = idx[0]
-            tps[i], tns[i] = _single_net_torques(controllers[i], pl, q[offs[i]:offs[i + 1]], n_points, revolute)
+            tps[i], tns[i] = _single_net_torques(controllers[i], pl, q[offs[i]:offs[i + 1]], n_points, revolute,
+                                                   psi)
             continue
         m = sum(controllers[i].members for i in idx)
         qq = jnp.concatenate([q[offs[i]:offs[i + 1]] for i in idx]).reshape(m, n_points, -1)
         if kind == KIND_PTM:
-            tp, tn = jax.vmap(ptm_both)(pl, qq)
+            tp, tn = jax.vmap(lambda th, x: ptm_both(th, x, psi))(pl, qq)
         else:
             tp, tn = jax.vmap(lambda p_, s_, x: predict_both(p_, s_, x, revolute))(pl[0], pl[1], qq)
         tp, tn = tp.reshape(m * n_points, -1), tn.reshape(m * n_points, -1)
@@ -165,7 +191,7 @@ def controller_torques(controllers: Sequence[Controller], payloads: tuple, T: Te
     return jnp.concatenate(tps).astype(q.dtype), jnp.concatenate(tns).astype(q.dtype)
 
 
-def _single_net_torques(c: Controller, payload, q: jnp.ndarray, n_points: int, revolute):
+def _single_net_torques(c: Controller, payload, q: jnp.ndarray, n_points: int, revolute, psi=psi_mtm):
     """(tau+, tau-) of an ensemble or residual net controller on its rows ``q``
     (members * n_points, n)."""
     params, stats, base = payload
@@ -178,7 +204,7 @@ def _single_net_torques(c: Controller, payload, q: jnp.ndarray, n_points: int, r
         tp, tn = both(params, stats, q.reshape(c.models, n_points, -1))
         tp, tn = tp.reshape(q.shape[0], -1), tn.reshape(q.shape[0], -1)
     if base is not None:
-        bp, bn = ptm_both(base, q)
+        bp, bn = ptm_both(base, q, psi)
         tp, tn = tp + bp, tn + bn
     return tp, tn
 

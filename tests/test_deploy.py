@@ -229,3 +229,21 @@ def test_format_2_bad_input(tmp_path):
         np.savez(tmp_path / "bad.npz", **{**z, name: value})
         with pytest.raises(ModelFileError, match=msg):
             load_model(tmp_path / "bad.npz")
+
+
+def test_dual_net_layouts_unchanged(saved, tmp_path):
+    """Formats 1 and 2 (dual nets) keep their arrays, in their order, next to format 3."""
+    from pkd_jax.deploy import export_ensemble
+    path, params, stats, settings = saved
+    common = ["format_version", "n_layers", "revolute", "limits_lower", "limits_upper", "coupling", "coupling_limits",
+              "gc_dq_db", "gc_dq_sat", "gc_alpha", "gc_tau_lower", "gc_tau_upper", "gc_period", "meta_json"]
+    nets = [f"{t}_{a}{i}" for t in ("pos", "neg") for i in range(4) for a in "Wb"]
+    norm = ["mu_in", "sigma_in", "mu_out", "sigma_out"]
+    with np.load(path, allow_pickle=False) as z:
+        assert z.files == nets + norm + common and int(z["format_version"]) == 1 and z["n_layers"].dtype == np.int64
+    two = export_ensemble(tmp_path / "two.npz", *_stack([(params, stats)] * 2), REV, MTM_LIMITS, settings,
+                          base=_theta(jax.random.PRNGKey(0)))
+    with np.load(two, allow_pickle=False) as z:
+        ptm = ["ptm_basis", "ptm_theta_g", "ptm_theta_pos", "ptm_theta_neg"]
+        assert z.files == ["members"] + nets + norm + ptm + common and int(z["format_version"]) == 2
+    assert FORMAT_VERSION == 3
