@@ -38,6 +38,7 @@ from pkd_jax.kinematics import tip_motion
 from pkd_jax.robots import MTM_DH
 from pkd_jax.sampling import make_limits, sample_q
 from pkd_jax.sim import SimArm
+from pkd_jax.teacher import psi_mtm
 from pkd_jax.types import JointLimits
 
 
@@ -166,7 +167,8 @@ def _safety(st: _State, qn, vn, in_test, i, ph: _Phases, cfg: DriftConfig, out_o
 
 
 def _rollout_fn(dyn: Dynamics, cfg: DriftConfig, controllers: Sequence[Controller], n_points: int,
-                settings: controller.GCSettings, limits: JointLimits, revolute, env_batch: int | None):
+                settings: controller.GCSettings, limits: JointLimits, revolute, env_batch: int | None,
+                psi=psi_mtm):
     """Jitted (payloads, q_ready (E, n), q_test (E, n)) -> final state and flags, E = sum(members) * P.
 
     One scan over physics steps: approach (PD servo + exact feed-forward along the cosine
@@ -186,7 +188,7 @@ def _rollout_fn(dyn: Dynamics, cfg: DriftConfig, controllers: Sequence[Controlle
             in_test = k >= ph.n_app
             T = vterms(st.q, st.v)
             # --- commands (latched at control ticks) ---
-            tp, tn = controller_torques(controllers, payloads, T, st.q, n_points, revolute)
+            tp, tn = controller_torques(controllers, payloads, T, st.q, n_points, revolute, psi)
             u_gc = controller.command(tp, tn, st.q - st.q_prev, settings)
             u_pd, kd_k = _approach_command(T, st.q, q_ready, q_test, k, ph, cfg.pd_omega)
             tau = jnp.where(on_tick, jnp.where(in_test, u_gc, u_pd), st.tau)
@@ -315,10 +317,13 @@ def _per_controller(controllers: Sequence[Controller], reps, p: int, outputs, cf
 
 def run_drift(arm: SimArm, q_ready, q_test, controllers: Sequence[Controller], settings: controller.GCSettings,
               cfg: DriftConfig = DriftConfig(), limits: JointLimits | None = None, dyn: Dynamics | None = None,
-              revolute=(True,) * 6, env_batch: int | None | str = "auto", dh=MTM_DH) -> DriftResult:
+              revolute=(True,) * 6, env_batch: int | None | str = "auto", dh=MTM_DH,
+              psi=psi_mtm) -> DriftResult:
     """Drift test of every controller at every (ready, test) pair in one jitted rollout over
     all members x points (``env_batch``: see :func:`_env_map`; "auto" picks by backend).
-    ``dh``: the arm's DH table, for the tip motion."""
+    ``dh``: the arm's DH table (or a forward-kinematics callable, :func:`pkd_jax.kinematics.tip_motion`),
+    for the tip motion; ``psi``: the gravity basis of the PTM controllers and residual bases
+    (default the MTM's, eq. 20)."""
     check_config(cfg)
     q_ready, q_test = _check_inputs(arm, q_ready, q_test, controllers)
     limits = arm.limits if limits is None else limits
@@ -329,7 +334,7 @@ def run_drift(arm: SimArm, q_ready, q_test, controllers: Sequence[Controller], s
     reps = [c.members for c in controllers]
     tile = lambda x: jnp.asarray(np.concatenate([np.tile(np.asarray(x, dt), (r, 1)) for r in reps]))  # noqa: E731
     env_batch = default_env_batch() if env_batch == "auto" else env_batch
-    run = _rollout_fn(dyn, cfg, controllers, p, settings, limits, tuple(revolute), env_batch)
+    run = _rollout_fn(dyn, cfg, controllers, p, settings, limits, tuple(revolute), env_batch, psi)
     args = (stack_payloads(controllers, dt), tile(q_ready), tile(q_test))
     outputs, timing = _compile_and_run(run, args, cfg, env_batch)
     return DriftResult(**_per_controller(controllers, reps, p, outputs, cfg, dh), timing=timing)

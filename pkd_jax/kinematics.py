@@ -54,11 +54,14 @@ def forward_kinematics(q, dh, xp=jnp):
 
 def tip_motion(q0, q1, dh) -> tuple[np.ndarray, np.ndarray]:
     """Tip translation (mm) and rotation angle (deg) of the last DH frame between
-    configurations q0 and q1 (..., n); float64 numpy (no XLA compiles)."""
+    configurations q0 and q1 (..., n); float64 numpy (no XLA compiles). ``dh``: a DH table, or
+    a callable ``fk(q (M, n)) -> (p (M, 3) m, R (M, 3, 3))`` (e.g. :func:`pkd_jax.sim.tip_pose_fn`
+    for an arm known only by its MJCF)."""
     q0, q1 = np.asarray(q0, np.float64), np.asarray(q1, np.float64)
     lead = q0.shape[:-1]
-    p0, R0 = forward_kinematics(q0.reshape(-1, q0.shape[-1]), dh, np)
-    p1, R1 = forward_kinematics(q1.reshape(-1, q1.shape[-1]), dh, np)
+    fk = dh if callable(dh) else (lambda q: forward_kinematics(q, dh, np))
+    p0, R0 = fk(q0.reshape(-1, q0.shape[-1]))
+    p1, R1 = fk(q1.reshape(-1, q1.shape[-1]))
     dp = 1000.0 * np.linalg.norm(p1 - p0, axis=-1)
     rel = np.einsum("mji,mjk->mik", R0, R1)
     cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)

@@ -53,7 +53,8 @@ MJCF_QUICK = {**QUICK, "test": 1000, "dense": 3000}
 
 RATIO_OPTIONS = {"spring_ratio": "spring", "cable_ratio": "cable", "friction_ratio": "friction"}
 # settings: pkd_jax.simstudy.SIM, learners: pkd_jax.methods
-__all__ = ["add_mjcf_options", "check_mjcf_options", "main", "mjcf_arm", "parse", "run_mjcf", "study_config"]
+__all__ = ["add_mjcf_options", "check_mjcf_options", "main", "mjcf_arm", "mjcf_setup", "parse", "run_mjcf",
+           "study_config"]
 
 
 def add_mjcf_options(ap) -> None:
@@ -204,8 +205,11 @@ def _limits_record(lim) -> dict:
     return rec
 
 
-def run_mjcf(a) -> dict:
-    """The study on the arm of ``--mjcf`` (:func:`mjcf_arm`), its magnitudes in results.json."""
+def mjcf_setup(a) -> tuple:
+    """(arm, teacher basis psi, noise, identity record, results record) of the parsed --mjcf
+    options: :func:`mjcf_arm`, its magnitudes (printed), the basis (the model's, or the packaged
+    DH table's with ``--basis dh``) and the noise (the packaged arm's, or 1e-3 of each joint's RMS
+    torque). Raises ValueError for a joint that carries no torque inside the limits."""
     arm, ratios, facts = mjcf_arm(a)
     mags = magnitudes(arm, seed=a.seed + 1)
     for line in magnitude_lines(mags):
@@ -224,6 +228,12 @@ def run_mjcf(a) -> dict:
     info = {**ident, "path": str(a.mjcf), "disturbance": a.disturbance, "facts": a.facts, "basis": a.basis,
             "ratios": None if ratios is None else ratios._asdict(), "generated": generated_tendons(arm.mj_model),
             "n_gravity_params": len(psi.names), "magnitudes": mags}
+    return arm, psi, noise, ident, info
+
+
+def run_mjcf(a) -> dict:
+    """The study on the arm of ``--mjcf`` (:func:`mjcf_setup`), its magnitudes in results.json."""
+    arm, psi, noise, ident, info = mjcf_setup(a)
     return run_study(arm, study_config(a, noise), a.out, psi=psi, label=f"simulated {a.mjcf.stem}",
                      config_extra={"arm": ident}, results_extra={"arm": info})
 

@@ -2,21 +2,34 @@
 feed-forward gravity compensation (eq. 21-23) with the PTM, LfS and PKD models.
 
     python sweeps/drift_study.py --out OUT [--quick] [--arm ideal|twin]
+    python sweeps/drift_study.py --mjcf my_arm.xml --out OUT [--quick]
 
 ``--arm`` picks the simulated MTM (``pkd_jax.robots.ARMS``; default ``ideal``, every result before
 issue 15): its holding torques, its measurement noise and, for the twin, its per-joint static
 friction factor (``pkd_jax.robots.twin``).
+
+``--mjcf PATH`` (and the other options of ``sweeps/data_efficiency.py --mjcf``: ``--joints``,
+``--limits``, ``--disturbance``, the ratios, ``--facts``, ``--basis``): the same test on any MJCF of
+a serial hinge arm (:func:`pkd_jax.mjcf.load_mjcf_arm`, docs/any-arm.md): the teacher's gravity
+basis from the model (:func:`pkd_jax.mjcf_basis.mjcf_potential_basis`), noise 1e-3 of each
+joint's RMS torque, the tip motion from the model's last body (MuJoCo forward kinematics), the
+file's own inertias and armature in the dynamics (the MTM's placeholder inertias are replaced by
+realistic ones), no real poses (they are the MTMs'), and ``--grid-per-joint`` values per joint in the training grid
+(default 4: 4^n configurations).
 
 1. Training data as on the real arms: the 4-points-per-joint grid (4^6 = 4096 configurations,
    joint 3 spread inside the joint 2 + 3 coupling limit) x 2 directions (u all 1, u all 0) =
    8192 noisy holding torques of the simulated MTM (``sim.holding_torque``, ``sim.NoiseLevels``),
    a 160-sample random validation set (like the arms' ``random/N160``), per seed;
 2. teacher: the least-squares PTM perturbed to the study's low bias (``teacher_of_bias``,
-   9 % avg RRMSE); LfS and PKD (and with ``--beyond`` the residual student) with the simulation
-   study's settings (the learner registry ``pkd_jax.methods`` with the profile
-   ``pkd_jax.simstudy.SIM``; LfS and PKD at the paper's setting, the residual student over its
-   lambda grid, chosen per seed on validation), all seeds of a learner in one vmapped call;
-   every member is saved as a deployable model file (``OUT/models/*.npz``, :mod:`pkd_jax.deploy`);
+   9 % avg RRMSE); LfS and PKD (and with ``--beyond`` the residual student and the four
+   physics-structured nets potential, potential-PKD, potential+free, potential+free-PKD of
+   docs/physics-nets.md) with the simulation study's settings (the learner registry
+   ``pkd_jax.methods`` with the profile ``pkd_jax.simstudy.SIM``; LfS, PKD and the potential nets
+   at the paper's setting, the residual student over its lambda grid, chosen per seed on
+   validation), all seeds of a learner in one vmapped call; every member is saved as a
+   deployable model file (``OUT/models/*.npz``, :mod:`pkd_jax.deploy`; the potential nets in
+   format 3);
 3. drift test (:mod:`pkd_jax.drift`): ``--points`` random test poses inside the limits, each
    approached from a ready pose 5 deg away per joint, plus the real arms' drift-test poses
    (``dirftTest/.../testing_points.mat``; MTML poses mirrored into the simulated right arm),
@@ -46,11 +59,16 @@ from pkd_jax.cli import run_cli
 from pkd_jax.data import load_drift_points
 from pkd_jax.deploy import load_model
 from pkd_jax.driftstudy import LEARNERS, stack_members, theta_from
+from pkd_jax.dynamics import make_dynamics
 from pkd_jax.plots import bars_per_joint
-from pkd_jax.robots import MTML_TO_SIM
+from pkd_jax.robots import MTM_DH, MTML_TO_SIM
 from pkd_jax.sampling import within
+from pkd_jax.teacher import psi_mtm
 from pkd_jax.store import (CellStore, atomic_write_csv, atomic_write_json, commit_comment, progress, provenance,
                            run_cells, write_table)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import data_efficiency as study  # noqa: E402  (the --mjcf options and arm of the data-efficiency study)
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dfnn4gcc"
 QUICK = dict(points=4, real_points=1, seeds=1, max_epochs=120, teacher_samples=3000, dense=1200, test=600,
@@ -58,7 +76,7 @@ QUICK = dict(points=4, real_points=1, seeds=1, max_epochs=120, teacher_samples=3
 PAPER_TABLE1 = {"note": "real MTMs, paper Table I: joint drift in deg averaged over 6 joints, mean +- std, MTM 1/2/3",
                 "PTM": [[0.7, 2.4], [2.0, 2.9], [1.3, 0.5]], "LfS": [[6.1, 14.9], [5.5, 12.8], [6.9, 6.7]],
                 "PKD": [[1.0, 5.7], [2.1, 5.2], [2.0, 7.2]]}
-PLOTTED = ("PTM", "PTM_lsq", "LfS", "PKD", "residual", "residual-ensemble")
+PLOTTED = ("PTM", "PTM_lsq", "LfS", "PKD", "residual", "residual-ensemble", "potential", "potential-PKD")
 
 
 def parse(argv):
@@ -87,8 +105,12 @@ def parse(argv):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--arm", default="ideal", help="simulated MTM: ideal (default) or twin (pkd_jax.robots.ARMS)")
     ap.add_argument("--beyond", action="store_true",
-                    help="also the seed ensembles of LfS and PKD and the residual student (PTM + net, PKD on the "
-                         "residual), alone and as an ensemble (issue 5)")
+                    help="also the seed ensembles of LfS and PKD, the residual student (PTM + net, PKD on the "
+                         "residual), alone and as an ensemble (issue 5), and the potential nets (issue 14)")
+    ap.add_argument("--grid-per-joint", type=int, default=4,
+                    help="values per joint of the training grid (default 4, the real arms' uniform/N4: 4^n "
+                         "configurations x 2 directions)")
+    study.add_mjcf_options(ap)
     a = ap.parse_args(argv)
     q = a.quick
 
@@ -105,7 +127,7 @@ def parse(argv):
     a.test = pick("test", 15000)
     a.physics_dt = pick("physics_dt", 0.001)
     a.settle = pick("settle", 0.3)
-    for name in ("points", "seeds", "max_epochs", "teacher_samples", "dense", "test", "valid"):
+    for name in ("points", "seeds", "max_epochs", "teacher_samples", "dense", "test", "valid", "grid_per_joint"):
         if getattr(a, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1")
     if a.real_points is not None and a.real_points < 0:
@@ -114,7 +136,11 @@ def parse(argv):
     if abs(sub - round(sub)) > 1e-9 or round(sub) < 1:
         ap.error(f"--physics-dt must divide the 2 ms control period, got {a.physics_dt}")
     a.substeps = int(round(sub))
-    a.noise = None   # the ideal MTM's; compute() sets the named arm's
+    study.check_mjcf_options(ap, a)
+    if a.mjcf is not None and a.arm != "ideal":
+        ap.error(f"--arm {a.arm} and --mjcf exclude each other (--arm names a built-in simulated MTM)")
+    a.noise = None   # the ideal MTM's; compute() sets the named or --mjcf arm's
+    a.arm_id = None  # an --mjcf arm's identity (compute())
     if a.env_batch == "vmap":
         a.env_batch = None
     elif a.env_batch != "auto":
@@ -127,9 +153,9 @@ def setup(a) -> driftstudy.TrainSetup:
     return driftstudy.TrainSetup(**{f: getattr(a, f) for f in driftstudy.TrainSetup._fields})
 
 
-def cell_configs(a):
-    """:func:`pkd_jax.driftstudy.cell_configs` of the command line's options."""
-    return driftstudy.cell_configs(setup(a))
+def cell_configs(a, n: int = 6):
+    """:func:`pkd_jax.driftstudy.cell_configs` of the command line's options (an arm of n joints)."""
+    return driftstudy.cell_configs(setup(a), (True,) * n)
 
 
 # ------------------------------------------------------------------------------ drift test
@@ -138,7 +164,7 @@ def pose_sets(arm, key, a) -> tuple[dict, dict]:
     there, the real arms' drift-test poses (MTML mirrored into the simulated right arm)."""
     sets = {"random": drift.random_drift_points(jax.random.fold_in(key, 6), a.points, arm.limits, a.offset_deg)}
     data_dir = Path(a.data_dir)
-    if a.real_points != 0 and data_dir.is_dir():
+    if a.mjcf is None and a.real_points != 0 and data_dir.is_dir():   # the MTMs' poses fit the MTM only
         for arm_dir in sorted(p for p in data_dir.iterdir() if p.is_dir()):
             try:
                 rq, qq = load_drift_points(arm_dir)
@@ -156,7 +182,8 @@ def pose_sets(arm, key, a) -> tuple[dict, dict]:
 
 def make_controllers(teacher: dict, members: dict, beyond: bool) -> list:
     """The controllers under test: PTM, PTM_lsq, LfS, PKD, exact model, gravity only (and with
-    --beyond the seed ensembles and the residual student, alone and as an ensemble)."""
+    --beyond the seed ensembles, the residual student alone and as an ensemble, and the
+    physics-structured nets of :data:`pkd_jax.driftstudy.BEYOND`, member by member)."""
     theta = theta_from(teacher["theta"])
     nets = {n: stack_members(m) for n, m in members.items()}
     out = [dc.ptm_controller(theta, "PTM"), dc.ptm_controller(theta_from(teacher["theta_lsq"]), "PTM_lsq"),
@@ -167,15 +194,20 @@ def make_controllers(teacher: dict, members: dict, beyond: bool) -> list:
                 dc.net_controller(*nets["PKD"], "ensemble", combine="mean"),
                 dc.net_controller(*nets["residual"], "residual", base=theta),
                 dc.net_controller(*nets["residual"], "residual-ensemble", base=theta, combine="mean")]
+        out += [dc.net_controller(*nets[n], n) for n in driftstudy.BEYOND if n != "residual" and n in nets]
     return out
 
 
-def rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a) -> dict:
+def rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a, psi=psi_mtm, tip=MTM_DH) -> dict:
     """One jitted rollout of every controller at every pose, as a cell (lists, NaN -> None)."""
     e = sum(c.members for c in controllers) * len(q_test)
     progress(f"drift rollout: {len(q_test)} poses x {len(controllers)} controllers ({e} environments), "
              f"{a.duration} s at 500 Hz, physics {1 / a.physics_dt:.0f} Hz, one jitted call on {jax.default_backend()}")
-    res = drift.run_drift(arm, ready, q_test, controllers, settings, dcfg, env_batch=a.env_batch)
+    # an --mjcf arm's inertias are its file's (explicit inertials); the MTM's are placeholders for
+    # statics, replaced by realistic ones (pkd_jax.dynamics.dynamics_model)
+    dyn = None if a.mjcf is None else make_dynamics(arm, arm.mj_model)
+    res = drift.run_drift(arm, ready, q_test, controllers, settings, dcfg, revolute=(True,) * arm.n,
+                          env_batch=a.env_batch, dh=tip, psi=psi, dyn=dyn)
     t = res.timing
     progress(f"rollout: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s ({t['us_per_env_step']:.0f} us per "
              f"environment and physics step)")
@@ -196,10 +228,10 @@ def result_of(cell: dict) -> drift.DriftResult:
         t_stop={n: np.asarray([[np.nan if x is None else x for x in r] for r in v]) for n, v in cell["t_stop"].items()})
 
 
-def gc_settings(teacher: dict):
-    """(GCSettings, fields taken from the dVRK defaults): the dVRK json defaults with the simulated
-    arm's safe torque limits."""
-    settings, defaulted = controller.settings_from_dvrk(None)
+def gc_settings(teacher: dict, n: int = 6):
+    """(GCSettings, fields taken from the dVRK defaults): the dVRK json defaults (first n joints)
+    with the simulated arm's safe torque limits."""
+    settings, defaulted = controller.settings_from_dvrk(None, n)
     settings = controller.with_limits(settings, teacher["safe_lower"], teacher["safe_upper"])
     return settings, [f for f in defaulted if not f.startswith("safe_")]
 
@@ -211,29 +243,37 @@ def compute(a, argv=None) -> dict:
     out = Path(a.out)
     store = CellStore(out)
     (out / "models").mkdir(parents=True, exist_ok=True)
-    named = sim.load_named_arm(a.arm)
-    arm = named.arm
-    if a.arm != "ideal":
-        a.noise = named.noise
+    arm_info, psi, tip = None, psi_mtm, MTM_DH
+    if a.mjcf is not None:
+        arm, psi, a.noise, a.arm_id, arm_info = study.mjcf_setup(a)
+        a.arm, source, static = "mjcf", str(a.mjcf), {}
+        tip = sim.tip_pose_fn(arm)
+    else:
+        named = sim.load_named_arm(a.arm)
+        arm, source = named.arm, named.source
+        static = {} if a.arm == "ideal" else {"static_factor": tuple(named.static_factor)}
+        if a.arm != "ideal":
+            a.noise = named.noise
     key = jax.random.PRNGKey(a.seed)
     timing = {}
-    teacher, trained = driftstudy.train_all(store, arm, key, setup(a), out, timing)
+    teacher, trained = driftstudy.train_all(store, arm, key, setup(a), out, timing, psi)
     timing.update({f"train_{n}": c["timing"] for n, c in trained.items()})
     members = {n: [load_model(f) for f in c["files"]] for n, c in trained.items()}
     sets, set_info = pose_sets(arm, key, a)
     ready = np.concatenate([r for r, _ in sets.values()])
     q_test = np.concatenate([q for _, q in sets.values()])
     bounds = np.cumsum([0] + [len(q) for _, q in sets.values()])
-    settings, defaulted = gc_settings(teacher)
+    settings, defaulted = gc_settings(teacher, arm.n)
     controllers = make_controllers(teacher, members, a.beyond)
     dcfg = drift.DriftConfig(physics_dt=a.physics_dt, substeps=a.substeps, duration=a.duration,
-                             approach_s=a.approach, settle_s=a.settle, vel_limit=a.vel_limit,
-                             **({} if a.arm == "ideal" else {"static_factor": tuple(named.static_factor)}))
-    r_conf = {"train": cell_configs(a)[2], "teacher_scale": teacher["scale"], "drift": dcfg._asdict(),
+                             approach_s=a.approach, settle_s=a.settle, vel_limit=a.vel_limit, **static)
+    r_conf = {"train": cell_configs(a, arm.n)[2], "teacher_scale": teacher["scale"], "drift": dcfg._asdict(),
               "sets": {k: v["points"] for k, v in set_info.items()}, "offset_deg": a.offset_deg,
               "settings": {k: np.asarray(v).tolist() for k, v in settings._asdict().items()}}
+    if a.arm_id is not None:
+        r_conf["arm_id"] = a.arm_id
     cell = run_cells(store, [("rollout", r_conf)],
-                     lambda _: rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a))["rollout"]
+                     lambda _: rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a, psi, tip))["rollout"]
     timing["rollout"] = cell["timing"]
     res = result_of(cell)
     per_set = {}
@@ -254,11 +294,12 @@ def compute(a, argv=None) -> dict:
         "training": {n: {"stop_epoch": c["stop_epoch"]} for n, c in trained.items()},
         "paper_table1": PAPER_TABLE1,
         "timing": timing,
-        "config": {"arm": a.arm, "arm_source": named.source,
+        **({} if arm_info is None else {"arm": arm_info}),
+        "config": {"arm": a.arm, "arm_source": source,
                    "points": a.points, "real_points": a.real_points, "seeds": a.seeds, "max_epochs": a.max_epochs,
                    "T_p": a.teacher_samples, "drift": dcfg._asdict(), "offset_deg": a.offset_deg,
                    "quick": a.quick, "beyond": a.beyond, "device": str(jax.devices()[0]),
-                   **{n: {"cfg": spec[0]._asdict(), "hyper": spec[1]} for n, spec in cell_configs(a)[1].items()
+                   **{n: {"cfg": spec[0]._asdict(), "hyper": spec[1]} for n, spec in cell_configs(a, arm.n)[1].items()
                       if n in LEARNERS}},
         "provenance": provenance(argv),
     }
@@ -271,8 +312,9 @@ def report(results: dict, out: Path) -> None:
     atomic_write_json(out / "results.json", results)
     duration = results["config"]["drift"]["duration"]
     per_set = {"random": results["controllers"], **{k: v["controllers"] for k, v in results["real_points"].items()}}
+    n_j = len(next(iter(results["controllers"].values()))["joint_drift_deg_mean"])
     rows = [["set", "controller", "members", "points", "avg_deg_mean", "avg_deg_std", "tip_mm_mean", "tip_deg_mean",
-             "unsafe_points"] + [f"J{j + 1}_deg_mean" for j in range(6)] + [f"J{j + 1}_deg_std" for j in range(6)]]
+             "unsafe_points"] + [f"J{j + 1}_deg_mean" for j in range(n_j)] + [f"J{j + 1}_deg_std" for j in range(n_j)]]
     lines = [f"drift after {duration} s (deg, mean +- std over members x poses; unsafe = safety stops)"]
     for k, tab in per_set.items():
         n_pts = results["sets"][k]["points"]

@@ -228,3 +228,87 @@ def _error_line(capsys, args) -> str:
 def test_bad_input_is_one_line_and_exit_2(files, tmp_path, capsys, args, needle):
     line = _error_line(capsys, ["--out", str(tmp_path), *[a.format(mtm=files["mtm"]) for a in args]])
     assert "error: " in line and needle in line, line
+
+
+# --------------------------------------------------------------- the drift test on any arm
+ARM3 = """<mujoco model="arm3">
+  <worldbody>
+    <body name="l1">
+      <joint name="j1" type="hinge" axis="0 1 0" range="-60 60" damping="0.05"/>
+      <inertial pos="0.15 0 0" mass="1.0" diaginertia="0.01 0.01 0.01"/>
+      <body name="l2" pos="0.3 0 0">
+        <joint name="j2" type="hinge" axis="0 1 0" range="-60 60" damping="0.05"/>
+        <inertial pos="0.1 0 0" mass="0.6" diaginertia="0.005 0.005 0.005"/>
+        <body name="l3" pos="0.2 0 0">
+          <joint name="j3" type="hinge" axis="1 0 0" range="-60 60" damping="0.05"/>
+          <inertial pos="0 0.05 0.02" mass="0.3" diaginertia="0.002 0.002 0.002"/>
+          <geom type="mesh" mesh="absent_hand"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <asset><mesh name="absent_hand" file="absent_hand.stl"/></asset>
+</mujoco>
+"""
+
+
+@pytest.fixture(scope="module")
+def arm3(tmp_path_factory):
+    """A 3-joint hinge arm with explicit inertials (the last body's mesh file is absent)."""
+    path = tmp_path_factory.mktemp("arm3") / "arm3.xml"
+    path.write_text(ARM3)
+    return path
+
+
+def test_tip_pose_of_an_mjcf_arm_is_its_last_body(arm3):
+    """sim.tip_pose_fn: at q = 0 the last body's centre of mass sits at c = (0.5, 0.05, 0.02);
+    turning joint 1 (axis y) by t rotates c about y; kinematics.tip_motion gives the chord
+    2 r sin(t / 2), r = the distance of c from the axis, and the rotation t; turning joint 3
+    alone moves it too (the body origin would not move)."""
+    from pkd_jax.kinematics import tip_motion
+    arm = load_mjcf_arm(arm3, disturbance="none")
+    fk = sim.tip_pose_fn(arm)
+    t = np.radians(30.0)
+    p, r = fk(np.array([[0.0, 0.0, 0.0], [t, 0.0, 0.0]]))
+    c, s = np.cos(t), np.sin(t)
+    np.testing.assert_allclose(p, [[0.5, 0.05, 0.02], [0.5 * c + 0.02 * s, 0.05, -0.5 * s + 0.02 * c]], atol=1e-12)
+    np.testing.assert_allclose(r[0], np.eye(3), atol=1e-12)
+    mm, deg = tip_motion(np.zeros((2, 3)), np.array([[t, 0.0, 0.0], [0.0, 0.0, t]]), fk)
+    np.testing.assert_allclose(mm, 1000 * np.array([np.hypot(0.5, 0.02), np.hypot(0.05, 0.02)]) * 2 * np.sin(t / 2),
+                               rtol=1e-9)
+    np.testing.assert_allclose(deg, [30.0, 30.0], rtol=1e-9)
+
+
+def test_drift_study_on_an_mjcf_arm(arm3, tmp_path):
+    """sweeps/drift_study.py --mjcf on the 3-joint arm (generated disturbance, a 3-per-joint grid,
+    short training): the arm record, no real poses, every joint's column; the exact model holds
+    every pose (< 0.05 deg) while "gravity only" drifts more, and a rerun reuses every cell."""
+    import drift_study
+    args = ["--mjcf", str(arm3), "--out", str(tmp_path), "--quick", "--points", "3", "--grid-per-joint", "3",
+            "--teacher-samples", "300", "--max-epochs", "20", "--dense", "200", "--test", "200", "--valid", "30",
+            "--duration", "0.4"]
+    res = drift_study.main(args)
+    assert res["arm"]["joints"] == ["j1", "j2", "j3"] and res["arm"]["disturbance"] == "generated"
+    assert res["config"]["arm"] == "mjcf" and res["real_points"] == {} and list(res["sets"]) == ["random"]
+    c = res["controllers"]
+    exact, grav = c["exact model"], c["gravity only"]
+    assert len(exact["joint_drift_deg_mean"]) == 3 and exact["points"] == 3
+    assert exact["avg_deg_mean"] < 0.05 and exact["tip_mm_mean"] < 1.0, exact
+    assert grav["avg_deg_mean"] > exact["avg_deg_mean"] + 0.05, (grav, exact)
+    header = (tmp_path / "results.csv").read_text().splitlines()[1]
+    assert "J3_deg_mean" in header and "J4_deg_mean" not in header
+    again = drift_study.main(args)
+    assert again["controllers"] == c and again["timing"]["rollout"] == res["timing"]["rollout"]
+
+
+def test_drift_study_mjcf_bad_input(arm3, tmp_path, capsys):
+    import drift_study
+    for args, needle in [(["--mjcf", str(arm3), "--arm", "twin"], "--arm twin and --mjcf exclude each other"),
+                         (["--mjcf", str(arm3), "--grid-per-joint", "0"], "--grid-per-joint must be >= 1"),
+                         (["--joints", "j1"], "--joints needs --mjcf")]:
+        try:
+            code = run_cli(drift_study.main, ["--out", str(tmp_path), *args])
+        except SystemExit as e:
+            code = e.code
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert code == 2 and needle in err[-1], err

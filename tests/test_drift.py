@@ -20,6 +20,7 @@ from pkd_jax.deploy import export_model
 from pkd_jax.encoding import encoded_dim
 from pkd_jax.nets import dual_init
 from pkd_jax.normalisation import Stats
+from pkd_jax.potential import potential_init
 from pkd_jax.robots import MTM_ARMATURE, MTM_DH, MTM_LIMITS, MTML_TO_SIM
 from pkd_jax.sampling import sample_q, within
 from pkd_jax.teacher import PTMParams
@@ -150,6 +151,8 @@ def _write_cells(out: Path, a, mod):
     s, _ = gc.settings_from_dvrk(None)
     for i, name in enumerate(cfgs):
         params = dual_init(jax.random.PRNGKey(i), (encoded_dim((True,) * 6), 8, 6))
+        if name.startswith("potential"):   # the potential nets as such (model file format 3)
+            params = potential_init(jax.random.PRNGKey(i), (True,) * 6, (8,), free=name.startswith("potential+free"))
         stats = Stats(jnp.zeros(12), jnp.ones(12), jnp.zeros(6), jnp.full((6,), 1e-3))
         f = export_model(out / "models" / f"{name}_seed0.npz", params, stats, (True,) * 6, MTM_LIMITS, s, {"test": 1})
         store.put(f"train_{name}", {"files": [str(f)], "timing": {"compile_s": 0, "run_s": 0, "runs": 1},
@@ -174,9 +177,9 @@ def test_drift_script_smoke(tmp_path):
     res = mod.main(argv)
     r = json.loads((out / "results.json").read_text())
     assert r == json.loads(json.dumps(res))
-    names = {"PTM", "LfS", "PKD", "exact model", "gravity only", "LfS-ensemble", "ensemble", "residual",
-             "residual-ensemble"}
-    assert names <= set(r["controllers"])
+    names = {"PTM", "PTM_lsq", "LfS", "PKD", "exact model", "gravity only", "LfS-ensemble", "ensemble", "residual",
+             "residual-ensemble", "potential", "potential-PKD", "potential+free", "potential+free-PKD"}
+    assert names == set(r["controllers"])
     # one seed: an ensemble of one member is that member (same torques, same rollout)
     c = r["controllers"]
     for ens, one in (("ensemble", "PKD"), ("LfS-ensemble", "LfS"), ("residual-ensemble", "residual")):
@@ -198,7 +201,7 @@ def test_drift_script_smoke(tmp_path):
     lines = (out / "results.csv").read_text().splitlines()
     assert lines[0].startswith("# commit ") and r["provenance"]["commit"] in lines[0]
     rows = lines[1:]
-    assert rows[0].startswith("set,controller") and len(rows) == 1 + 10 * (1 + len(r["real_points"]))
+    assert rows[0].startswith("set,controller") and len(rows) == 1 + len(names) * (1 + len(r["real_points"]))
     assert (out / "drift_random.png").stat().st_size > 1000
     # resumable: a second run reuses the rollout cell and writes the same numbers
     res2 = mod.main(argv)
@@ -207,8 +210,6 @@ def test_drift_script_smoke(tmp_path):
 
 def test_controller_torques_map_each_member_to_its_rows():
     """All PTMs / all nets are evaluated as one group each; every row must get its own model."""
-    from pkd_jax.model import predict_both
-    from pkd_jax.teacher import ptm_both
     P = 3
     k = jax.random.split(jax.random.PRNGKey(7), 8)
     th = [PTMParams(0.01 * jax.random.normal(k[i], (10,)), 0.01 * jax.random.normal(k[i + 1], (6, 5)),
@@ -228,12 +229,20 @@ def test_controller_torques_map_each_member_to_its_rows():
     assert [c.members for c in ctrls] == [1, 2, 1, 1, 1, 3, 1, 2, 1]
     e = sum(c.members for c in ctrls) * P
     q = jax.random.uniform(k[5], (e, 6), minval=-0.5, maxval=0.5)
-    T = dynamics.Terms(jnp.zeros((e, 6, 6)), jnp.zeros((e, 6)), jnp.full((e, 6), 0.3), jnp.full((e, 6), 0.1),
-                    jnp.full((e, 6), 0.02))
+    T = const_terms(e, 6)
     f = jax.jit(lambda pl, T_, q_: dc.controller_torques(ctrls, pl, T_, q_, P))
     tp, tn = f(dc.stack_payloads(ctrls, jnp.float32), T, q)
+    check_rows(ctrls, tp, tn, q, P)
+
+
+def check_rows(ctrls, tp, tn, q, P, revolute=(True,) * 6):
+    """Every controller's rows of (tp, tn) (controller-major, member, point) equal its own model
+    (``predict_both`` per member, the members' mean, + a PTM base) evaluated alone."""
+    from pkd_jax.model import predict_both
+    from pkd_jax.teacher import ptm_both
     ptm = jax.jit(ptm_both)
-    net = jax.jit(lambda p_, s_, x: predict_both(p_, s_, x, (True,) * 6))
+    net = jax.jit(lambda p_, s_, x: predict_both(p_, s_, x, revolute))
+    n = q.shape[1]
     row = 0
     for c in ctrls:
         for r in range(c.members):
@@ -251,13 +260,81 @@ def test_controller_torques_map_each_member_to_its_rows():
                     b = ptm(c.base, q[sl])
                     want = (want[0] + b[0], want[1] + b[1])
             elif c.kind == "exact":
-                want = (jnp.full((P, 6), 0.42), jnp.full((P, 6), 0.38))
+                want = (jnp.full((P, n), 0.42), jnp.full((P, n), 0.38))
             else:
-                want = (jnp.full((P, 6), 0.3),) * 2
+                want = (jnp.full((P, n), 0.3),) * 2
             np.testing.assert_allclose(np.asarray(tp[sl]), np.asarray(want[0]), atol=1e-6, err_msg=f"{c.name} {r}")
             np.testing.assert_allclose(np.asarray(tn[sl]), np.asarray(want[1]), atol=1e-6, err_msg=f"{c.name} {r}")
             row += P
-    assert row == e
+    assert row == q.shape[0]
+
+
+def const_terms(e, n):
+    """Constant batched terms: g = 0.3, eps_c = 0.1, d = 0.02 (exact model 0.42 / 0.38)."""
+    return dynamics.Terms(jnp.zeros((e, n, n)), jnp.zeros((e, n)), jnp.full((e, n), 0.3), jnp.full((e, n), 0.1),
+                          jnp.full((e, n), 0.02))
+
+
+def potential_nets(key, r, revolute=(True,) * 6, free=False, hidden=(5,)):
+    """R random potential nets and Stats (random output normalisation), stacked on a member axis."""
+    from pkd_jax.potential import potential_init
+    e, n = encoded_dim(revolute), len(revolute)
+    ks = jax.random.split(key, 2 * r)
+    ps = [potential_init(ks[2 * i], revolute, hidden, free=free) for i in range(r)]
+    st = [Stats(0.1 * jax.random.normal(ks[2 * i + 1], (e,)), jnp.ones(e), 0.1 * jnp.arange(n) - 0.2 * i,
+                0.5 + 0.1 * jnp.arange(n)) for i in range(r)]
+    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+    return stack(ps), stack(st)
+
+
+def test_potential_net_controllers_torques_equal_predict_both():
+    """Potential nets (2 members each) as drift-test controllers: per member, as an ensemble and
+    as a residual learner, next to a dual net; every row gets its own model's predict_both."""
+    P = 3
+    k = jax.random.split(jax.random.PRNGKey(11), 6)
+    th = PTMParams(0.01 * jax.random.normal(k[0], (10,)), 0.01 * jax.random.normal(k[1], (6, 5)),
+                   0.01 * jax.random.normal(k[2], (6, 5)))
+    pot, pfree = potential_nets(k[3], 2), potential_nets(k[4], 2, free=True)
+    dual = jax.tree.map(lambda *a: jnp.stack(a), *[dual_init(kk, (12, 5, 6)) for kk in jax.random.split(k[5], 2)])
+    dual_st = Stats(jnp.zeros((2, 12)), jnp.ones((2, 12)), jnp.zeros((2, 6)), jnp.ones((2, 6)))
+    ctrls = [dc.net_controller(*pot, "P"), dc.exact_model(), dc.net_controller(dual, dual_st, "D"),
+             dc.net_controller(*pfree, "Q"), dc.net_controller(*pot, "P2"),
+             dc.net_controller(*pfree, "QE", combine="mean"), dc.net_controller(*pot, "PR", base=th)]
+    assert [c.models for c in ctrls] == [2, 1, 2, 2, 2, 2, 2] and [c.members for c in ctrls] == [2, 1, 2, 2, 2, 1, 2]
+    groups = list(dc.model_groups(ctrls).values())
+    assert groups[:3] == [[0, 4], [2], [3]]                 # potential, dual, potential+free; then alone
+    e = sum(c.members for c in ctrls) * P
+    q = jax.random.uniform(k[0], (e, 6), minval=-0.8, maxval=0.8)
+    payloads = dc.stack_payloads(ctrls, jnp.float32)
+    assert [type(pl[0]).__name__ for pl in payloads[:3]] == ["PotentialNet", "DualNet", "PotentialNet"]
+    tp, tn = jax.jit(lambda pl, q_: dc.controller_torques(ctrls, pl, const_terms(e, 6), q_, P))(payloads, q)
+    check_rows(ctrls, tp, tn, q, P)
+    assert float(jnp.max(jnp.abs(tp[:P] - tn[:P]))) > 1e-3  # a direction part, not a copy of tau+
+    with pytest.raises(ValueError, match="member axis"):
+        dc.net_controller(jax.tree.map(lambda x: x[0], pot[0]), pot[1], "x")
+    with pytest.raises(ValueError, match="member axis of 2"):
+        dc.net_controller(pot[0], jax.tree.map(lambda x: x[0], pot[1]), "x")
+    with pytest.raises(ValueError, match="DualNet or a PotentialNet"):
+        dc.net_controller(list(pot[0]), pot[1], "x")
+
+
+def test_dual_and_potential_nets_with_equal_leaf_shapes_form_two_groups():
+    """One joint: a dual net (E -> 4 -> 1, twice) and a potential net (V: E -> 4 -> 1, d: E -> 4
+    -> 1, no f) have the same leaf shapes; the pytree type keeps them in separate groups, and
+    each group's torques are its own."""
+    rev, P = (True,), 2
+    pot = potential_nets(jax.random.PRNGKey(1), 2, rev, hidden=(4,))
+    dual = jax.tree.map(lambda *a: jnp.stack(a), *[dual_init(kk, (2, 4, 1)) for kk in jax.random.split(
+        jax.random.PRNGKey(2), 2)])
+    ctrls = [dc.net_controller(dual, pot[1], "D"), dc.net_controller(*pot, "P"), dc.net_controller(dual, pot[1], "D2")]
+    shapes = lambda c: [np.shape(x) for x in jax.tree.leaves(c.params)]  # noqa: E731
+    assert shapes(ctrls[0]) == shapes(ctrls[1])
+    assert list(dc.model_groups(ctrls).values()) == [[0, 2], [1]]
+    e = 6 * P
+    q = jax.random.uniform(jax.random.PRNGKey(3), (e, 1), minval=-2.0, maxval=2.0)
+    f = jax.jit(lambda pl, q_: dc.controller_torques(ctrls, pl, const_terms(e, 1), q_, P, revolute=rev))
+    tp, tn = f(dc.stack_payloads(ctrls, jnp.float32), q)
+    check_rows(ctrls, tp, tn, q, P, rev)
 
 
 def test_per_joint_static_factor(arm, dyn):
