@@ -37,8 +37,9 @@ step bench 90 python3 sweeps/benchmark.py --out "$RUN/bench" --seeds 10 --sizes 
 step sim 120 python3 sweeps/data_efficiency.py --out "$RUN/sim" --chunk 0
 step real 110 python3 sweeps/real_mtm.py --arm-dir "$DATA/MTML_34863" --out "$RUN/real" --beyond --no-ablation --chunk 0
 step drift 80 python3 sweeps/drift_study.py --out "$RUN/drift" --data-dir "$DATA"
-# the simulated --beyond study (issue 12) with the time left; its cells come back under $OUT so
-# that a CPU run with the same --out resumes whatever did not finish here
-step simbeyond 150 python3 sweeps/data_efficiency.py --out "$OUT/simbeyond" --beyond --chunk 0
+# the potential-net rows of the simulated --beyond study (issue 14) with the time left; their cells
+# come back under $OUT so that a CPU run with the same --out resumes whatever did not finish here
+step simpot 150 python3 sweeps/data_efficiency.py --out "$OUT/simbeyond" --beyond --chunk 0 \
+  --learners potential potential-PKD potential+free potential+free-PKD
 (cd "$RUN" && find . \( -name '*.log' -o -name '*.json' -o -name '*.csv' -o -name 'table.txt' \) -not -path '*/cells/*' \
   | tar czf "$OUT/all.tgz" -T -)
