@@ -163,6 +163,19 @@ def test_cli_rejects_impossible_configs(capsys):
         other_arm.parse(["--out", "x", "--low-bias", "60", "--high-bias", "50"])
 
 
+def test_other_arm_is_the_mjcf_study_of_the_packaged_file(capsys):
+    """sweeps/other_arm.py parses as data_efficiency.py --mjcf arm7.xml --disturbance file --facts
+    arm7 --basis dh (its --quick sizes: MJCF_QUICK), and refuses the options it sets, one line,
+    exit 2."""
+    a = other_arm.parse(["--out", "x", "--quick"])
+    assert a.mjcf == arm7_xml_path() and (a.disturbance, a.facts, a.basis) == ("file", "arm7", "dh")
+    assert (a.seeds, a.sizes, a.test, a.dense, a.teacher_samples, a.max_epochs) == (2, (10, 100, 1000), 1000, 3000,
+                                                                                   5000, 300)
+    from pkd_jax.cli import run_cli
+    assert run_cli(other_arm.main, ["--out", "x", "--mjcf", "mine.xml"]) == 2
+    assert "--mjcf is set by this alias" in capsys.readouterr().err
+
+
 def test_other_arm_smoke(tmp_path):
     # 2 x (20 + 10) + 90 + 100 = 250 rows: one 256-row MJX bucket
     args = ["--out", str(tmp_path), "--seeds", "2", "--sizes", "5", "20", "--teacher-samples", "200",
@@ -170,8 +183,9 @@ def test_other_arm_smoke(tmp_path):
     res = other_arm.main(args)
     on_disk = json.loads((tmp_path / "results.json").read_text())
     assert on_disk["teachers"] == json.loads(json.dumps(res["teachers"]))
-    assert on_disk["arm"]["name"] == "arm7" and len(on_disk["arm"]["joints"]) == 7
-    assert set(on_disk["magnitudes"]) >= {"g", "eps_c", "d"}
+    arm = on_disk["arm"]   # the --mjcf record of the packaged file (other_arm.py is an alias)
+    assert arm["file"] == "arm7.xml" and arm["facts"] == "arm7" and arm["basis"] == "dh" and len(arm["joints"]) == 7
+    assert arm["disturbance"] == "file" and arm["generated"] == [] and set(arm["magnitudes"]) >= {"g", "eps_c", "d"}
     for name in ("low_bias", "high_bias"):
         t = on_disk["teachers"][name]
         assert t["T_s"] == [5, 20]
