@@ -170,6 +170,20 @@ def settings_from_dvrk(gc: Mapping | None, n: int = 6,
     return make_settings(db, sat, ratio, lo, hi, period), defaulted
 
 
+def default_settings(n: int = 6, period: float = CONTROL_PERIOD) -> tuple[GCSettings, list[str]]:
+    """The dVRK json defaults (:data:`DVRK_DEFAULTS`, the MTM's six joints) for an arm of any
+    number of joints n: the first n joints' values, and for n > 6 the last (wrist) joint's value
+    repeated for the joints beyond it (a simulated arm without a json of its own, e.g. an
+    ``--mjcf`` arm). Returns (settings, the fields taken from the defaults: all of them)."""
+    if n < 1:
+        raise ValueError(f"default_settings: n must be >= 1, got {n}")
+    base, defaulted = settings_from_dvrk(None, min(n, len(DVRK_DEFAULTS["db_vel_vec"])), period)
+    if n <= base.n:
+        return base, defaulted
+    pad = lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], n - base.n)])  # noqa: E731
+    return check_settings(GCSettings(*(pad(x) for x in base))), defaulted
+
+
 def with_limits(s: GCSettings, lower, upper) -> GCSettings:
     """The same settings with other safe torque limits (N*m)."""
     n = s.n
@@ -260,7 +274,7 @@ def ptm_command(theta: PTMParams, q: jnp.ndarray, dq: jnp.ndarray, s: GCSettings
 
 
 __all__ = [
-    "CONTROL_PERIOD", "DVRK_DEFAULTS", "GCSettings", "check_settings", "clamp", "command",
+    "CONTROL_PERIOD", "DVRK_DEFAULTS", "GCSettings", "check_settings", "clamp", "command", "default_settings",
     "command_normalised", "make_settings", "model_command", "ptm_command", "settings_from_dvrk",
     "split", "with_limits", "xi",
 ]

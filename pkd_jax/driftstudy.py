@@ -180,7 +180,7 @@ def train_cell(name: str, spec, theta: PTMParams, data, key, ts: TrainSetup, arm
     """Train one learner (:func:`train_members`) and export every member as a model file."""
     cfg, hp, grid = spec
     res, t, choice = train_members(name, spec, theta, data, key, ts, arm, psi)
-    settings0, _ = controller.settings_from_dvrk(None, arm.n)
+    settings0, _ = controller.default_settings(arm.n)
     files = []
     for s in range(ts.seeds):
         pick = lambda tree: jax.tree.map(lambda x: x[s], tree)  # noqa: E731

@@ -229,9 +229,10 @@ def result_of(cell: dict) -> drift.DriftResult:
 
 
 def gc_settings(teacher: dict, n: int = 6):
-    """(GCSettings, fields taken from the dVRK defaults): the dVRK json defaults (first n joints)
-    with the simulated arm's safe torque limits."""
-    settings, defaulted = controller.settings_from_dvrk(None, n)
+    """(GCSettings, fields taken from the dVRK defaults): the dVRK json defaults
+    (:func:`pkd_jax.controller.default_settings` for n joints) with the simulated arm's safe
+    torque limits."""
+    settings, defaulted = controller.default_settings(n)
     settings = controller.with_limits(settings, teacher["safe_lower"], teacher["safe_upper"])
     return settings, [f for f in defaulted if not f.startswith("safe_")]
 

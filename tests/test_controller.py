@@ -177,3 +177,21 @@ def test_same_policy_for_the_ptm(settings):
     tp, tn = ptm_both(th, q)
     want = 0.5 * (tp + tn) + jnp.asarray(settings.alpha, jnp.float32) * 0.5 * (tp - tn)
     np.testing.assert_allclose(np.asarray(gc.ptm_command(th, q, dq, wide)), np.asarray(want), atol=1e-6)
+
+
+def test_default_settings_for_any_number_of_joints():
+    """default_settings(n): the dVRK defaults of the first n joints; beyond the MTM's six, the
+    last (wrist) joint's values repeated."""
+    from pkd_jax.controller import default_settings, settings_from_dvrk
+    three, _ = default_settings(3)
+    ref, _ = settings_from_dvrk(None, 3)
+    for a, b in zip(three, ref):
+        np.testing.assert_array_equal(a, b)
+    seven, defaulted = default_settings(7)
+    six, _ = settings_from_dvrk(None, 6)
+    assert seven.n == 7 and set(defaulted) == set(gc.DVRK_DEFAULTS)
+    for a, b in zip(seven, six):
+        np.testing.assert_array_equal(np.asarray(a)[:6], b)
+        assert np.asarray(a)[6] == np.asarray(b)[5]
+    with pytest.raises(ValueError, match="n must be >= 1"):
+        default_settings(0)
