@@ -11,7 +11,9 @@ so every mode does the same member-epochs:
   (``train_many(group=...)``), and teacher minibatches (``--teacher-batch``) in groups of 1;
 - the parts of one member-epoch, timed alone (one member, 35000 rows): the forward pass of both
   nets, the loss's value and gradient, and each matrix product of the forward pass;
-- the same training in two processes at once (does the second core add throughput?).
+- the same training in two processes at once (does the second core add throughput?);
+- the evaluation of every member on a 20000-row test set (``results.predict_runs``, members one
+  after another on a CPU, against the members vmapped); ``--eval-only`` measures just that.
 
 XLA's CPU runtime records no per-operation events in ``jax.profiler`` traces (jax 0.10), so
 the parts are timed as separate jitted functions. Writes ``OUT/profile.json`` and prints a table.
@@ -106,6 +108,28 @@ def parts(rows: int) -> dict:
     return out
 
 
+def evaluation(members: int, rows: int = 20000) -> dict:
+    """ms to predict ``rows`` test configurations with every member of a cell (the study's test
+    set), after compilation: ``results.predict_runs`` (members one after another on a CPU,
+    ``jaxutil.map_members``) against the members vmapped (the former way), same numbers."""
+    from pkd_jax.model import predict
+    from pkd_jax.normalisation import Stats
+    from pkd_jax.results import predict_runs
+    from pkd_jax.train import TrainResult
+    k = jax.random.split(jax.random.PRNGKey(7), members)
+    params = jax.vmap(lambda kk: dual_init(kk, (12, 30, 30, 30, 6)))(k)
+    stats = Stats(jnp.zeros((members, 12)), jnp.ones((members, 12)), jnp.zeros((members, 6)), jnp.ones((members, 6)))
+    res = TrainResult(params, stats, None, None, None, None)
+    q = jax.random.uniform(jax.random.PRNGKey(8), (rows, 6), minval=-1.5, maxval=1.5)
+    u = (q > 0).astype(jnp.float32)
+    rev = (True,) * 6
+    vm = jax.jit(lambda p, s, q, u: jax.vmap(lambda pp, ss: predict(pp, ss, q, u, rev))(p, s))
+    a, b = predict_runs(res, q, u, rev), vm(params, stats, q, u)
+    return {"members": members, "rows": rows, "predict_runs_ms": _best(lambda: predict_runs(res, q, u, rev), repeat=3),
+            "vmapped_ms": _best(vm, params, stats, q, u, repeat=3),
+            "max_abs_difference": float(jnp.max(jnp.abs(a - b)))}
+
+
 def two_processes(argv_one: list[str]) -> list[float]:
     """ms per member-epoch of two ``--single`` runs of this script started together."""
     cmd = [sys.executable, __file__, *argv_one]
@@ -121,6 +145,8 @@ def main(argv=None):
     ap.add_argument("--sys-rows", type=int, default=5000)
     ap.add_argument("--teacher-samples", type=int, default=30000)
     ap.add_argument("--teacher-batch", type=int, nargs="*", default=[4096])
+    ap.add_argument("--eval-only", action="store_true",
+                    help="only the evaluation of the members on a 20000-row test set (predict_runs vs vmap)")
     ap.add_argument("--single", action="store_true", help=argparse.SUPPRESS)   # one group=1 timing, as JSON
     a = ap.parse_args(argv)
     if a.epochs < 1 or a.members < 2:
@@ -130,9 +156,17 @@ def main(argv=None):
         return {}
     if not a.out:
         ap.error("--out is required")
-    args = cell(a.members, a.sys_rows, a.teacher_samples)
     out = {"provenance": provenance(argv), "members": a.members, "epochs": a.epochs, "sys_rows": a.sys_rows,
            "teacher_samples": a.teacher_samples, "modes": {}}
+    progress("evaluation of the members on the test set")
+    out["evaluation"] = ev = evaluation(a.members)
+    line = (f"evaluation, {ev['members']} members x {ev['rows']} rows: predict_runs {ev['predict_runs_ms']:.1f} ms, "
+            f"vmapped {ev['vmapped_ms']:.1f} ms (largest difference {ev['max_abs_difference']:.2g})")
+    if a.eval_only:
+        atomic_write_json(Path(a.out) / "profile.json", out)
+        print(line)
+        return out
+    args = cell(a.members, a.sys_rows, a.teacher_samples)
     for name, kw in [("vmap (all in lock-step)", dict(group=None)), ("groups of 1", dict(group=1)),
                      ("groups of 2", dict(group=2))] + [
                     (f"groups of 1, teacher batch {n}", dict(group=1, teacher_batch=n)) for n in a.teacher_batch]:
@@ -158,6 +192,7 @@ def main(argv=None):
         if k != "gflop_per_member_epoch" and not k.endswith("gflops"):
             extra = f"  ({p[k + '_gflops']:.0f} GFLOP/s)" if k + "_gflops" in p else ""
             print(f"  {k:<28} {v:8.2f} ms{extra}")
+    print(line)
     print(f"one process alone: {out['alone_ms_per_member_epoch']:.2f} ms/member-epoch; two at once: "
           + ", ".join(f"{v:.2f}" for v in out["two_processes_ms_per_member_epoch"]))
     return out
