@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax import controller
+from pkd_jax import controller, mjxutil
 from pkd_jax.drift_controllers import Controller, controller_torques, stack_payloads
 from pkd_jax.dynamics import Dynamics, make_dynamics, physics_step, terms
 from pkd_jax.kinematics import tip_motion
@@ -83,16 +83,19 @@ def check_config(cfg: DriftConfig) -> None:
 
 
 def _env_map(f, env_batch: int | None):
-    """Map ``f`` over the leading (environment) axis: ``vmap`` (env_batch None, the right choice
-    on a GPU) or ``lax.map`` in chunks of ``env_batch`` (on a CPU, XLA runs MJX's small-array
-    code several times faster one environment at a time than vmapped)."""
+    """Map ``f`` over the leading (environment) axis: ``vmap`` (env_batch None, the default) or
+    ``lax.map`` in chunks of ``env_batch``. (Before the rollout was compiled with
+    :func:`pkd_jax.mjxutil.mjx_compiler_options`, a CPU ran MJX's small-array code faster one
+    environment at a time; with the fusion emitters off vmap is 4x faster than that there,
+    docs/drift.md.)"""
     if env_batch is None:
         return jax.vmap(f)
     return lambda *xs: jax.lax.map(lambda x: f(*x), xs, batch_size=int(env_batch))
 
 
 def default_env_batch() -> int | None:
-    return 1 if jax.default_backend() == "cpu" else None
+    """The environments' map of ``env_batch="auto"``: vmap (None) on every backend."""
+    return None
 
 
 # -------------------------------------------------------------------------------- rollout
@@ -206,7 +209,7 @@ def _rollout_fn(dyn: Dynamics, cfg: DriftConfig, controllers: Sequence[Controlle
         st, _ = jax.lax.scan(step, init, jnp.arange(ph.n_steps))
         return st.q0, st.q, st.stopped, st.t_stop, st.vmax
 
-    return jax.jit(run)
+    return jax.jit(run, compiler_options=mjxutil.mjx_compiler_options())   # MJX steps: fusion emitters off on a CPU
 
 
 # ---------------------------------------------------------------------------- test points

@@ -21,6 +21,16 @@ from pkd_jax.jaxutil import cast_floats
 _MJX_IMPORT_NOISE = re.compile(r"^Failed to import (mujoco_)?warp: .*$")
 
 
+def mjx_compiler_options() -> dict | None:
+    """XLA options for a jitted program that runs MJX steps: on the CPU backend the fusion
+    emitters off. With them (jax 0.10) ``mjx.kinematics`` gets about 15x slower per level of the
+    body tree; without them the static ground truth (:mod:`pkd_jax.sim`) is ~100-1000x and the
+    drift rollout (:mod:`pkd_jax.drift`) ~10x faster on 6-7 link arms, with the same numbers.
+    Only for these programs: set process-wide (``XLA_FLAGS``) it slows the training programs'
+    compilation. None on other backends."""
+    return {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else None
+
+
 @functools.cache
 def mjx():
     """The ``mujoco.mjx`` module, imported on first use (not when a pkd_jax module is imported).

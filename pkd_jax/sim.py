@@ -203,11 +203,7 @@ def _build_terms_fn(mj_model: mujoco.MjModel, qpos_adr, dof_adr, dtype, coupled:
         g, eps_c = jax.lax.map(f if coupled else one, q, batch_size=min(q.shape[0], _CHUNK))
         return g, eps_c, fric.magnitude(fr, q, g + eps_c)
 
-    # On the CPU backend, XLA's fusion emitters make mjx.kinematics about 15x slower per level
-    # of the body tree (jax 0.10); switching them off for this program only is ~100-1000x
-    # faster for 6-7 link arms and leaves the training programs alone.
-    opts = {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else None
-    return jax.jit(terms, compiler_options=opts)
+    return jax.jit(terms, compiler_options=mjxutil.mjx_compiler_options())   # fusion emitters off on a CPU
 
 
 def _terms_fn(arm: SimArm, dtype) -> Callable:
