@@ -8,6 +8,8 @@ teacher's potential basis (:mod:`pkd_jax.regressors`) and the drift test's tip m
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -55,7 +57,7 @@ def forward_kinematics(q, dh, xp=jnp):
 def tip_motion(q0, q1, dh) -> tuple[np.ndarray, np.ndarray]:
     """Tip translation (mm) and rotation angle (deg) of the last DH frame between
     configurations q0 and q1 (..., n); float64 numpy (no XLA compiles). ``dh``: a DH table, or
-    a callable ``fk(q (M, n)) -> (p (M, 3) m, R (M, 3, 3))`` (e.g. :func:`pkd_jax.sim.tip_pose_fn`
+    a callable ``fk(q (M, n)) -> (p (M, 3) m, R (M, 3, 3))`` (e.g. :func:`tip_pose_fn`
     for an arm known only by its MJCF)."""
     q0, q1 = np.asarray(q0, np.float64), np.asarray(q1, np.float64)
     lead = q0.shape[:-1]
@@ -68,4 +70,28 @@ def tip_motion(q0, q1, dh) -> tuple[np.ndarray, np.ndarray]:
     return dp.reshape(lead), np.degrees(np.arccos(cos)).reshape(lead)
 
 
-__all__ = ["dh_frames", "dh_transform", "forward_kinematics", "tip_motion"]
+def tip_pose_fn(arm) -> Callable:
+    """``fk(q) -> (p (N, 3) m, R (N, 3, 3))``: the centre of mass and orientation of the body
+    moved by the arm's last used joint, from plain MuJoCo on the CPU (``mj_kinematics`` loop,
+    float64): the tip of an arm known only by its MJCF, for the drift test's tip motion (the
+    MTM's uses its DH table). The centre of mass, not the body origin, which sits on the last
+    joint's axis and would not move when that joint drifts. ``arm``: a :class:`pkd_jax.sim.SimArm`."""
+    import mujoco
+
+    body = int(arm.mj_model.jnt_bodyid[int(np.flatnonzero(arm.mj_model.jnt_qposadr == arm.qpos_adr[-1])[0])])
+
+    def fk(q):
+        q = np.asarray(q, dtype=np.float64).reshape(-1, arm.n)
+        data = mujoco.MjData(arm.mj_model)
+        p, r = np.empty((len(q), 3)), np.empty((len(q), 3, 3))
+        for i, qi in enumerate(q):
+            data.qpos[:] = arm.mj_model.qpos0
+            data.qpos[arm.qpos_adr] = qi
+            mujoco.mj_kinematics(arm.mj_model, data)
+            p[i], r[i] = data.xipos[body], data.xmat[body].reshape(3, 3)
+        return p, r
+
+    return fk
+
+
+__all__ = ["dh_frames", "dh_transform", "forward_kinematics", "tip_motion", "tip_pose_fn"]

@@ -303,28 +303,6 @@ def passive_mujoco(arm: SimArm, q) -> np.ndarray:
     return _mujoco_loop(arm, q, "qfrc_passive", -1.0)
 
 
-def tip_pose_fn(arm: SimArm) -> Callable:
-    """``fk(q) -> (p (N, 3) m, R (N, 3, 3))``: the centre of mass and orientation of the body
-    moved by the arm's last used joint, from plain MuJoCo on the CPU (``mj_kinematics`` loop,
-    float64): the tip of an arm known only by its MJCF, for the drift test's tip motion (the
-    MTM's uses its DH table). The centre of mass, not the body origin, which sits on the last
-    joint's axis and would not move when that joint drifts."""
-    body = int(arm.mj_model.jnt_bodyid[int(np.flatnonzero(arm.mj_model.jnt_qposadr == arm.qpos_adr[-1])[0])])
-
-    def fk(q):
-        q = np.asarray(q, dtype=np.float64).reshape(-1, arm.n)
-        data = mujoco.MjData(arm.mj_model)
-        p, r = np.empty((len(q), 3)), np.empty((len(q), 3, 3))
-        for i, qi in enumerate(q):
-            data.qpos[:] = arm.mj_model.qpos0
-            data.qpos[arm.qpos_adr] = qi
-            mujoco.mj_kinematics(arm.mj_model, data)
-            p[i], r[i] = data.xipos[body], data.xmat[body].reshape(3, 3)
-        return p, r
-
-    return fk
-
-
 def potential_dh(q, dh, masses, coms, g: float = GRAVITY):
     """Gravitational potential sum_i m_i g z_com_i(q) of one configuration q (n,), standard DH
     (:func:`pkd_jax.kinematics.dh_frames`)."""
@@ -413,5 +391,5 @@ def load_named_arm(name: str):
 __all__ = [
     "FrictionParams", "NoiseLevels", "SimArm", "add_noise", "friction_magnitude", "gravity", "gravity_dh",
     "gravity_mujoco", "holding_torque", "load_arm", "load_named_arm", "make_samples", "passive", "passive_mujoco",
-    "potential_dh", "static_terms", "tip_pose_fn",
+    "potential_dh", "static_terms",
 ]

@@ -60,6 +60,7 @@ from pkd_jax.data import load_drift_points
 from pkd_jax.deploy import load_model
 from pkd_jax.driftstudy import LEARNERS, stack_members, theta_from
 from pkd_jax.dynamics import make_dynamics
+from pkd_jax.kinematics import tip_pose_fn
 from pkd_jax.plots import bars_per_joint
 from pkd_jax.robots import MTM_DH, MTML_TO_SIM
 from pkd_jax.sampling import within
@@ -248,7 +249,7 @@ def compute(a, argv=None) -> dict:
     if a.mjcf is not None:
         arm, psi, a.noise, a.arm_id, arm_info = study.mjcf_setup(a)
         a.arm, source, static = "mjcf", str(a.mjcf), {}
-        tip = sim.tip_pose_fn(arm)
+        tip = tip_pose_fn(arm)
     else:
         named = sim.load_named_arm(a.arm)
         arm, source = named.arm, named.source

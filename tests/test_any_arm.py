@@ -261,13 +261,13 @@ def arm3(tmp_path_factory):
 
 
 def test_tip_pose_of_an_mjcf_arm_is_its_last_body(arm3):
-    """sim.tip_pose_fn: at q = 0 the last body's centre of mass sits at c = (0.5, 0.05, 0.02);
+    """kinematics.tip_pose_fn: at q = 0 the last body's centre of mass sits at c = (0.5, 0.05, 0.02);
     turning joint 1 (axis y) by t rotates c about y; kinematics.tip_motion gives the chord
     2 r sin(t / 2), r = the distance of c from the axis, and the rotation t; turning joint 3
     alone moves it too (the body origin would not move)."""
-    from pkd_jax.kinematics import tip_motion
+    from pkd_jax.kinematics import tip_motion, tip_pose_fn
     arm = load_mjcf_arm(arm3, disturbance="none")
-    fk = sim.tip_pose_fn(arm)
+    fk = tip_pose_fn(arm)
     t = np.radians(30.0)
     p, r = fk(np.array([[0.0, 0.0, 0.0], [t, 0.0, 0.0]]))
     c, s = np.cos(t), np.sin(t)

@@ -20,6 +20,7 @@ from pkd_jax.sampling import make_limits, sample_u
 from pkd_jax.teacher import PTMParams, ptm_predict
 from pkd_jax.train import TrainConfig, config_record, hyper, init_params, make_stepper, make_train
 from pkd_jax.types import Samples
+from test_deploy import _rewrite
 
 REV = (True, True, False, True)            # one prismatic joint: the encoding's pass-through too
 LIM = make_limits([-40, -14, -34, -80, -85, -40], [40, 45, 34, 190, 175, 40], (1, 2), -11, 41)
@@ -372,12 +373,7 @@ def test_format_3_potential_gradient(tmp_path, name):
             np.testing.assert_allclose(sum(m.predict_both(x)) / 2, g, rtol=1e-12, atol=1e-12)
 
 
-def rewrite(src, dst, drop=(), **replace):
-    with np.load(src, allow_pickle=False) as z:
-        arrays = {key: z[key] for key in z.files if key not in drop}
-    arrays.update(replace)
-    np.savez(dst, **arrays)
-    return dst
+rewrite = _rewrite   # a model file with arrays dropped or replaced (tests/test_deploy.py)
 
 
 def test_format_3_bad_files_and_inputs(tmp_path):
