@@ -373,9 +373,6 @@ def test_format_3_potential_gradient(tmp_path, name):
             np.testing.assert_allclose(sum(m.predict_both(x)) / 2, g, rtol=1e-12, atol=1e-12)
 
 
-rewrite = _rewrite   # a model file with arrays dropped or replaced (tests/test_deploy.py)
-
-
 def test_format_3_bad_files_and_inputs(tmp_path):
     """Corrupted format-3 files raise ModelFileError naming the array; export refuses
     wrongly batched potential nets."""
@@ -409,7 +406,7 @@ def test_format_3_bad_files_and_inputs(tmp_path):
     ]
     for src, drop, replace, msg in cases:
         with pytest.raises(ModelFileError, match=msg):
-            load_model(rewrite(src, bad, drop, **replace))
+            load_model(_rewrite(src, bad, drop, **replace))
     params, stats = members(True, REV, 2)
     with pytest.raises(ValueError, match="ONE trained member"):
         export_model(tmp_path / "m.npz", params, stats, REV, LIM4, gc_settings(4))
