@@ -93,11 +93,6 @@ def _env_map(f, env_batch: int | None):
     return lambda *xs: jax.lax.map(lambda x: f(*x), xs, batch_size=int(env_batch))
 
 
-def default_env_batch() -> int | None:
-    """The environments' map of ``env_batch="auto"``: vmap (None) on every backend."""
-    return None
-
-
 # -------------------------------------------------------------------------------- rollout
 class _State(NamedTuple):
     """Carry of the rollout scan, one row per environment."""
@@ -320,10 +315,10 @@ def _per_controller(controllers: Sequence[Controller], reps, p: int, outputs, cf
 
 def run_drift(arm: SimArm, q_ready, q_test, controllers: Sequence[Controller], settings: controller.GCSettings,
               cfg: DriftConfig = DriftConfig(), limits: JointLimits | None = None, dyn: Dynamics | None = None,
-              revolute=(True,) * 6, env_batch: int | None | str = "auto", dh=MTM_DH,
+              revolute=(True,) * 6, env_batch: int | None = None, dh=MTM_DH,
               psi=psi_mtm) -> DriftResult:
     """Drift test of every controller at every (ready, test) pair in one jitted rollout over
-    all members x points (``env_batch``: see :func:`_env_map`; "auto" picks by backend).
+    all members x points (``env_batch``: None = vmap, or ``lax.map`` chunks, :func:`_env_map`).
     ``dh``: the arm's DH table (or a forward-kinematics callable, :func:`pkd_jax.kinematics.tip_motion`),
     for the tip motion; ``psi``: the gravity basis of the PTM controllers and residual bases
     (default the MTM's, eq. 20)."""
@@ -336,7 +331,6 @@ def run_drift(arm: SimArm, q_ready, q_test, controllers: Sequence[Controller], s
     settings = controller.check_settings(settings, arm.n)
     reps = [c.members for c in controllers]
     tile = lambda x: jnp.asarray(np.concatenate([np.tile(np.asarray(x, dt), (r, 1)) for r in reps]))  # noqa: E731
-    env_batch = default_env_batch() if env_batch == "auto" else env_batch
     run = _rollout_fn(dyn, cfg, controllers, p, settings, limits, tuple(revolute), env_batch, psi)
     args = (stack_payloads(controllers, dt), tile(q_ready), tile(q_test))
     outputs, timing = _compile_and_run(run, args, cfg, env_batch)
@@ -369,6 +363,6 @@ def summarise_drift(res: DriftResult, name: str, mask: np.ndarray | None = None)
 
 
 __all__ = [
-    "DriftConfig", "DriftResult", "check_config", "default_env_batch", "grid_configurations", "random_drift_points",
+    "DriftConfig", "DriftResult", "check_config", "grid_configurations", "random_drift_points",
     "run_drift", "summarise_drift",
 ]

@@ -102,7 +102,7 @@ def parse(argv):
     ap.add_argument("--settle", type=float, default=None, help="hold at the test pose before the switch, s (default 0.3)")
     ap.add_argument("--vel-limit", type=float, default=1.0, help="safety stop above this joint speed, rad/s")
     ap.add_argument("--offset-deg", type=float, default=5.0, help="ready pose offset per joint, deg")
-    ap.add_argument("--env-batch", default="auto", help="'auto', 'vmap' or an int: environments per lax.map chunk")
+    ap.add_argument("--env-batch", default="vmap", help="'vmap' (default) or an int: environments per lax.map chunk")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--arm", default="ideal", help="simulated MTM: ideal (default) or twin (pkd_jax.robots.ARMS)")
     ap.add_argument("--beyond", action="store_true",
@@ -144,7 +144,9 @@ def parse(argv):
     a.arm_id = None  # an --mjcf arm's identity (compute())
     if a.env_batch == "vmap":
         a.env_batch = None
-    elif a.env_batch != "auto":
+    elif not (a.env_batch.isdigit() and int(a.env_batch) > 0):
+        ap.error(f"--env-batch must be 'vmap' or a positive integer, got {a.env_batch!r}")
+    else:
         a.env_batch = int(a.env_batch)
     return a
 

@@ -305,7 +305,8 @@ def test_drift_study_mjcf_bad_input(arm3, tmp_path, capsys):
     import drift_study
     for args, needle in [(["--mjcf", str(arm3), "--arm", "twin"], "--arm twin and --mjcf exclude each other"),
                          (["--mjcf", str(arm3), "--grid-per-joint", "0"], "--grid-per-joint must be >= 1"),
-                         (["--joints", "j1"], "--joints needs --mjcf")]:
+                         (["--joints", "j1"], "--joints needs --mjcf"),
+                         (["--env-batch", "auto"], "--env-batch must be 'vmap' or a positive integer")]:
         try:
             code = run_cli(drift_study.main, ["--out", str(tmp_path), *args])
         except SystemExit as e:
