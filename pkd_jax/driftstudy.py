@@ -23,7 +23,7 @@ from pkd_jax import controller, drift, sim
 from pkd_jax.deploy import export_model
 from pkd_jax.methods import cell_spec, learner, train_grid
 from pkd_jax.results import choose_on_valid
-from pkd_jax.runner import stack, train_many
+from pkd_jax.runner import describe_timing, stack, train_many
 from pkd_jax.sampling import sample_q, sample_u
 from pkd_jax.simstudy import SIM, avg_rrmse, teacher_of_bias
 from pkd_jax.store import CellStore, progress, run_cells
@@ -192,7 +192,7 @@ def train_cell(name: str, spec, theta: PTMParams, data, key, ts: TrainSetup, arm
                          {"arm": "simulated MTM" if ts.arm_id is None else ts.arm_id, "method": name, "seed": s, "cfg": cfg._asdict(), "hyper": hp,
                           **extra, "best_epoch": int(res.best_epoch[s]), "stop_epoch": int(res.stop_epoch[s])})
         files.append(str(f))
-    progress(f"{name}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s, epochs "
+    progress(f"{name}: {describe_timing(t)}, epochs "
              f"{np.asarray(res.stop_epoch).tolist()}")
     return {"files": files, "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist(),
             "best_epoch": np.asarray(res.best_epoch).tolist()}

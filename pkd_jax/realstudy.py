@@ -24,6 +24,7 @@ from pkd_jax.metrics import rrmse
 from pkd_jax.plots import bars_per_joint, curves
 from pkd_jax.quality import QualityReport, check_arm, exclude
 from pkd_jax.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
+from pkd_jax.runner import describe_timing
 from pkd_jax.store import atomic_write_csv, atomic_write_json, commit_comment, progress, write_table
 from pkd_jax.teacher import from_dvrk_json, identify, ptm_predict, sample_ptm
 from pkd_jax.train import TrainConfig, config_record
@@ -214,7 +215,7 @@ def train_cell(st: RealStudy, ln: Learner, spec: tuple, out: Path) -> dict:
     n_g = len(grid)
     curves(np.asarray(res.train_curve)[::n_g], np.asarray(res.valid_curve)[::n_g], f"{st.arm.name} {ln.name}",
            out / f"curves_{ln.name}.png")
-    progress(f"{ln.name}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s, epochs {cell['stop_epoch']}")
+    progress(f"{ln.name}: {describe_timing(t)}, epochs {cell['stop_epoch']}")
     return cell
 
 

@@ -279,6 +279,23 @@ def _train_grouped(cfg: TrainConfig, args, axes, group: int, auto: bool = False)
                  "member_epochs_one_call": int(n_runs * stops.max()), "member_epochs_useful": int(stops.sum())}
 
 
+def describe_timing(t: dict) -> str:
+    """One line of how :func:`train_many` executed a call, from its timing dict: compile and run
+    seconds, then the plan: the row buckets (members x D_sys rows, lock-step group), the chunked
+    call's batch sizes, or the devices of a sharded call; and the member-epochs run / useful."""
+    s = f"compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s"
+    if t.get("row_buckets"):
+        s += "; " + ", ".join(f"{b['members']} members x {b.get('sys_rows', '?')} rows in groups of {b['group']}"
+                              for b in t["row_buckets"])
+    elif "chunks" in t:
+        s += f"; {t['chunks']} chunks, batch sizes {t.get('batch_sizes')}"
+    elif t.get("devices", 1) > 1:
+        s += f"; sharded over {t['devices']} devices"
+    if "member_epochs_useful" in t and "member_epochs_at_most" in t:
+        s += f"; member-epochs {t['member_epochs_at_most']} run, {t['member_epochs_useful']} useful"
+    return s
+
+
 def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | None, valid: Samples,
                axes=(0, None, None, None, None), shard: bool | None = None, chunk: int | None = None,
                group="auto"):

@@ -21,7 +21,7 @@ from pkd_jax.methods import LFS_GRID, Learner, Profile, cell_spec, learners, tra
 from pkd_jax.metrics import rrmse
 from pkd_jax.plots import curves, data_efficiency
 from pkd_jax.results import column, grid_rows, select_on_valid
-from pkd_jax.runner import stack, take
+from pkd_jax.runner import describe_timing, stack, take
 from pkd_jax.sampling import sample_q, sample_u
 from pkd_jax.store import CellStore, atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, \
     run_cells, write_table
@@ -287,7 +287,7 @@ def train_cell(st: Study, ln: Learner, teacher: str | None, spec: tuple, out: Pa
     for j in sorted({0, n_t - 1}):   # learning curves of the smallest and the largest T^s, all seeds
         curves(tc[j * n_g::step], vc[j * n_g::step], f"{st.label}, {name}, T^s = {sizes[j]} (all seeds)",
                out / f"curves_{name}_Ts{sizes[j]}.png")
-    progress(f"{name}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s; avg RRMSE % "
+    progress(f"{name}: {describe_timing(t)}; avg RRMSE % "
              + ", ".join(f"{s}: {r['avg_mean']:.1f}" for s, r in zip(sizes, rows["base"])))
     return {"rows": rows, "valid_rows": valid_rows, "choice": np.stack([r["choice"] for r in per_size], 1).tolist(),
             "rrmse_runs": (100 * err).round(3).tolist(), "valid_rrmse_runs": (100 * verr).round(3).tolist(),

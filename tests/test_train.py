@@ -328,6 +328,9 @@ def test_bucketed_groups_equal_separate_calls_on_their_padded_sets(monkeypatch):
     monkeypatch.setattr(runner, "row_buckets", lambda n, o: old(n, o, min_saved=0))  # small data: split anyway
     res, t = train_many(cfg, keys, hp, sys, None, valid, axes=(0, 0, 0, 0, 0), group=1)
     assert [b["sys_rows"] for b in t["row_buckets"]] == [8, 200] and [b["valid_rows"] for b in t["row_buckets"]] == [4, 40]
+    line = runner.describe_timing(t)   # the plan as the sweeps' progress lines print it
+    assert "4 members x 8 rows in groups of 1, 2 members x 200 rows in groups of 1" in line, line
+    assert f"member-epochs {t['member_epochs_at_most']} run, {int(np.sum(res.stop_epoch))} useful" in line, line
     train = jax.jit(make_train(cfg))
     at = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
     for i in range(6):
