@@ -62,17 +62,20 @@ def bench_training(a, arm, data):
     t0 = time.perf_counter()
     compiled = one.lower(keys[0], hp, at(sys_runs, 0), at(ptm, 0), at(val_runs, 0)).compile()
     t1 = time.perf_counter()
-    stops, best_loop = [], []
+    stops, best_loop, curves_loop = [], [], []
     for i in range(r):
         out = jax.block_until_ready(compiled(keys[i], hp, at(sys_runs, i), at(ptm, i), at(val_runs, i)))
         stops.append(int(out.stop_epoch))
         best_loop.append(float(np.nanmin(np.asarray(out.valid_curve))))
+        curves_loop.append(np.asarray(out.valid_curve, np.float64))
     t2 = time.perf_counter()
     same = bool(np.array_equal(np.asarray(res.stop_epoch), np.asarray(stops)))
     # float32 sums in another order (batched vs single products) can move a near-tie of the
     # validation loss, and so the stop epoch; the best validation losses show how far apart
     best_vmap = np.nanmin(np.asarray(res.valid_curve, np.float64), axis=1)
     rel = np.abs(best_vmap - np.asarray(best_loop)) / np.maximum(np.abs(best_vmap), 1e-12)
+    curves_loop = np.stack(curves_loop)
+    gap = {m: _divergence(np.asarray(x.valid_curve, np.float64), curves_loop) for m, x in (("vmap", res), ("grouped", res_g))}
     return {"method": a.method, "runs": r, "T_s": list(sizes), "T_p": a.teacher_samples if ptm is not None else 0,
             "max_epochs": a.max_epochs,
             "vmap": {"compile_s": tv["compile_s"], "run_s": tv["run_s"]},
@@ -91,7 +94,23 @@ def bench_training(a, arm, data):
             "epochs_vmap_max": int(np.max(res.stop_epoch)), "epochs_loop_sum": int(np.sum(stops)),
             "same_stop_epochs": same, "stop_epochs_vmap": np.asarray(res.stop_epoch).tolist(),
             "stop_epochs_loop": stops, "best_valid_loss_max_rel_diff": float(rel.max()),
-            "grouped_same_stop_epochs_as_loop": bool(np.array_equal(np.asarray(res_g.stop_epoch), np.asarray(stops)))}
+            "grouped_same_stop_epochs_as_loop": bool(np.array_equal(np.asarray(res_g.stop_epoch), np.asarray(stops))),
+            "valid_curve_vs_loop": gap}
+
+
+def _divergence(curves: np.ndarray, ref: np.ndarray, tol: float = 1e-3) -> dict:
+    """How a mode's validation curves (members x epochs) drift from the loop's: the largest
+    relative difference at epochs 1, 10 and the last epoch both ran, and per member the first
+    epoch where it exceeds ``tol`` (None: never). A difference that starts near float32
+    rounding and grows over the epochs is the summation order amplified by training (chaotic,
+    not a bug); one that is large from epoch 1 would be a different computation."""
+    n = min(curves.shape[1], ref.shape[1])
+    both = np.isfinite(curves[:, :n]) & np.isfinite(ref[:, :n])
+    rel = np.where(both, np.abs(curves[:, :n] - ref[:, :n]) / np.maximum(np.abs(ref[:, :n]), 1e-12), 0.0)
+    last = int(np.max(np.where(both.any(0))[0])) if both.any() else 0
+    first = [int(np.argmax(r > tol)) + 1 if (r > tol).any() else None for r in rel]
+    return {"max_rel_epoch_1": float(rel[:, 0].max()), "max_rel_epoch_10": float(rel[:, min(9, n - 1)].max()),
+            "max_rel_last": float(rel[:, last].max()), "first_epoch_over_1e-3": first}
 
 
 def bench_gravity(a, arm):
@@ -157,6 +176,10 @@ def main(argv=None):
               f"epochs: vmap max {t['epochs_vmap_max']} x {t['runs']} members, loop sum {t['epochs_loop_sum']}; "
               f"same stop epochs: {t['same_stop_epochs']}; best validation loss max rel. diff "
               f"{t['best_valid_loss_max_rel_diff']:.1e}")
+        for m, g in t["valid_curve_vs_loop"].items():
+            print(f"  validation curve, {m} vs loop: max rel. diff at epoch 1 {g['max_rel_epoch_1']:.1e}, "
+                  f"epoch 10 {g['max_rel_epoch_10']:.1e}, last {g['max_rel_last']:.1e}; first epoch over 1e-3 "
+                  f"per member {g['first_epoch_over_1e-3']}")
     return out
 
 
