@@ -17,6 +17,7 @@ from pkd_jax.nets import dual_init
 from pkd_jax.normalisation import Stats
 from pkd_jax.robots import MTM_LIMITS
 from pkd_jax.sampling import sample_q
+from model_files import rewrite_npz
 
 REV = (True,) * 6
 
@@ -90,27 +91,19 @@ def test_prismatic_mask_round_trip(tmp_path):
     assert m.limits.coupling is None
 
 
-def _rewrite(src, dst, drop=(), **replace):
-    with np.load(src, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files if k not in drop}
-    arrays.update(replace)
-    np.savez(dst, **arrays)
-    return dst
-
-
 def test_bad_files_raise(saved, tmp_path):
     path = saved[0]
     with pytest.raises(ModelFileError, match=f"format version {FORMAT_VERSION + 1}, this code reads versions 1 and"):
-        load_model(_rewrite(path, tmp_path / "v3.npz", format_version=np.asarray(FORMAT_VERSION + 1)))
+        load_model(rewrite_npz(path, tmp_path / "v3.npz", format_version=np.asarray(FORMAT_VERSION + 1)))
     for name in ("sigma_out", "neg_W2", "gc_alpha", "revolute", "format_version"):
         with pytest.raises(ModelFileError, match=f"missing array '{name}'"):
-            load_model(_rewrite(path, tmp_path / f"no_{name}.npz", drop=(name,)))
+            load_model(rewrite_npz(path, tmp_path / f"no_{name}.npz", drop=(name,)))
     with pytest.raises(ModelFileError, match="pos_W1"):
-        load_model(_rewrite(path, tmp_path / "shape.npz", pos_W1=np.zeros((29, 30))))
+        load_model(rewrite_npz(path, tmp_path / "shape.npz", pos_W1=np.zeros((29, 30))))
     with pytest.raises(ModelFileError, match="NaN"):
-        load_model(_rewrite(path, tmp_path / "nan.npz", mu_in=np.full(12, np.nan)))
+        load_model(rewrite_npz(path, tmp_path / "nan.npz", mu_in=np.full(12, np.nan)))
     with pytest.raises(ModelFileError, match="pickle"):
-        load_model(_rewrite(path, tmp_path / "obj.npz", meta_json=np.array([{"a": 1}], dtype=object)))
+        load_model(rewrite_npz(path, tmp_path / "obj.npz", meta_json=np.array([{"a": 1}], dtype=object)))
     bad = tmp_path / "junk.npz"
     bad.write_bytes(b"not a zip")
     with pytest.raises(ModelFileError, match="npz"):

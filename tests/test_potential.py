@@ -20,7 +20,7 @@ from pkd_jax.sampling import make_limits, sample_u
 from pkd_jax.teacher import PTMParams, ptm_predict
 from pkd_jax.train import TrainConfig, config_record, hyper, init_params, make_stepper, make_train
 from pkd_jax.types import Samples
-from test_deploy import _rewrite
+from model_files import rewrite_npz
 
 REV = (True, True, False, True)            # one prismatic joint: the encoding's pass-through too
 LIM = make_limits([-40, -14, -34, -80, -85, -40], [40, 45, 34, 190, 175, 40], (1, 2), -11, 41)
@@ -406,7 +406,7 @@ def test_format_3_bad_files_and_inputs(tmp_path):
     ]
     for src, drop, replace, msg in cases:
         with pytest.raises(ModelFileError, match=msg):
-            load_model(_rewrite(src, bad, drop, **replace))
+            load_model(rewrite_npz(src, bad, drop, **replace))
     params, stats = members(True, REV, 2)
     with pytest.raises(ValueError, match="ONE trained member"):
         export_model(tmp_path / "m.npz", params, stats, REV, LIM4, gc_settings(4))
