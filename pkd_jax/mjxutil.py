@@ -25,7 +25,7 @@ def mjx_compiler_options() -> dict | None:
     """XLA options for a jitted program that runs MJX steps: on the CPU backend the fusion
     emitters off. With them (jax 0.10) ``mjx.kinematics`` gets about 15x slower per level of the
     body tree; without them the static ground truth (:mod:`pkd_jax.sim`) is ~100-1000x and the
-    drift rollout (:mod:`pkd_jax.drift`) ~10x faster on 6-7 link arms, with the same numbers.
+    drift rollout (:mod:`pkd_jax.drift`, vmapped) 36x faster on the MTM (docs/drift.md), with the same numbers.
     Only for these programs: set process-wide (``XLA_FLAGS``) it slows the training programs'
     compilation. None on other backends."""
     return {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else None
