@@ -13,11 +13,15 @@ a measurement that does not repeat from one visit of a configuration to the next
   squares on the grid (polynomial order 1-4 and ridge chosen on the validation split, as
   ``realstudy.identify_on_valid``: a plain quartic fit on 4 points per joint extrapolates by
   orders of magnitude) on each random split: the configuration part the basis does not fit
-  plus the non-repeatable part, sqrt(R^2 + std(e)^2) / RMS(tau).
+  plus the non-repeatable part, sqrt(R^2 + std(e)^2) / RMS(tau), plus (on a real arm) the
+  error of identifying the basis from the grid;
+- ``json_ptm`` (real arms with a dVRK ``gc-*.json``): the RRMSE of that file's MLSE4POL model
+  (the dVRK tool's fit, on its own data) on each random split.
 
-:func:`derive_twin` solves, per joint, for the friction scale c_j (d_twin = c_j d_ideal) and
-the per-visit std s_j of e such that the twin measured this way has the mean real ratios
-rms_d / rms_tau and beyond_basis(validation). The replay lives in :mod:`pkd_jax.replay`.
+:func:`derive_twin` solves, per joint, for the friction scale c_j (d_twin = c_j d_ideal), the
+coupling amplitude b_j and the per-visit std s_j of e such that the twin measured this way
+has the mean real ratios rms_d / rms_tau, per-visit std / rms_tau and the beyond-basis target
+of :data:`BEYOND_RULES` on the validation split. The replay lives in :mod:`pkd_jax.replay`.
 """
 from __future__ import annotations
 
@@ -35,7 +39,7 @@ from pkd_jax.drift import grid_configurations
 from pkd_jax.friction import magnitude
 from pkd_jax.robots import MTM_FRICTION, MTML_TO_SIM, twin
 from pkd_jax.sampling import sample_q, sample_u
-from pkd_jax.teacher import DEGREE, PTMParams, gravity_regressor
+from pkd_jax.teacher import DEGREE, PTMParams, from_dvrk_json, gravity_regressor, ptm_predict
 from pkd_jax.types import Samples
 
 PAIR_TOL_DEG = 3.0
@@ -47,6 +51,14 @@ RIDGES = (1e-6, 1e-4, 1e-2, 1e-1)
 VALID_MIN_ROWS = 100
 """A real arm's validation split sets the beyond-basis target only with at least this many rows
 (MTMR_28002's random/N10 does not)."""
+BEYOND_RULES = ("best", "grid")
+"""How a real arm's per-joint beyond-basis target (validation split) is measured. "best" (the
+default): the lower validation RRMSE of the two MLSE4POL models at hand, the least-squares fit
+of the grid and the arm's dVRK json PTM: an upper bound on the configuration part the basis
+cannot fit (on the twin the grid identifies the basis almost as well as dense data, so its
+least-squares fit measures that part alone; on the real arms the grid fit is 9-18 points worse
+than the json PTM, docs/twin.md). "grid": the least-squares fit alone (the first twin, up to
+commit af134ef)."""
 C_RANGE = (0.05, 20.0)
 """Search range of the twin's per-joint friction scale."""
 
@@ -202,12 +214,38 @@ def valid_and_tests(arm: ArmData) -> tuple[str, list[str]]:
     return pick_splits(arm.splits)
 
 
+def json_ptm_rrmse(arm: ArmData, names) -> dict | None:
+    """Per split of ``names``: the per-joint RRMSE of the arm's dVRK json PTM (None without a json)."""
+    if arm.gc_json is None:
+        return None
+    theta = from_dvrk_json(arm.gc_json)
+    out = {}
+    for k in names:
+        s = arm.splits[k]
+        keep = np.asarray(s.mask) > 0
+        pred = np.asarray(ptm_predict(theta, jnp.asarray(s.q), jnp.asarray(s.u)), np.float64)
+        out[k] = _rrmse(pred[keep], np.asarray(s.tau, np.float64)[keep]).tolist()
+    return out
+
+
 def measure_real(arm: ArmData) -> dict:
-    """:func:`measure` of one real arm: grid ``uniform/N4``, its validation split, every random split."""
+    """:func:`measure` of one real arm: grid ``uniform/N4``, its validation split, every random
+    split; and the json PTM's RRMSE on them (``json_ptm``, ``json_ptm_valid``; None without one)."""
     valid, tests = valid_and_tests(arm)
     res = measure(arm.splits["uniform/N4"], arm.splits[valid], {k: arm.splits[k] for k in [valid] + tests})
-    res["valid_split"] = valid
+    js = json_ptm_rrmse(arm, [valid] + tests)
+    res.update(valid_split=valid, json_ptm=js, json_ptm_valid=None if js is None else js[valid])
     return res
+
+
+def beyond_target(r: dict, rule: str = "best") -> list:
+    """One real arm's per-joint beyond-basis target on its validation split (:data:`BEYOND_RULES`)."""
+    if rule not in BEYOND_RULES:
+        raise ValueError(f"unknown beyond-basis rule {rule!r}; choose one of {BEYOND_RULES}")
+    grid = np.asarray(r["beyond_basis_valid"], np.float64)
+    if rule == "best" and r.get("json_ptm_valid") is not None:
+        return np.minimum(grid, np.asarray(r["json_ptm_valid"], np.float64)).tolist()
+    return grid.tolist()
 
 
 def grid_pattern(arm: ArmData, per_joint: int = 4, coupling: tuple[int, int] = (1, 2)) -> tuple[np.ndarray, np.ndarray]:
@@ -275,17 +313,19 @@ def measure_sim(sets: SimSets) -> dict:
     return res
 
 
-def targets(real: dict) -> dict:
+def targets(real: dict, rule: str = "best") -> dict:
     """The twin's targets, per joint: the mean over the real arms of rms_d / rms_tau and of the
-    per-visit std / rms_tau, and of the beyond-basis RRMSE on the validation split (arms with
-    >= VALID_MIN_ROWS validation rows)."""
+    per-visit std / rms_tau, and of the beyond-basis target (:func:`beyond_target`, ``rule``) on
+    the validation split (arms with >= VALID_MIN_ROWS validation rows)."""
     arms = list(real)
     big = [a for a in arms if real[a]["valid_rows"] >= VALID_MIN_ROWS]
     if not big:
         raise ValueError(f"no real arm has a validation split of >= {VALID_MIN_ROWS} rows: {arms}")
     mean = lambda k, names: np.mean([real[a][k] for a in names], 0).tolist()  # noqa: E731
+    per_arm = {a: beyond_target(real[a], rule) for a in big}
     return {"d_ratio": mean("d_ratio", arms), "visit_ratio": mean("visit_ratio", arms), "arms": arms,
-            "beyond_basis_valid": mean("beyond_basis_valid", big), "beyond_basis_arms": big}
+            "beyond_basis_valid": np.mean(list(per_arm.values()), 0).tolist(), "beyond_basis_arms": big,
+            "beyond_basis_rule": rule, "beyond_basis_valid_per_arm": per_arm}
 
 
 class _Truth(NamedTuple):
@@ -344,13 +384,15 @@ def _scan(tr, c, b, vr, which: int, target, grid) -> np.ndarray:
     return np.stack(grid)[pick, np.arange(len(target))]
 
 
-def derive_twin(ideal: sim.SimArm, real: dict, idx, u, key: jax.Array, n_valid: int = 2000, points: int = 17) -> dict:
+def derive_twin(ideal: sim.SimArm, real: dict, idx, u, key: jax.Array, n_valid: int = 2000, points: int = 17,
+                rule: str = "best") -> dict:
     """Per joint the friction scale c_j, the amplitude b_j (N*m) of the multi-joint cable term
     and the per-visit std s_j (N*m) of the twin (:mod:`pkd_jax.robots.twin`) such that, measured
     like a real arm, it has the real arms' mean per-visit std / rms_tau, rms_d / rms_tau and
     beyond-basis RRMSE: s from the first; then alternately b (all joints at once on a log grid
-    relative to each joint's RMS torque, then around each pick) and c (the same)."""
-    tg = targets(real)
+    relative to each joint's RMS torque, then around each pick) and c (the same). ``rule``: how
+    the real arms' beyond-basis target is measured (:data:`BEYOND_RULES`)."""
+    tg = targets(real, rule)
     tr = _truth(ideal, idx, u, key, n_valid)
     n = ideal.n
     vr, rho_d, rho_r = (np.asarray(tg[x]) for x in ("visit_ratio", "d_ratio", "beyond_basis_valid"))

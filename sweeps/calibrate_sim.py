@@ -52,6 +52,10 @@ def parse(argv):
                                                         "replays (default the first MTML)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-replay", action="store_true", help="measure only (the twin's constants, no training)")
+    ap.add_argument("--beyond-target", choices=cal.BEYOND_RULES, default="best",
+                    help="the real arms' beyond-basis target: 'best' = per joint the lower validation RRMSE of the "
+                         "grid's least-squares PTM and the dVRK json PTM (default), 'grid' = the least-squares PTM "
+                         "alone (the first twin)")
     a = ap.parse_args(argv)
     full = dict(seeds=10, max_epochs=2000, teacher_samples=30000, derive_valid=2000, derive_points=17)
     for k, v in full.items():
@@ -71,8 +75,10 @@ def measure_real_arms(a) -> tuple[dict, dict]:
         arms[p.name] = load_arm_dir(p)
         real[p.name] = cal.measure_real(arms[p.name])
         real[p.name].pop("theta")
+        js = real[p.name]["json_ptm_valid"]
         progress(f"{p.name}: d/tau {np.round(real[p.name]['d_ratio'], 3)}, beyond-basis (valid) "
-                 f"{np.round(100 * np.asarray(real[p.name]['beyond_basis_valid']), 1)} %")
+                 f"{np.round(100 * np.asarray(real[p.name]['beyond_basis_valid']), 1)} %, json PTM (valid) "
+                 + ("none" if js is None else f"{np.round(100 * np.asarray(js), 1)} %"))
     return arms, real
 
 
@@ -103,7 +109,8 @@ def compute(a, argv=None) -> dict:
         raise ValueError(f"--pattern-arm {pattern!r} is not among the measured arms {sorted(arms)}")
     idx, u = cal.grid_pattern(arms[pattern])
     ideal = load_named("ideal")
-    derived = cal.derive_twin(ideal.arm, real, idx, u, jax.random.PRNGKey(a.seed), a.derive_valid, a.derive_points)
+    derived = cal.derive_twin(ideal.arm, real, idx, u, jax.random.PRNGKey(a.seed), a.derive_valid, a.derive_points,
+                              a.beyond_target)
     prov = provenance(argv)
     derived.update(derived_by="python sweeps/calibrate_sim.py " + " ".join(argv or []), commit=prov.get("commit"),
                    pattern_arm=pattern)
@@ -139,6 +146,13 @@ def report(results: dict, out: Path) -> None:
                 rows.append([kind, arm, q, *np.round(r[q], 5), round(float(np.mean(r[q])), 5)])
             lines.append(f"  {kind:4} {arm:11} d/tau " + " ".join(f"{x:5.3f}" for x in r["d_ratio"])
                          + "   beyond " + " ".join(f"{100 * x:5.1f}" for x in r["beyond_basis_valid"]))
+            if r.get("json_ptm_valid") is not None:
+                rows.append([kind, arm, "json_ptm_valid", *np.round(r["json_ptm_valid"], 5),
+                             round(float(np.mean(r["json_ptm_valid"])), 5)])
+                lines.append(f"  {'':4} {'':11} {'':35}   json PTM " + " ".join(f"{100 * x:5.1f}" for x in r["json_ptm_valid"]))
+    tg = results["twin_derived"]["targets"]
+    lines.append(f"  twin target ({tg.get('beyond_basis_rule', 'grid')} rule): beyond "
+                 + " ".join(f"{100 * x:5.1f}" for x in tg["beyond_basis_valid"]))
     lines.append("replay (RRMSE % on the measured 400-sample test set; noiseless in brackets):")
     for arm, r in results["sim"].items():
         rp = r.get("replay", {})

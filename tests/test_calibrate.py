@@ -113,6 +113,27 @@ def test_named_arms():
         twin.constants(p)
 
 
+def test_beyond_basis_target_rules():
+    """"best": per joint the lower validation RRMSE of the grid fit and the json PTM (an arm
+    without a json keeps its grid fit); "grid": the grid fit; only arms with a large enough
+    validation split set the target."""
+    big = cal.VALID_MIN_ROWS
+    real = {"A": {"beyond_basis_valid": [0.6, 0.2, 0.3], "json_ptm_valid": [0.7, 0.1, 0.2], "valid_rows": big},
+            "B": {"beyond_basis_valid": [0.4, 0.4, 0.1], "json_ptm_valid": None, "valid_rows": big},
+            "C": {"beyond_basis_valid": [0.0, 0.0, 0.0], "json_ptm_valid": [0.0] * 3, "valid_rows": big - 1}}
+    for r in real.values():
+        r.update(d_ratio=[0.1] * 3, visit_ratio=[0.05] * 3)
+    assert cal.beyond_target(real["A"]) == [0.6, 0.1, 0.2]
+    assert cal.beyond_target(real["A"], "grid") == [0.6, 0.2, 0.3]
+    assert cal.beyond_target(real["B"]) == [0.4, 0.4, 0.1]
+    tg = cal.targets(real)
+    np.testing.assert_allclose(tg["beyond_basis_valid"], [0.5, 0.25, 0.15])
+    assert tg["beyond_basis_arms"] == ["A", "B"] and tg["beyond_basis_rule"] == "best"
+    np.testing.assert_allclose(cal.targets(real, "grid")["beyond_basis_valid"], [0.5, 0.3, 0.2])
+    with pytest.raises(ValueError, match="unknown beyond-basis rule 'json'"):
+        cal.targets(real, "json")
+
+
 def _cli(*args, timeout=600):
     return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout,
                           cwd=REPO)

@@ -7,8 +7,9 @@ of ``mtm.xml``) calibrated to the real arms (issue 15). Its holding torque (pape
   the OTHER joints' angles, h_j(q) = sum_{i != j} w sin(2 q_i + phi_ji) (w = sqrt(2 / (n - 1)),
   so RMS(h_j) is about 1; phases from ``np.random.default_rng(COUPLING_SEED)``): outside the
   MLSE4POL basis (gravity + per-joint polynomials of the joint's own angle). b_j (N*m) is sized
-  so that the least-squares MLSE4POL fit leaves the real arms' mean beyond-basis RRMSE on the
-  validation split (``coupling_amp``);
+  so that the least-squares MLSE4POL fit of the twin's grid leaves the real arms' mean
+  beyond-basis RRMSE on the validation split (``coupling_amp``; per joint the better of the real
+  arm's grid fit and its dVRK json PTM, :data:`pkd_jax.calibration.BEYOND_RULES`);
 - d the ideal MTM's friction magnitude (``MTM_FRICTION``, :mod:`pkd_jax.friction`) scaled per
   joint by c_j, so that rms_d / rms_tau measured on the grid matches the real arms' mean;
 - e the non-repeatable part: a per-visit offset of std s_j (every measured sample is one visit
