@@ -31,7 +31,10 @@ def sets():
 @pytest.mark.parametrize("method", ["lfs", "pkd"])
 def test_vmap_over_seeds_equals_separate_calls(sets, method):
     sys, ptm, valid = sets
-    cfg = TrainConfig(method=method, **CFG)
+    # 40 epochs: the float32 sums of batched and single products (another order) start 1e-7
+    # apart and this training amplifies that (2e-5 by epoch 50, 1e-3 to 3e-2 by epoch 100,
+    # then O(1): chaotic, with either product layout), which would move stop epochs by chance
+    cfg = TrainConfig(method=method, **{**CFG, "max_epochs": 40})
     hp = hyper(lr=0.1, lam0=0.8, lam1=0.3, lam_steps=20)
     train = jax.jit(make_train(cfg))
     keys = jax.random.split(jax.random.PRNGKey(7), 4)
@@ -42,13 +45,12 @@ def test_vmap_over_seeds_equals_separate_calls(sets, method):
         stops.append(int(single.stop_epoch))
         assert int(batched.stop_epoch[i]) == int(single.stop_epoch)
         assert int(batched.best_epoch[i]) == int(single.best_epoch)
-        # float32 sums run in another order when batched; over ~100 Adam steps that drifts
-        # by ~1e-3 relative, while different seeds differ by O(1)
-        np.testing.assert_allclose(batched.valid_curve[i], single.valid_curve, rtol=1e-2, atol=1e-6)
+        # different seeds differ by O(1)
+        np.testing.assert_allclose(batched.valid_curve[i], single.valid_curve, rtol=1e-3, atol=1e-7)
         for a, b in zip(jax.tree.leaves(batched.params), jax.tree.leaves(single.params)):
-            np.testing.assert_allclose(a[i], b, rtol=1e-2, atol=2e-3)
+            np.testing.assert_allclose(a[i], b, rtol=1e-3, atol=1e-4)
     # members stop at different epochs, so freezing after the stop was exercised
-    assert len(set(stops)) > 1 or max(stops) < CFG["max_epochs"]
+    assert len(set(stops)) > 1 and min(stops) < cfg.max_epochs
 
 
 def test_zero_output_layer_starts_at_the_target_mean(sets):
