@@ -38,23 +38,11 @@ def mlp_init(key: jax.Array, sizes: Sequence[int], dtype=jnp.float32) -> MLP:
 
 def mlp_apply(params: MLP, x: jnp.ndarray, act=jax.nn.relu) -> jnp.ndarray:
     """Eq. 15: ReLU hidden layers, linear output. ``act``: another hidden activation (the
-    potential net of :mod:`pkd_jax.potential` needs a smooth one, it is differentiated in x).
-
-    x (..., N, in) -> (..., N, out). A batch of rows is computed feature-major, h_l = act(W_l^T
-    h_{l-1} + b_l) with h of shape (width, N), and transposed back at the end: the same sums,
-    but XLA's CPU products of a 30 x 30 weight with a (30, N) activation run about 1.2x faster
-    than (N, 30) x (30, 30) in the training loop (docs/performance.md). A single row (in,) is
-    computed as is."""
-    if x.ndim < 2:
-        for w, b in params[:-1]:
-            x = act(x @ w + b)
-        w, b = params[-1]
-        return x @ w + b
-    h = jnp.swapaxes(x, -1, -2)
+    potential net of :mod:`pkd_jax.potential` needs a smooth one, it is differentiated in x)."""
     for w, b in params[:-1]:
-        h = act(w.T @ h + b[:, None])
+        x = act(x @ w + b)
     w, b = params[-1]
-    return jnp.swapaxes(w.T @ h + b[:, None], -1, -2)
+    return x @ w + b
 
 
 def dual_init(key: jax.Array, sizes: Sequence[int], dtype=jnp.float32) -> DualNet:
