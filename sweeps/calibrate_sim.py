@@ -4,9 +4,12 @@
 
 1. every real arm of DATA (``<ARM>_<SN>/real/``, or the ones named by ``--arm``): per joint the
    RMS of tau, the RMS of the direction part d on the paired configurations of ``uniform/N4``
-   and the beyond-basis RRMSE of the least-squares MLSE4POL fit (:mod:`pkd_jax.calibration`);
-2. the twin's constants derived from them (:func:`pkd_jax.calibration.derive_twin`) ->
-   ``OUT/twin.json`` (the committed ``pkd_jax/robots/twin.json`` is a copy of it);
+   and the beyond-basis RRMSE of the least-squares MLSE4POL fit, and of the arm's dVRK json PTM
+   where it has one (:mod:`pkd_jax.calibration`);
+2. the twin's constants derived from them (:func:`pkd_jax.calibration.derive_twin`; the
+   beyond-basis target per ``--beyond-target``: ``best`` = per joint the lower of the two fits'
+   validation RRMSE, ``grid`` = the least-squares fit alone, the first twin) -> ``OUT/twin.json``
+   (the committed ``pkd_jax/robots/twin.json`` is a copy of it);
 3. every simulated arm (``--sim``, default ideal and twin; the twin of the committed twin.json,
    or of OUT/twin.json where none is committed): the same measurements on the real protocol's
    data (the grid with the directions of ``--pattern-arm``'s file, 160 validation and 400 test
