@@ -132,10 +132,27 @@ def compute(a, argv=None) -> dict:
 QUANTITIES = ("rms_tau", "rms_d", "d_ratio", "beyond_basis_valid")
 
 
+def _bar(values) -> dict:
+    v = np.asarray(values, np.float64)
+    return {"per_joint_mean": v.tolist(), "per_joint_std": [0.0] * len(v), "avg_mean": float(v.mean()), "avg_std": 0.0}
+
+
 def _bars(results: dict, key: str, scale: float) -> dict:
     rows = {**{f"real {k}": v for k, v in results["real"].items()}, **{f"sim {k}": v for k, v in results["sim"].items()}}
-    return {k: {"per_joint_mean": (scale * np.asarray(v[key])).tolist(), "per_joint_std": [0.0] * 6,
-                "avg_mean": float(scale * np.mean(v[key])), "avg_std": 0.0} for k, v in rows.items()}
+    return {k: _bar(scale * np.asarray(v[key])) for k, v in rows.items()}
+
+
+def _beyond_bars(results: dict) -> dict:
+    """The grid fits' beyond-basis RRMSE (%), each real arm's json PTM beside it, and the twin's target."""
+    out = {}
+    for k, v in results["real"].items():
+        out[f"real {k}"] = _bar(100.0 * np.asarray(v["beyond_basis_valid"]))
+        if v.get("json_ptm_valid") is not None:
+            out[f"real {k} json PTM"] = _bar(100.0 * np.asarray(v["json_ptm_valid"]))
+    tg = results["twin_derived"]["targets"]
+    out[f"twin target ({tg.get('beyond_basis_rule', 'grid')})"] = _bar(100.0 * np.asarray(tg["beyond_basis_valid"]))
+    out.update({f"sim {k}": _bar(100.0 * np.asarray(v["beyond_basis_valid"])) for k, v in results["sim"].items()})
+    return out
 
 
 def report(results: dict, out: Path) -> None:
@@ -171,7 +188,7 @@ def report(results: dict, out: Path) -> None:
     atomic_write_csv(out / "calibration.csv", rows, commit_comment(results.get("provenance", {})))
     bars_per_joint(_bars(results, "d_ratio", 1.0), "direction part rms_d / rms_tau", out / "calibration_d_ratio.png",
                    ylabel="rms_d / rms_tau")
-    bars_per_joint(_bars(results, "beyond_basis_valid", 100.0), "beyond the MLSE4POL basis (validation)",
+    bars_per_joint(_beyond_bars(results), "beyond the MLSE4POL basis (validation): grid fits, json PTMs, the twin's target",
                    out / "calibration_beyond_basis.png", ylabel="RRMSE (%)")
     write_table(out, lines)
 
