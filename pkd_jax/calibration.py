@@ -1,5 +1,5 @@
 """Calibration of the simulated arms against the real ones (issue 15): the same measurements on
-both, the "twin" MTM's constants derived from them, and the real-arm protocol replayed.
+both and the "twin" MTM's constants derived from them.
 
 Torque model (paper eq. 4-6): tau(q, u) = g(q) + eps_c(q) + (2u - 1) d(q) + e, with e the part of
 a measurement that does not repeat from one visit of a configuration to the next. Per joint:
@@ -9,19 +9,14 @@ a measurement that does not repeat from one visit of a configuration to the next
   grid (every configuration is recorded twice, once on the way out and once on the way back;
   a pair is a mutual nearest neighbour in q within ``PAIR_TOL_DEG``) whose u_j differ. Two
   visits: the measured RMS is sqrt(rms(d_true)^2 + std(e)^2 / 2);
-- ``beyond_basis``: RRMSE per joint of the MLSE4POL model (paper eq. 20) fitted by least
-  squares on the grid (polynomial order 1-4 and ridge chosen on the validation split, as
-  ``realstudy.identify_on_valid``: a plain quartic fit on 4 points per joint extrapolates by
-  orders of magnitude) on each random split: the configuration part the basis does not fit
-  plus the non-repeatable part, sqrt(R^2 + std(e)^2) / RMS(tau), plus (on a real arm) the
-  error of identifying the basis from the grid;
-- ``json_ptm`` (real arms with a dVRK ``gc-*.json``): the RRMSE of that file's MLSE4POL model
-  (the dVRK tool's fit, on its own data) on each random split.
+- ``beyond_basis``: RRMSE per joint on each random split of the MLSE4POL model (eq. 20) fitted
+  by least squares on the grid (order 1-4 and ridge chosen on validation, as
+  ``realstudy.identify_on_valid``): the part the basis does not fit plus the non-repeatable
+  part, sqrt(R^2 + std(e)^2) / RMS(tau) (on a real arm also the error of identifying the basis
+  from the grid); ``json_ptm``: the same for a dVRK ``gc-*.json``.
 
-:func:`derive_twin` solves, per joint, for the friction scale c_j (d_twin = c_j d_ideal), the
-coupling amplitude b_j and the per-visit std s_j of e such that the twin measured this way
-has the mean real ratios rms_d / rms_tau, per-visit std / rms_tau and the beyond-basis target
-of :data:`BEYOND_RULES` on the validation split. The replay lives in :mod:`pkd_jax.replay`.
+:func:`derive_twin` solves, per joint, for the twin's friction scale c_j, coupling amplitude b_j
+and per-visit std s_j (mean real ratios, :data:`BEYOND_RULES`); the replay is :mod:`pkd_jax.replay`.
 """
 from __future__ import annotations
 
@@ -52,13 +47,10 @@ VALID_MIN_ROWS = 100
 """A real arm's validation split sets the beyond-basis target only with at least this many rows
 (MTMR_28002's random/N10 does not)."""
 BEYOND_RULES = ("best", "grid")
-"""How a real arm's per-joint beyond-basis target (validation split) is measured. "best" (the
-default): the lower validation RRMSE of the two MLSE4POL models at hand, the least-squares fit
-of the grid and the arm's dVRK json PTM: an upper bound on the configuration part the basis
-cannot fit (on the twin the grid identifies the basis almost as well as dense data, so its
-least-squares fit measures that part alone; on the real arms the grid fit is 9-18 points worse
-than the json PTM, docs/twin.md). "grid": the least-squares fit alone (the first twin, up to
-commit af134ef)."""
+"""A real arm's per-joint beyond-basis target on validation. "best" (default): the lower RRMSE of
+the grid's least-squares fit and the arm's dVRK json PTM, an upper bound on what the basis cannot
+fit (the real grid fits are 9-18 points worse than the json PTM, docs/twin.md). "grid": the
+least-squares fit alone (the first twin, up to commit af134ef)."""
 C_RANGE = (0.05, 20.0)
 """Search range of the twin's per-joint friction scale."""
 
@@ -229,8 +221,7 @@ def json_ptm_rrmse(arm: ArmData, names) -> dict | None:
 
 
 def measure_real(arm: ArmData) -> dict:
-    """:func:`measure` of one real arm: grid ``uniform/N4``, its validation split, every random
-    split; and the json PTM's RRMSE on them (``json_ptm``, ``json_ptm_valid``; None without one)."""
+    """:func:`measure` of one real arm (grid ``uniform/N4``, validation, random splits) + its json PTM's."""
     valid, tests = valid_and_tests(arm)
     res = measure(arm.splits["uniform/N4"], arm.splits[valid], {k: arm.splits[k] for k in [valid] + tests})
     js = json_ptm_rrmse(arm, [valid] + tests)
