@@ -259,7 +259,10 @@ def test_bad_samples_are_rejected_with_the_set_named(sets):
 
 def test_grid_entry_T_p_equals_training_on_the_first_T_p_teacher_samples(sets):
     sys, ptm, valid = sets
-    cfg = TrainConfig(method="pkd", **CFG)
+    # 40 epochs: a masked 256-row and a truncated 100-row teacher set sum the same rows in
+    # another float32 order (1e-7 apart at first); training amplifies that chaotically after
+    # about 50 epochs, by an amount that depends on the CPU's vector width
+    cfg = TrainConfig(method="pkd", **{**CFG, "max_epochs": 40})
     hp0 = dict(lr=0.05, lam0=0.9, lam1=0.3, lam_steps=20.0)
     keys = jax.random.split(jax.random.PRNGKey(4), 2)
     per = lambda s: jax.tree.map(lambda x: jnp.stack([x, x]), s)  # noqa: E731
