@@ -21,14 +21,14 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from pkd_jax import sim
-from pkd_jax.cli import parse_group, run_cli
-from pkd_jax.sampling import sample_q
-from pkd_jax.runner import train_many
-from pkd_jax.simstudy import SIM, make_study_sets, n_valid, stack_runs
-from pkd_jax.store import atomic_write_json, progress
-from pkd_jax.teacher import identify, sample_ptm
-from pkd_jax.train import hyper, make_train
+from pkd_jax.arms import sim
+from pkd_jax.experiment.cli import parse_group, run_cli
+from pkd_jax.core.sampling import sample_q
+from pkd_jax.experiment.runner import train_many
+from pkd_jax.studies.data_efficiency import SIM, make_study_sets, n_valid, stack_runs
+from pkd_jax.experiment.store import atomic_write_json, progress
+from pkd_jax.teacher.mlse4pol import identify, sample_ptm
+from pkd_jax.core.train import hyper, make_train
 
 
 
@@ -141,7 +141,7 @@ def main(argv=None):
     ap.add_argument("--skip-training", action="store_true")
     ap.add_argument("--chunk", type=int, default=50, help="epochs between compactions in the chunked mode")
     ap.add_argument("--group", default="auto",
-                    help="lock-step group size of the grouped mode: 'auto' (pkd_jax.runner.resolve_group) or a number")
+                    help="lock-step group size of the grouped mode: 'auto' (pkd_jax.experiment.runner.resolve_group) or a number")
     a = ap.parse_args(argv)
     a.group = parse_group(ap, a.group)
     arm = sim.load_arm()

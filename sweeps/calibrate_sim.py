@@ -5,15 +5,15 @@
 1. every real arm of DATA (``<ARM>_<SN>/real/``, or the ones named by ``--arm``): per joint the
    RMS of tau, the RMS of the direction part d on the paired configurations of ``uniform/N4``
    and the beyond-basis RRMSE of the least-squares MLSE4POL fit, and of the arm's dVRK json PTM
-   where it has one (:mod:`pkd_jax.calibration`);
-2. the twin's constants derived from them (:func:`pkd_jax.calibration.derive_twin`; the
+   where it has one (:mod:`pkd_jax.studies.twin.calibration`);
+2. the twin's constants derived from them (:func:`pkd_jax.studies.twin.calibration.derive_twin`; the
    beyond-basis target per ``--beyond-target``: ``best`` = per joint the lower of the two fits'
    validation RRMSE, ``grid`` = the least-squares fit alone, the first twin) -> ``OUT/twin.json``
-   (the committed ``pkd_jax/robots/twin.json`` is a copy of it);
+   (the committed ``pkd_jax/arms/twin.json`` is a copy of it);
 3. every simulated arm (``--sim``, default ideal and twin; the twin of the committed twin.json,
    or of OUT/twin.json where none is committed): the same measurements on the real protocol's
    data (the grid with the directions of ``--pattern-arm``'s file, 160 validation and 400 test
-   samples), and the real-arm protocol replayed (:func:`pkd_jax.replay.replay`);
+   samples), and the real-arm protocol replayed (:func:`pkd_jax.studies.twin.replay.replay`);
 4. ``OUT/calibration.json``, ``OUT/calibration.csv`` (the commit in its first line),
    ``OUT/calibration_d_ratio.png``, ``OUT/calibration_beyond_basis.png``, ``OUT/table.txt``.
 """
@@ -27,14 +27,15 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from pkd_jax import calibration as cal
-from pkd_jax.cli import run_cli
-from pkd_jax.data import load_arm_dir
-from pkd_jax.plots import bars_per_joint
-from pkd_jax.replay import replay
-from pkd_jax.robots import ARMS, twin
-from pkd_jax.robots.registry import load_named, twin_from
-from pkd_jax.store import atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, write_table
+from pkd_jax.studies.twin import calibration as cal
+from pkd_jax.experiment.cli import run_cli
+from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+from pkd_jax.experiment.plots import bars_per_joint
+from pkd_jax.studies.twin.replay import replay
+from pkd_jax.arms.mtm import ARMS
+from pkd_jax.arms import twin
+from pkd_jax.arms.registry import load_named, twin_from
+from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, write_table
 
 QUICK = dict(seeds=2, max_epochs=15, teacher_samples=2000, derive_valid=500, derive_points=9)
 REAL_REPLAY = {"source": "docs/real-arms.md, N400, mean of MTML_34863 and MTML_41878 (json PTM)",
@@ -87,7 +88,7 @@ def measure_real_arms(a) -> tuple[dict, dict]:
 
 def sim_arm(name: str, derived: dict):
     if name == "twin" and not twin.twin_json_path().is_file():
-        progress("no committed pkd_jax/robots/twin.json: the twin of this run's OUT/twin.json")
+        progress("no committed pkd_jax/arms/twin.json: the twin of this run's OUT/twin.json")
         return twin_from(derived)
     return load_named(name)
 

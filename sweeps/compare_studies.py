@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from pkd_jax.cli import UserError, run_cli
+from pkd_jax.experiment.cli import UserError, run_cli
 
 
 def _load(p: str) -> dict:

@@ -3,7 +3,7 @@
     python sweeps/data_efficiency.py --out results/sim [--quick]
     python sweeps/data_efficiency.py --mjcf my_arm.xml --out results/my_arm [--quick]
 
-On the built-in simulated MTM (``pkd_jax/robots/mtm.xml``; ground truth from MJX, with a
+On the built-in simulated MTM (``pkd_jax/arms/mtm.xml``; ground truth from MJX, with a
 cable/spring disturbance that couples joints and a friction-like direction-dependent part):
 
 1. the best analytical teacher: the MLSE4POL PTM identified by least squares on dense
@@ -20,9 +20,9 @@ cable/spring disturbance that couples joints and a friction-like direction-depen
 Finished cells (one vmapped call each) are kept in ``OUT/cells/``; a rerun skips them.
 
 ``--mjcf PATH``: the same study on any MJCF of a serial hinge arm with explicit inertials
-(meshes may be absent; :func:`pkd_jax.mjcf.load_mjcf_arm`), with a disturbance generated
-relative to its gravity (:mod:`pkd_jax.disturbance`), the teacher's gravity basis derived from
-the model (:func:`pkd_jax.mjcf_basis.mjcf_potential_basis`) and noise 1e-3 of each joint's RMS
+(meshes may be absent; :func:`pkd_jax.arms.mjcf.load_mjcf_arm`), with a disturbance generated
+relative to its gravity (:mod:`pkd_jax.arms.disturbance`), the teacher's gravity basis derived from
+the model (:func:`pkd_jax.teacher.mjcf_basis.mjcf_potential_basis`) and noise 1e-3 of each joint's RMS
 torque; results.json also holds ``arm`` (file, joints, limits, disturbance, ratios, magnitudes).
 See docs/any-arm.md.
 """
@@ -34,17 +34,17 @@ from pathlib import Path
 
 import numpy as np
 
-from pkd_jax import sim
-from pkd_jax.cli import add_run_options, check_run_options, run_cli
-from pkd_jax.disturbance import DisturbanceRatios, generated_tendons, magnitude_lines, magnitudes, relative_noise
-from pkd_jax.mjcf import DISTURBANCES, PACKAGED, load_mjcf_arm, packaged_arm_facts
-from pkd_jax.mjcf_basis import mjcf_potential_basis
-from pkd_jax.mjxutil import model_digest
-from pkd_jax.regressors import dh_potential_basis
-from pkd_jax.robots import ARMS
-from pkd_jax.sampling import make_limits
-from pkd_jax.simstudy import StudyConfig, run_study
-from pkd_jax.store import progress
+from pkd_jax.arms import registry, sim
+from pkd_jax.experiment.cli import add_run_options, check_run_options, run_cli
+from pkd_jax.arms.disturbance import DisturbanceRatios, generated_tendons, magnitude_lines, magnitudes, relative_noise
+from pkd_jax.arms.mjcf import DISTURBANCES, PACKAGED, load_mjcf_arm, packaged_arm_facts
+from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
+from pkd_jax.arms.mjxutil import model_digest
+from pkd_jax.teacher.dh_basis import dh_potential_basis
+from pkd_jax.arms.mtm import ARMS
+from pkd_jax.core.sampling import make_limits
+from pkd_jax.studies.data_efficiency import StudyConfig, run_study
+from pkd_jax.experiment.store import progress
 
 DEFAULT_SIZES = (10, 50, 100, 500, 1000, 5000)
 QUICK = dict(seeds=2, sizes=(10, 100, 1000), teacher_samples=5000, max_epochs=300, test=2000, dense=5000)
@@ -52,7 +52,7 @@ MJCF_QUICK = {**QUICK, "test": 1000, "dense": 3000}
 """--quick with --mjcf: the sizes of sweeps/other_arm.py (a 6-7 joint MJX arm costs more per row)."""
 
 RATIO_OPTIONS = {"spring_ratio": "spring", "cable_ratio": "cable", "friction_ratio": "friction"}
-# settings: pkd_jax.simstudy.SIM, learners: pkd_jax.methods
+# settings: pkd_jax.studies.data_efficiency.SIM, learners: pkd_jax.experiment.learners
 __all__ = ["add_mjcf_options", "check_mjcf_options", "main", "mjcf_arm", "mjcf_setup", "parse", "run_mjcf",
            "study_config"]
 
@@ -77,7 +77,7 @@ def add_mjcf_options(ap) -> None:
                             f"max(g_rms, {d.floor} mean g_rms) (default {getattr(d, field)})")
     g.add_argument("--facts", choices=PACKAGED, default=None,
                    help="a packaged arm's joints, limits, friction and noise (its friction replaces the generated "
-                        "one; none with --disturbance none), e.g. --mjcf pkd_jax/robots/arm7.xml --facts arm7")
+                        "one; none with --disturbance none), e.g. --mjcf pkd_jax/arms/arm7.xml --facts arm7")
     g.add_argument("--basis", choices=("model", "dh"), default="model",
                    help="teacher gravity basis: derived from the model (default) or the packaged DH table (--facts)")
 
@@ -131,7 +131,7 @@ def parse(argv, quick: dict = QUICK, description: str = __doc__, mjcf: bool = Fa
     ap.add_argument("--beyond", action="store_true",
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
     ap.add_argument("--learners", nargs="+", default=(), metavar="NAME",
-                    help="run only these learners of the registry (pkd_jax.methods.LEARNERS; default: all)")
+                    help="run only these learners of the registry (pkd_jax.experiment.learners.LEARNERS; default: all)")
     add_run_options(ap)
     if mjcf:
         ap.add_argument("--arm", default="ideal", choices=tuple(ARMS),
@@ -168,7 +168,7 @@ def parse(argv, quick: dict = QUICK, description: str = __doc__, mjcf: bool = Fa
 
 
 def study_config(a, noise=sim.NoiseLevels()) -> StudyConfig:
-    """The :class:`pkd_jax.simstudy.StudyConfig` of parsed arguments (``noise`` unless --no-noise)."""
+    """The :class:`pkd_jax.studies.data_efficiency.StudyConfig` of parsed arguments (``noise`` unless --no-noise)."""
     return StudyConfig(seeds=a.seeds, sizes=a.sizes, T_p=a.teacher_samples, max_epochs=a.max_epochs, test=a.test,
                        dense=a.dense, pool=a.pool, valid_frac=a.valid_frac, valid_min=a.valid_min,
                        low_bias=a.low_bias, high_bias=a.high_bias, noise=None if a.no_noise else noise, seed=a.seed,
@@ -246,7 +246,7 @@ def main(argv=None) -> dict:
         return run_mjcf(a)
     if a.arm == "ideal":   # the built-in MTM as it always was (results reproducible)
         return run_study(sim.load_arm(), study_config(a), a.out)
-    na = sim.load_named_arm(a.arm)
+    na = registry.load_named(a.arm)
     return run_study(na.arm, study_config(a, na.noise), a.out, label=f"simulated MTM ({a.arm})",
                      config_extra={"arm_name": a.arm}, results_extra={"arm": {"name": a.arm, "source": na.source}})
 

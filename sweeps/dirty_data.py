@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import scipy.io as sio
 
-from pkd_jax.cli import run_cli
-from pkd_jax.store import atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, write_table
+from pkd_jax.experiment.cli import run_cli
+from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, write_table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import real_mtm  # noqa: E402

@@ -4,14 +4,14 @@ feed-forward gravity compensation (eq. 21-23) with the PTM, LfS and PKD models.
     python sweeps/drift_study.py --out OUT [--quick] [--arm ideal|twin]
     python sweeps/drift_study.py --mjcf my_arm.xml --out OUT [--quick]
 
-``--arm`` picks the simulated MTM (``pkd_jax.robots.ARMS``; default ``ideal``, every result before
+``--arm`` picks the simulated MTM (``pkd_jax.arms.mtm.ARMS``; default ``ideal``, every result before
 issue 15): its holding torques, its measurement noise and, for the twin, its per-joint static
-friction factor (``pkd_jax.robots.twin``).
+friction factor (``pkd_jax.arms.twin``).
 
 ``--mjcf PATH`` (and the other options of ``sweeps/data_efficiency.py --mjcf``: ``--joints``,
 ``--limits``, ``--disturbance``, the ratios, ``--facts``, ``--basis``): the same test on any MJCF of
-a serial hinge arm (:func:`pkd_jax.mjcf.load_mjcf_arm`, docs/any-arm.md): the teacher's gravity
-basis from the model (:func:`pkd_jax.mjcf_basis.mjcf_potential_basis`), noise 1e-3 of each
+a serial hinge arm (:func:`pkd_jax.arms.mjcf.load_mjcf_arm`, docs/any-arm.md): the teacher's gravity
+basis from the model (:func:`pkd_jax.teacher.mjcf_basis.mjcf_potential_basis`), noise 1e-3 of each
 joint's RMS torque, the tip motion from the model's last body (MuJoCo forward kinematics), the
 file's own inertias and armature in the dynamics (the MTM's placeholder inertias are replaced by
 realistic ones), no real poses (they are the MTMs'), and ``--grid-per-joint`` values per joint in the training grid
@@ -25,12 +25,12 @@ realistic ones), no real poses (they are the MTMs'), and ``--grid-per-joint`` va
    9 % avg RRMSE); LfS and PKD (and with ``--beyond`` the residual student and the four
    physics-structured nets potential, potential-PKD, potential+free, potential+free-PKD of
    docs/physics-nets.md) with the simulation study's settings (the learner registry
-   ``pkd_jax.methods`` with the profile ``pkd_jax.simstudy.SIM``; LfS, PKD and the potential nets
+   ``pkd_jax.experiment.learners`` with the profile ``pkd_jax.studies.data_efficiency.SIM``; LfS, PKD and the potential nets
    at the paper's setting, the residual student over its lambda grid, chosen per seed on
    validation), all seeds of a learner in one vmapped call; every member is saved as a
-   deployable model file (``OUT/models/*.npz``, :mod:`pkd_jax.deploy`; the potential nets in
+   deployable model file (``OUT/models/*.npz``, :mod:`pkd_jax.deploy.export`; the potential nets in
    format 3);
-3. drift test (:mod:`pkd_jax.drift`): ``--points`` random test poses inside the limits, each
+3. drift test (:mod:`pkd_jax.studies.drift.rollout`): ``--points`` random test poses inside the limits, each
    approached from a ready pose 5 deg away per joint, plus the real arms' drift-test poses
    (``dirftTest/.../testing_points.mat``; MTML poses mirrored into the simulated right arm),
    for the controllers PTM (the teacher), LfS, PKD, "exact model" (ground truth), "gravity only"
@@ -53,19 +53,22 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from pkd_jax import controller, drift, driftstudy, sim
-from pkd_jax import drift_controllers as dc
-from pkd_jax.cli import run_cli
-from pkd_jax.data import load_drift_points
-from pkd_jax.deploy import load_model
-from pkd_jax.driftstudy import LEARNERS, stack_members, theta_from
-from pkd_jax.dynamics import make_dynamics
-from pkd_jax.kinematics import tip_pose_fn
-from pkd_jax.plots import bars_per_joint
-from pkd_jax.robots import MTM_DH, MTML_TO_SIM
-from pkd_jax.sampling import within
-from pkd_jax.teacher import psi_mtm
-from pkd_jax.store import (CellStore, atomic_write_csv, atomic_write_json, commit_comment, progress, provenance,
+from pkd_jax.deploy import controller
+from pkd_jax.studies.drift import rollout as drift
+from pkd_jax.studies.drift import study as driftstudy
+from pkd_jax.arms import registry, sim
+from pkd_jax.studies.drift import controllers as dc
+from pkd_jax.experiment.cli import run_cli
+from pkd_jax.recordings.dfnn4gcc import load_drift_points
+from pkd_jax.deploy.export import load_model
+from pkd_jax.studies.drift.study import LEARNERS, stack_members, theta_from
+from pkd_jax.arms.dynamics import make_dynamics
+from pkd_jax.arms.kinematics import tip_pose_fn
+from pkd_jax.experiment.plots import bars_per_joint
+from pkd_jax.arms.mtm import MTM_DH, MTML_TO_SIM
+from pkd_jax.core.sampling import within
+from pkd_jax.teacher.mlse4pol import psi_mtm
+from pkd_jax.experiment.store import (CellStore, atomic_write_csv, atomic_write_json, commit_comment, progress, provenance,
                            run_cells, write_table)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -104,7 +107,7 @@ def parse(argv):
     ap.add_argument("--offset-deg", type=float, default=5.0, help="ready pose offset per joint, deg")
     ap.add_argument("--env-batch", default="vmap", help="'vmap' (default) or an int: environments per lax.map chunk")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--arm", default="ideal", help="simulated MTM: ideal (default) or twin (pkd_jax.robots.ARMS)")
+    ap.add_argument("--arm", default="ideal", help="simulated MTM: ideal (default) or twin (pkd_jax.arms.mtm.ARMS)")
     ap.add_argument("--beyond", action="store_true",
                     help="also the seed ensembles of LfS and PKD, the residual student (PTM + net, PKD on the "
                          "residual), alone and as an ensemble (issue 5), and the potential nets (issue 14)")
@@ -157,7 +160,7 @@ def setup(a) -> driftstudy.TrainSetup:
 
 
 def cell_configs(a, n: int = 6):
-    """:func:`pkd_jax.driftstudy.cell_configs` of the command line's options (an arm of n joints)."""
+    """:func:`pkd_jax.studies.drift.study.cell_configs` of the command line's options (an arm of n joints)."""
     return driftstudy.cell_configs(setup(a), (True,) * n)
 
 
@@ -186,7 +189,7 @@ def pose_sets(arm, key, a) -> tuple[dict, dict]:
 def make_controllers(teacher: dict, members: dict, beyond: bool) -> list:
     """The controllers under test: PTM, PTM_lsq, LfS, PKD, exact model, gravity only (and with
     --beyond the seed ensembles, the residual student alone and as an ensemble, and the
-    physics-structured nets of :data:`pkd_jax.driftstudy.BEYOND`, member by member)."""
+    physics-structured nets of :data:`pkd_jax.studies.drift.study.BEYOND`, member by member)."""
     theta = theta_from(teacher["theta"])
     nets = {n: stack_members(m) for n, m in members.items()}
     out = [dc.ptm_controller(theta, "PTM"), dc.ptm_controller(theta_from(teacher["theta_lsq"]), "PTM_lsq"),
@@ -207,7 +210,7 @@ def rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a, psi=psi_mtm
     progress(f"drift rollout: {len(q_test)} poses x {len(controllers)} controllers ({e} environments), "
              f"{a.duration} s at 500 Hz, physics {1 / a.physics_dt:.0f} Hz, one jitted call on {jax.default_backend()}")
     # an --mjcf arm's inertias are its file's (explicit inertials); the MTM's are placeholders for
-    # statics, replaced by realistic ones (pkd_jax.dynamics.dynamics_model)
+    # statics, replaced by realistic ones (pkd_jax.arms.dynamics.dynamics_model)
     dyn = None if a.mjcf is None else make_dynamics(arm, arm.mj_model)
     res = drift.run_drift(arm, ready, q_test, controllers, settings, dcfg, revolute=(True,) * arm.n,
                           env_batch=a.env_batch, dh=tip, psi=psi, dyn=dyn)
@@ -233,7 +236,7 @@ def result_of(cell: dict) -> drift.DriftResult:
 
 def gc_settings(teacher: dict, n: int = 6):
     """(GCSettings, fields taken from the dVRK defaults): the dVRK json defaults
-    (:func:`pkd_jax.controller.default_settings` for n joints) with the simulated arm's safe
+    (:func:`pkd_jax.deploy.controller.default_settings` for n joints) with the simulated arm's safe
     torque limits."""
     settings, defaulted = controller.default_settings(n)
     settings = controller.with_limits(settings, teacher["safe_lower"], teacher["safe_upper"])
@@ -253,7 +256,7 @@ def compute(a, argv=None) -> dict:
         a.arm, source, static = "mjcf", str(a.mjcf), {}
         tip = tip_pose_fn(arm)
     else:
-        named = sim.load_named_arm(a.arm)
+        named = registry.load_named(a.arm)
         arm, source = named.arm, named.source
         static = {} if a.arm == "ideal" else {"static_factor": tuple(named.static_factor)}
         if a.arm != "ideal":
@@ -291,7 +294,7 @@ def compute(a, argv=None) -> dict:
         "real_points": {k: {"controllers": v, **set_info[k]} for k, v in per_set.items() if k != "random"},
         "sets": set_info,
         "teacher": {kk: teacher[kk] for kk in ("scale", "avg_rrmse", "best_lsq_avg_rrmse")},
-        "settings": {"source": "dVRK json defaults (pkd_jax.controller.DVRK_DEFAULTS) for " + ", ".join(defaulted)
+        "settings": {"source": "dVRK json defaults (pkd_jax.deploy.controller.DVRK_DEFAULTS) for " + ", ".join(defaulted)
                      + "; safe torque limits from the simulated arm's torque range + 0.1 N*m",
                      "period_s": controller.CONTROL_PERIOD, "dq_unit": "rad per control tick",
                      **{kk: np.asarray(v).round(8).tolist() for kk, v in settings._asdict().items()}},

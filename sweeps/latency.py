@@ -4,7 +4,7 @@
 
 One sample per call (q of shape (6,)), the paper's dual net (12-30-30-30-6, twice). Times
 ``NumpyModel.predict_both`` and ``NumpyModel.command`` (eq. 21-23, clamped) against
-``jax.jit`` of :func:`pkd_jax.model.predict_both` and of the same plus the controller, each
+``jax.jit`` of :func:`pkd_jax.core.model.predict_both` and of the same plus the controller, each
 call ending in ``block_until_ready`` (and, for JAX, the transfer back to numpy that a control
 loop needs). Reports the median, 10th and 99th percentile in microseconds over ``--calls``
 timed calls after a warm-up; writes ``OUT/latency.json`` and prints a table. Without
@@ -24,17 +24,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax import controller
-from pkd_jax.cli import run_cli
-from pkd_jax.deploy import export_ensemble, export_model, load_model
-from pkd_jax.encoding import encoded_dim
-from pkd_jax.model import predict_both
-from pkd_jax.nets import dual_init
-from pkd_jax.normalisation import Stats
-from pkd_jax.robots import MTM_LIMITS
-from pkd_jax.sampling import sample_q
-from pkd_jax.store import atomic_write_json, progress
-from pkd_jax.teacher import PTMParams
+from pkd_jax.deploy import controller
+from pkd_jax.experiment.cli import run_cli
+from pkd_jax.deploy.export import export_ensemble, export_model, load_model
+from pkd_jax.core.encoding import encoded_dim
+from pkd_jax.core.model import predict_both
+from pkd_jax.core.nets import dual_init
+from pkd_jax.core.normalisation import Stats
+from pkd_jax.arms.mtm import MTM_LIMITS
+from pkd_jax.core.sampling import sample_q
+from pkd_jax.experiment.store import atomic_write_json, progress
+from pkd_jax.teacher.mlse4pol import PTMParams
 
 REV = (True,) * 6
 

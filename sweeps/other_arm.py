@@ -3,14 +3,14 @@ thin alias of ``sweeps/data_efficiency.py --mjcf`` (issue 14).
 
     python sweeps/other_arm.py --out results/arm7 [--quick] [--beyond]
     # is
-    python sweeps/data_efficiency.py --mjcf pkd_jax/robots/arm7.xml --disturbance file --facts arm7 \\
+    python sweeps/data_efficiency.py --mjcf pkd_jax/arms/arm7.xml --disturbance file --facts arm7 \\
         --basis dh --out results/arm7 [--quick] [--beyond]
 
-The packaged arm (``pkd_jax/robots/arm7.xml``, a KUKA-iiwa-like serial arm with its own springs
+The packaged arm (``pkd_jax/arms/arm7.xml``, a KUKA-iiwa-like serial arm with its own springs
 and two stiff cables; ``docs/other-arm.md``), nothing downloaded at run time: ``--disturbance
 file`` keeps exactly the file's springs and cables, ``--facts arm7`` brings its joints, limits,
 friction and noise levels, ``--basis dh`` its teacher's gravity basis (the potential regressor of
-its DH table, :func:`pkd_jax.regressors.dh_potential_basis`, base parameters only) plus the
+its DH table, :func:`pkd_jax.teacher.dh_basis.dh_potential_basis`, base parameters only) plus the
 per-joint degree-4 polynomials per direction of MLSE4POL. Through the loader the arm is the
 packaged one (``tests/test_any_arm.py``: gravity and passive loads equal in float64), and the
 quick study gave identical numbers by both paths (docs/any-arm.md), so this script became an alias
@@ -22,8 +22,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from pkd_jax.cli import run_cli
-from pkd_jax.robots.arm7 import arm7_xml_path
+from pkd_jax.experiment.cli import run_cli
+from pkd_jax.arms.arm7 import arm7_xml_path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import data_efficiency as study  # noqa: E402  (the study's command line)

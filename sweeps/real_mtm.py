@@ -7,7 +7,7 @@ Trains every learner (all seeds in one vmapped call each) on ``uniform/N4``, ear
 the random splits it has: MTMR_28002 validates on N10 and tests on N319). The PTM is the
 dVRK json one, or identified by least squares on the training set where no json exists.
 Also the normalisation ablation (paper Fig. 5b) for PKD. Finished cells are kept in
-``OUT/cells``; a rerun skips them. The study itself: :mod:`pkd_jax.realstudy`.
+``OUT/cells``; a rerun skips them. The study itself: :mod:`pkd_jax.studies.real_arm`.
 """
 from __future__ import annotations
 
@@ -16,10 +16,10 @@ import sys
 import time
 from pathlib import Path
 
-from pkd_jax.cli import add_run_options, check_run_options, run_cli
-from pkd_jax.data import load_arm_dir
-from pkd_jax.realstudy import RealConfig, assemble, export_path, prepare, report, study_cells, train_cell
-from pkd_jax.store import CellStore, progress, provenance, run_cells
+from pkd_jax.experiment.cli import add_run_options, check_run_options, run_cli
+from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+from pkd_jax.studies.real_arm import RealConfig, assemble, export_path, prepare, report, study_cells, train_cell
+from pkd_jax.experiment.store import CellStore, progress, provenance, run_cells
 
 
 def parse(argv) -> argparse.Namespace:
@@ -32,14 +32,14 @@ def parse(argv) -> argparse.Namespace:
     ap.add_argument("--no-ablation", action="store_true", help="skip the normalisation ablation")
     ap.add_argument("--export", metavar="DIR", default=None,
                     help="write the PKD model (the seed best on validation) as DIR/<arm>_PKD.npz and, with --beyond, "
-                         "the residual-ensemble as DIR/<arm>_residual-ensemble.npz (pkd_jax.deploy)")
+                         "the residual-ensemble as DIR/<arm>_residual-ensemble.npz (pkd_jax.deploy.export)")
     ap.add_argument("--beyond", action="store_true",
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
     ap.add_argument("--keep-outliers", action="store_true",
-                    help="train and validate on the rows the plausibility checks flag (pkd_jax.quality; "
+                    help="train and validate on the rows the plausibility checks flag (pkd_jax.recordings.quality; "
                          "default: they are excluded and listed in results.json under data_quality)")
     ap.add_argument("--learners", nargs="+", default=(), metavar="NAME",
-                    help="run only these learners of the registry (pkd_jax.methods.LEARNERS; default: all)")
+                    help="run only these learners of the registry (pkd_jax.experiment.learners.LEARNERS; default: all)")
     add_run_options(ap)
     a = ap.parse_args(argv)
     for name in ("seeds", "teacher_samples", "max_epochs"):

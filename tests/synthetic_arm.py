@@ -30,7 +30,7 @@ def _theta(rng):
 def _torque(q, u, theta):
     import jax.numpy as jnp
 
-    from pkd_jax.teacher import PTMParams, ptm_predict
+    from pkd_jax.teacher.mlse4pol import PTMParams, ptm_predict
     th = PTMParams(*(jnp.asarray(a, jnp.float32) for a in theta))
     tau = np.asarray(ptm_predict(th, jnp.asarray(q, jnp.float32), jnp.asarray(u, jnp.float32)), np.float64)
     return tau + 0.05 * np.sin(2 * q) * np.abs(tau).mean(0)   # a disturbance the teacher does not model

@@ -1,5 +1,5 @@
-"""Running the study on any MJCF arm: the generated disturbance (pkd_jax.disturbance), the
---disturbance modes of pkd_jax.mjcf.load_mjcf_arm and ``sweeps/data_efficiency.py --mjcf``.
+"""Running the study on any MJCF arm: the generated disturbance (pkd_jax.arms.disturbance), the
+--disturbance modes of pkd_jax.arms.mjcf.load_mjcf_arm and ``sweeps/data_efficiency.py --mjcf``.
 
 The built-in MTM and 7-DOF arm are rewritten as Menagerie-style files (absent meshes and
 textures, a floating mount, extras to ignore: the converter of tests/test_mjcf.py) and then
@@ -14,16 +14,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax import sim
-from pkd_jax.cli import run_cli
-from pkd_jax.disturbance import (CABLE_PREFIX, DisturbanceRatios, add_disturbance, check_ratios, generated_tendons,
+from pkd_jax.arms import sim
+from pkd_jax.experiment.cli import run_cli
+from pkd_jax.arms.disturbance import (CABLE_PREFIX, DisturbanceRatios, add_disturbance, check_ratios, generated_tendons,
                                  magnitude_lines, magnitudes, plan_disturbance, relative_noise, samples_in_limits)
-from pkd_jax.mjcf import clean_mjcf, load_mjcf_arm, packaged_arm_facts, strip_passive
-from pkd_jax.mjcf_basis import mjcf_potential_basis
-from pkd_jax.robots import mtm_xml_path
-from pkd_jax.robots.arm7 import ARM7_FRICTION, arm7_xml_path, load_arm7
-from pkd_jax.simstudy import prepare_study
-from pkd_jax.teacher import identify, ptm_predict
+from pkd_jax.arms.mjcf import clean_mjcf, load_mjcf_arm, packaged_arm_facts, strip_passive
+from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
+from pkd_jax.arms.mtm import mtm_xml_path
+from pkd_jax.arms.arm7 import ARM7_FRICTION, arm7_xml_path, load_arm7
+from pkd_jax.studies.data_efficiency import prepare_study
+from pkd_jax.teacher.mlse4pol import identify, ptm_predict
 from conftest import REPO
 from test_mjcf import _menagerie_style
 
@@ -265,7 +265,7 @@ def test_tip_pose_of_an_mjcf_arm_is_its_last_body(arm3):
     turning joint 1 (axis y) by t rotates c about y; kinematics.tip_motion gives the chord
     2 r sin(t / 2), r = the distance of c from the axis, and the rotation t; turning joint 3
     alone moves it too (the body origin would not move)."""
-    from pkd_jax.kinematics import tip_motion, tip_pose_fn
+    from pkd_jax.arms.kinematics import tip_motion, tip_pose_fn
     arm = load_mjcf_arm(arm3, disturbance="none")
     fk = tip_pose_fn(arm)
     t = np.radians(30.0)

@@ -1,5 +1,5 @@
-"""The second simulated arm (pkd_jax/robots/arm7.xml), the generic DH potential basis of the
-teacher (pkd_jax.regressors) and a smoke run of sweeps/other_arm.py.
+"""The second simulated arm (pkd_jax/arms/arm7.xml), the generic DH potential basis of the
+teacher (pkd_jax.teacher.dh_basis) and a smoke run of sweeps/other_arm.py.
 
 Every MJX call pads to one 256-row bucket, so the file compiles the arm's MJX program once per
 dtype (float64 here, float32 in the smoke run)."""
@@ -14,14 +14,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from pkd_jax import sim
-from pkd_jax.metrics import rrmse
-from pkd_jax.regressors import basis_columns, dh_potential_basis, lumped_parameters
-from pkd_jax.robots import MTM_COMS, MTM_DH, MTM_LIMITS, MTM_MASSES
-from pkd_jax.robots.arm7 import (ARM7_COMS, ARM7_DH, ARM7_JOINTS, ARM7_LIMITS, ARM7_MASSES, arm7_xml_path,
+from pkd_jax.arms import sim
+from pkd_jax.core.metrics import rrmse
+from pkd_jax.teacher.dh_basis import basis_columns, dh_potential_basis, lumped_parameters
+from pkd_jax.arms.mtm import MTM_COMS, MTM_DH, MTM_LIMITS, MTM_MASSES
+from pkd_jax.arms.arm7 import (ARM7_COMS, ARM7_DH, ARM7_JOINTS, ARM7_LIMITS, ARM7_MASSES, arm7_xml_path,
                                  load_arm7)
-from pkd_jax.sampling import sample_q, within
-from pkd_jax.teacher import gravity_regressor, identify, ptm_predict
+from pkd_jax.core.sampling import sample_q, within
+from pkd_jax.teacher.mlse4pol import gravity_regressor, identify, ptm_predict
 from conftest import REPO
 
 sys.path.insert(0, str(REPO / "sweeps"))
@@ -171,7 +171,7 @@ def test_other_arm_is_the_mjcf_study_of_the_packaged_file(capsys):
     assert a.mjcf == arm7_xml_path() and (a.disturbance, a.facts, a.basis) == ("file", "arm7", "dh")
     assert (a.seeds, a.sizes, a.test, a.dense, a.teacher_samples, a.max_epochs) == (2, (10, 100, 1000), 1000, 3000,
                                                                                    5000, 300)
-    from pkd_jax.cli import run_cli
+    from pkd_jax.experiment.cli import run_cli
     assert run_cli(other_arm.main, ["--out", "x", "--mjcf", "mine.xml"]) == 2
     assert "--mjcf is set by this alias" in capsys.readouterr().err
 

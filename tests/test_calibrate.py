@@ -1,5 +1,5 @@
-"""Tests of the calibration of the simulated arms (pkd_jax.calibration, pkd_jax.replay,
-pkd_jax.robots.twin / registry, sweeps/calibrate_sim.py)."""
+"""Tests of the calibration of the simulated arms (pkd_jax.studies.twin.calibration, pkd_jax.studies.twin.replay,
+pkd_jax.arms.twin / registry, sweeps/calibrate_sim.py)."""
 from __future__ import annotations
 
 import json
@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 import scipy.io as sio
 
-from pkd_jax import calibration as cal
-from pkd_jax.data import ArmData
-from pkd_jax.robots import ARMS, MTM_LIMITS, twin
-from pkd_jax.robots.registry import load_named
-from pkd_jax.sampling import sample_q, sample_u
-from pkd_jax.teacher import identify, ptm_predict
-from pkd_jax.types import Samples
+from pkd_jax.studies.twin import calibration as cal
+from pkd_jax.recordings.dfnn4gcc import ArmData
+from pkd_jax.arms.mtm import ARMS, MTM_LIMITS
+from pkd_jax.arms import twin
+from pkd_jax.arms.registry import load_named
+from pkd_jax.core.sampling import sample_q, sample_u
+from pkd_jax.teacher.mlse4pol import identify, ptm_predict
+from pkd_jax.core.types import Samples
 
 import jax
 
@@ -74,7 +75,7 @@ def _fake_arm(name, grid, u):
 
 
 def test_grid_pattern_maps_rows_to_the_sim_grid():
-    from pkd_jax.drift import grid_configurations
+    from pkd_jax.studies.drift.rollout import grid_configurations
     g = grid_configurations(MTM_LIMITS, 4)
     rng = np.random.default_rng(2)
     perm = rng.permutation(len(g))
@@ -98,7 +99,7 @@ def test_named_arms():
     tw = load_named("twin")
     np.testing.assert_allclose(tw.arm.coupling.amp, c["coupling_amp"])
     q = sample_q(jax.random.PRNGKey(3), 5000, MTM_LIMITS)   # a bucket of 8192: where a batched term once went wrong
-    from pkd_jax import sim
+    from pkd_jax.arms import sim
     g_i, e_i, d_i = (np.asarray(x) for x in sim.static_terms(load_named("ideal").arm, q))
     g_t, e_t, d_t = (np.asarray(x) for x in sim.static_terms(tw.arm, q))
     np.testing.assert_array_equal(g_i, g_t)                           # same kinematics and gravity

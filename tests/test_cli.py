@@ -9,8 +9,8 @@ import sys
 import pytest
 
 from conftest import REPO
-from pkd_jax.cli import run_cli
-from pkd_jax.store import CellStore, run_cells
+from pkd_jax.experiment.cli import run_cli
+from pkd_jax.experiment.store import CellStore, run_cells
 
 
 def _run(*args):

@@ -1,4 +1,4 @@
-"""Tests of the gravity-compensation controller (paper eq. 21-23), pkd_jax.controller."""
+"""Tests of the gravity-compensation controller (paper eq. 21-23), pkd_jax.deploy.controller."""
 from __future__ import annotations
 
 import json
@@ -8,12 +8,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax import controller as gc
-from pkd_jax.encoding import encode, encoded_dim
-from pkd_jax.model import predict_both
-from pkd_jax.nets import dual_both, dual_init
-from pkd_jax.normalisation import Stats, normalise_in
-from pkd_jax.teacher import PTMParams, ptm_both
+from pkd_jax.deploy import controller as gc
+from pkd_jax.core.encoding import encode, encoded_dim
+from pkd_jax.core.model import predict_both
+from pkd_jax.core.nets import dual_both, dual_init
+from pkd_jax.core.normalisation import Stats, normalise_in
+from pkd_jax.teacher.mlse4pol import PTMParams, ptm_both
 
 REV = (True,) * 6
 
@@ -182,7 +182,7 @@ def test_same_policy_for_the_ptm(settings):
 def test_default_settings_for_any_number_of_joints():
     """default_settings(n): the dVRK defaults of the first n joints; beyond the MTM's six, the
     last (wrist) joint's values repeated."""
-    from pkd_jax.controller import default_settings, settings_from_dvrk
+    from pkd_jax.deploy.controller import default_settings, settings_from_dvrk
     three, _ = default_settings(3)
     ref, _ = settings_from_dvrk(None, 3)
     for a, b in zip(three, ref):

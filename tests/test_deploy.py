@@ -1,4 +1,4 @@
-"""Tests of the deployable model file and the numpy predictor (pkd_jax.deploy)."""
+"""Tests of the deployable model file and the numpy predictor (pkd_jax.deploy.export)."""
 from __future__ import annotations
 
 import json
@@ -9,14 +9,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax import controller as gc
-from pkd_jax.deploy import FORMAT_VERSION, ModelFileError, export_model, load_model
-from pkd_jax.encoding import encoded_dim
-from pkd_jax.model import predict_both
-from pkd_jax.nets import dual_init
-from pkd_jax.normalisation import Stats
-from pkd_jax.robots import MTM_LIMITS
-from pkd_jax.sampling import sample_q
+from pkd_jax.deploy import controller as gc
+from pkd_jax.deploy.export import FORMAT_VERSION, ModelFileError, export_model, load_model
+from pkd_jax.core.encoding import encoded_dim
+from pkd_jax.core.model import predict_both
+from pkd_jax.core.nets import dual_init
+from pkd_jax.core.normalisation import Stats
+from pkd_jax.arms.mtm import MTM_LIMITS
+from pkd_jax.core.sampling import sample_q
 from model_files import rewrite_npz
 
 REV = (True,) * 6
@@ -82,7 +82,7 @@ def test_prismatic_mask_round_trip(tmp_path):
     rev = (True, False, True)
     params, stats = _member(jax.random.PRNGKey(5), rev, hidden=(8,))
     s = gc.make_settings([0.01] * 3, [0.1] * 3, [0.5] * 3, [-5] * 3, [5] * 3)
-    from pkd_jax.sampling import make_limits
+    from pkd_jax.core.sampling import make_limits
     lim = make_limits([-1, -0.1, -1], [1, 0.1, 1], degrees=False)
     m = load_model(export_model(tmp_path / "p", params, stats, rev, lim, s, {}))
     q = np.array([0.3, 0.05, -0.7])
@@ -140,7 +140,7 @@ def test_export_refuses_batched_member(saved, tmp_path):
 
 # ------------------------------------------------------------------ format 2: ensembles, residual
 def _theta(key):
-    from pkd_jax.teacher import PTMParams
+    from pkd_jax.teacher.mlse4pol import PTMParams
     k1, k2, k3 = jax.random.split(key, 3)
     return PTMParams(0.05 * jax.random.normal(k1, (10,)), 0.02 * jax.random.normal(k2, (6, 5)),
                      0.02 * jax.random.normal(k3, (6, 5)))
@@ -152,8 +152,8 @@ def _stack(members):
 
 def test_ensemble_with_ptm_base_equals_jax(tmp_path):
     """A 3-member residual ensemble: numpy = PTM+- + mean of the members' tau+- (JAX), float64."""
-    from pkd_jax.deploy import export_ensemble
-    from pkd_jax.teacher import ptm_both
+    from pkd_jax.deploy.export import export_ensemble
+    from pkd_jax.teacher.mlse4pol import ptm_both
     members = [_member(jax.random.PRNGKey(10 + i)) for i in range(3)]
     params, stats = _stack([m[0] for m in members]), _stack([m[1] for m in members])
     theta = _theta(jax.random.PRNGKey(20))
@@ -181,7 +181,7 @@ def test_ensemble_with_ptm_base_equals_jax(tmp_path):
 
 
 def test_one_member_ensemble_equals_format_1(tmp_path, saved):
-    from pkd_jax.deploy import export_ensemble
+    from pkd_jax.deploy.export import export_ensemble
     path1, params, stats, settings = saved
     one = jax.tree.map(lambda x: x[None], (params, stats))
     m2 = load_model(export_ensemble(tmp_path / "one.npz", *one, REV, MTM_LIMITS, settings))
@@ -195,7 +195,7 @@ def test_one_member_ensemble_equals_format_1(tmp_path, saved):
 
 
 def test_format_2_bad_input(tmp_path):
-    from pkd_jax.deploy import export_ensemble
+    from pkd_jax.deploy.export import export_ensemble
     members = [_member(jax.random.PRNGKey(30 + i)) for i in range(2)]
     params, stats = _stack([m[0] for m in members]), _stack([m[1] for m in members])
     theta = _theta(jax.random.PRNGKey(31))
@@ -226,7 +226,7 @@ def test_format_2_bad_input(tmp_path):
 
 def test_dual_net_layouts_unchanged(saved, tmp_path):
     """Formats 1 and 2 (dual nets) keep their arrays, in their order, next to format 3."""
-    from pkd_jax.deploy import export_ensemble
+    from pkd_jax.deploy.export import export_ensemble
     path, params, stats, settings = saved
     common = ["format_version", "n_layers", "revolute", "limits_lower", "limits_upper", "coupling", "coupling_limits",
               "gc_dq_db", "gc_dq_sat", "gc_alpha", "gc_tau_lower", "gc_tau_upper", "gc_period", "meta_json"]

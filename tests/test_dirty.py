@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.io as sio
 
-from pkd_jax import realstudy
-from pkd_jax.data import load_arm_dir
+from pkd_jax.studies import real_arm as realstudy
+from pkd_jax.recordings.dfnn4gcc import load_arm_dir
 from synthetic_arm import TRAIN, write_arm
 
 SPIKE_ROWS = np.arange(5, 1458, 47)[:31]   # 31 rows spread over the grid

@@ -1,4 +1,4 @@
-"""Tests of the simulated drift test (pkd_jax.drift, dynamics, drift_controllers, sweeps/drift_study.py). Small sizes: one
+"""Tests of the simulated drift test (pkd_jax.studies.drift.rollout, dynamics, drift_controllers, sweeps/drift_study.py). Small sizes: one
 MJX compile of the per-configuration terms and one rollout compile (the script smoke run)."""
 from __future__ import annotations
 
@@ -12,18 +12,20 @@ import mujoco
 import numpy as np
 import pytest
 
-from pkd_jax import controller as gc
-from pkd_jax import drift, dynamics, sim
-from pkd_jax import drift_controllers as dc
-from pkd_jax.kinematics import forward_kinematics, tip_motion
-from pkd_jax.deploy import export_model
-from pkd_jax.encoding import encoded_dim
-from pkd_jax.nets import dual_init
-from pkd_jax.normalisation import Stats
-from pkd_jax.potential import potential_init
-from pkd_jax.robots import MTM_ARMATURE, MTM_DH, MTM_LIMITS, MTML_TO_SIM
-from pkd_jax.sampling import sample_q, within
-from pkd_jax.teacher import PTMParams
+from pkd_jax.deploy import controller as gc
+from pkd_jax.studies.drift import rollout as drift
+from pkd_jax.arms import dynamics
+from pkd_jax.arms import sim
+from pkd_jax.studies.drift import controllers as dc
+from pkd_jax.arms.kinematics import forward_kinematics, tip_motion
+from pkd_jax.deploy.export import export_model
+from pkd_jax.core.encoding import encoded_dim
+from pkd_jax.core.nets import dual_init
+from pkd_jax.core.normalisation import Stats
+from pkd_jax.core.potential import potential_init
+from pkd_jax.arms.mtm import MTM_ARMATURE, MTM_DH, MTM_LIMITS, MTML_TO_SIM
+from pkd_jax.core.sampling import sample_q, within
+from pkd_jax.teacher.mlse4pol import PTMParams
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -140,8 +142,8 @@ def test_tip_motion():
 def _write_cells(out: Path, a, mod):
     """Pre-populate the script's cells (teacher, trained members) so the smoke run only does the
     rollout: random nets stand in for trained ones."""
-    from pkd_jax.driftstudy import theta_json
-    from pkd_jax.store import CellStore
+    from pkd_jax.studies.drift.study import theta_json
+    from pkd_jax.experiment.store import CellStore
     store = CellStore(out)
     t_conf, cfgs, confs = mod.cell_configs(a)
     th = PTMParams(jnp.zeros(10), jnp.zeros((6, 5)), jnp.zeros((6, 5)))
@@ -238,8 +240,8 @@ def test_controller_torques_map_each_member_to_its_rows():
 def check_rows(ctrls, tp, tn, q, P, revolute=(True,) * 6):
     """Every controller's rows of (tp, tn) (controller-major, member, point) equal its own model
     (``predict_both`` per member, the members' mean, + a PTM base) evaluated alone."""
-    from pkd_jax.model import predict_both
-    from pkd_jax.teacher import ptm_both
+    from pkd_jax.core.model import predict_both
+    from pkd_jax.teacher.mlse4pol import ptm_both
     ptm = jax.jit(ptm_both)
     net = jax.jit(lambda p_, s_, x: predict_both(p_, s_, x, revolute))
     n = q.shape[1]
@@ -277,7 +279,7 @@ def const_terms(e, n):
 
 def potential_nets(key, r, revolute=(True,) * 6, free=False, hidden=(5,)):
     """R random potential nets and Stats (random output normalisation), stacked on a member axis."""
-    from pkd_jax.potential import potential_init
+    from pkd_jax.core.potential import potential_init
     e, n = encoded_dim(revolute), len(revolute)
     ks = jax.random.split(key, 2 * r)
     ps = [potential_init(ks[2 * i], revolute, hidden, free=free) for i in range(r)]

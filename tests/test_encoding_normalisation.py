@@ -4,8 +4,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pkd_jax.encoding import decode, encode, encoded_dim, unwrap
-from pkd_jax.normalisation import denormalise_out, fit_stats, normalise_in, normalise_out
+from pkd_jax.core.encoding import decode, encode, encoded_dim, unwrap
+from pkd_jax.core.normalisation import denormalise_out, fit_stats, normalise_in, normalise_out
 
 
 def test_encode_known_values_and_order():

@@ -1,5 +1,5 @@
-"""Loading arbitrary MJCF arms (pkd_jax.mjcf) and the model-derived potential basis
-(pkd_jax.mjcf_basis).
+"""Loading arbitrary MJCF arms (pkd_jax.arms.mjcf) and the model-derived potential basis
+(pkd_jax.teacher.mjcf_basis).
 
 The built-in MTM and 7-DOF arm are rewritten as "Menagerie-style" files (every geom a mesh whose
 file is absent, a texture that is absent, explicit inertials, a floating mount, an actuator, a
@@ -16,14 +16,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from pkd_jax import sim
-from pkd_jax.mjcf import clean_mjcf, load_mjcf_arm
-from pkd_jax.mjcf_basis import mjcf_potential_basis, mjcf_true_parameters
-from pkd_jax.regressors import dh_potential_basis
-from pkd_jax.robots import MTM_DH, mtm_xml_path
-from pkd_jax.robots.arm7 import ARM7_DH, arm7_xml_path, load_arm7
-from pkd_jax.sampling import make_limits, sample_q
-from pkd_jax.teacher import gravity_regressor, identify, psi_mtm, ptm_predict
+from pkd_jax.arms import sim
+from pkd_jax.arms.mjcf import clean_mjcf, load_mjcf_arm
+from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis, mjcf_true_parameters
+from pkd_jax.teacher.dh_basis import dh_potential_basis
+from pkd_jax.arms.mtm import MTM_DH, mtm_xml_path
+from pkd_jax.arms.arm7 import ARM7_DH, arm7_xml_path, load_arm7
+from pkd_jax.core.sampling import make_limits, sample_q
+from pkd_jax.teacher.mlse4pol import gravity_regressor, identify, psi_mtm, ptm_predict
 
 N = 128  # fit and held-out configurations: 2 N rows, one 256-row MJX bucket
 _ANGLE_ATTRS = ("euler", "range", "springref")

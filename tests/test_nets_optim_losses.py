@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from pkd_jax.losses import elementwise, lam_schedule, masked_loss, pkd_mix
-from pkd_jax.nets import dual_apply, dual_init, l2_norm, mlp_apply, mlp_init, select
-from pkd_jax.optim import adam_init, adam_update
+from pkd_jax.core.losses import elementwise, lam_schedule, masked_loss, pkd_mix
+from pkd_jax.core.nets import dual_apply, dual_init, l2_norm, mlp_apply, mlp_init, select
+from pkd_jax.core.optim import adam_init, adam_update
 
 
 def test_mlp_shapes_and_torch_default_init_bounds():

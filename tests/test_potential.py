@@ -1,4 +1,4 @@
-"""The potential nets (pkd_jax.potential): gradient-field structure, the direction part, the
+"""The potential nets (pkd_jax.core.potential): gradient-field structure, the direction part, the
 training loss's gradients, vmap, what they can and cannot fit, and the unchanged dual path."""
 import functools
 
@@ -7,19 +7,19 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax.deploy import export_ensemble, export_model
-from pkd_jax.encoding import encode, encoded_dim
-from pkd_jax.losses import masked_loss
-from pkd_jax.metrics import rrmse
-from pkd_jax.model import ARCHITECTURES, architecture_of, predict, predict_both
-from pkd_jax.nets import dual_both, dual_init, l2_norm, mlp_apply, select
-from pkd_jax.normalisation import Stats, normalise_in, normalise_out
-from pkd_jax.potential import (PotentialNet, conservative_part, direction_part, potential_energy,
+from pkd_jax.deploy.export import export_ensemble, export_model
+from pkd_jax.core.encoding import encode, encoded_dim
+from pkd_jax.core.losses import masked_loss
+from pkd_jax.core.metrics import rrmse
+from pkd_jax.core.model import ARCHITECTURES, architecture_of, predict, predict_both
+from pkd_jax.core.nets import dual_both, dual_init, l2_norm, mlp_apply, select
+from pkd_jax.core.normalisation import Stats, normalise_in, normalise_out
+from pkd_jax.core.potential import (PotentialNet, conservative_part, direction_part, potential_energy,
                                potential_init)
-from pkd_jax.sampling import make_limits, sample_u
-from pkd_jax.teacher import PTMParams, ptm_predict
-from pkd_jax.train import TrainConfig, config_record, hyper, init_params, make_stepper, make_train
-from pkd_jax.types import Samples
+from pkd_jax.core.sampling import make_limits, sample_u
+from pkd_jax.teacher.mlse4pol import PTMParams, ptm_predict
+from pkd_jax.core.train import TrainConfig, config_record, hyper, init_params, make_stepper, make_train
+from pkd_jax.core.types import Samples
 from model_files import rewrite_npz
 
 REV = (True, True, False, True)            # one prismatic joint: the encoding's pass-through too
@@ -88,7 +88,7 @@ def test_direction_part_splits_tau_plus_and_minus(free):
 
 
 def data_loss(net, revolute, stats, s, l2, loss="smooth_l1"):
-    """The LfS training loss of :func:`pkd_jax.train.make_stepper` (eq. 17), from public pieces."""
+    """The LfS training loss of :func:`pkd_jax.core.train.make_stepper` (eq. 17), from public pieces."""
     both, y = ARCHITECTURES[net].bind(stats, s.q, revolute), normalise_out(stats, s.tau)
     return lambda p: masked_loss(loss, select(s.u, *both(p)), y, s.mask) + l2 * l2_norm(p)
 
@@ -234,7 +234,7 @@ LIM4 = make_limits([-1.5, -1.5, -0.3, -1.5], [1.5, 1.5, 0.3, 1.5], degrees=False
 
 
 def gc_settings(n):
-    from pkd_jax import controller as gc
+    from pkd_jax.deploy import controller as gc
     return gc.make_settings([0.01] * n, [0.1] * n, [0.6] * n, [-50.0] * n, [50.0] * n)
 
 
@@ -265,7 +265,7 @@ def reference(params, stats, q, revolute, k, theta=None):
 
 @functools.partial(jax.jit, static_argnums=(3, 4))
 def _reference(params, stats, q, revolute, k, theta):
-    from pkd_jax.teacher import ptm_both
+    from pkd_jax.teacher.mlse4pol import ptm_both
     if k is None:
         tp, tn = predict_both(params, stats, q, revolute)
     else:
@@ -292,7 +292,7 @@ CASES = {   # name: (free, revolute, limits, members (None: export_model), PTM b
 
 
 def export_case(tmp_path, name):
-    from pkd_jax.deploy import load_model
+    from pkd_jax.deploy.export import load_model
     free, rev, lim, k, ptm = CASES[name]
     params, stats = members(free, rev, k, seed=len(name))
     theta = random_theta(jax.random.PRNGKey(7)) if ptm else None
@@ -306,11 +306,11 @@ def export_case(tmp_path, name):
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_format_3_round_trip_equals_jax(tmp_path, name):
-    """export -> load: NumpyModel (float64) = pkd_jax.model.predict_both (mean over members, +
+    """export -> load: NumpyModel (float64) = pkd_jax.core.model.predict_both (mean over members, +
     PTM), to float32 rounding against JAX float32 and to 1e-10 against JAX float64; the stored
     params / stats are a PotentialNet / Stats that JAX runs to the same torques."""
-    from pkd_jax import controller as gc
-    from pkd_jax.numpy_model import FORMAT_VERSION
+    from pkd_jax.deploy import controller as gc
+    from pkd_jax.deploy.numpy_model import FORMAT_VERSION
     free, rev, lim, k, ptm = CASES[name]
     m, params, stats, theta, path = export_case(tmp_path, name)
     with np.load(path, allow_pickle=False) as z:
@@ -346,7 +346,7 @@ def test_format_3_round_trip_equals_jax(tmp_path, name):
 
 @pytest.mark.parametrize("name", ["potential", "potential+free-residual-ensemble"])
 def test_format_3_potential_gradient(tmp_path, name):
-    """NumpyModel.potential: V equals pkd_jax.potential.potential_energy (the members' mean),
+    """NumpyModel.potential: V equals pkd_jax.core.potential.potential_energy (the members' mean),
     dV/dq equals central differences of that V and JAX's conservative_part; without a free
     part and a PTM base it is the mean of tau+ and tau-."""
     free, rev, lim, k, ptm = CASES[name]
@@ -376,7 +376,7 @@ def test_format_3_potential_gradient(tmp_path, name):
 def test_format_3_bad_files_and_inputs(tmp_path):
     """Corrupted format-3 files raise ModelFileError naming the array; export refuses
     wrongly batched potential nets."""
-    from pkd_jax.deploy import ModelFileError, load_model
+    from pkd_jax.deploy.export import ModelFileError, load_model
     _, _, _, _, single = export_case(tmp_path, "potential+free")
     _, _, _, _, ens = export_case(tmp_path, "potential+free-residual-ensemble")
     bad = tmp_path / "bad.npz"
@@ -422,7 +422,7 @@ def test_format_3_bad_files_and_inputs(tmp_path):
 
 
 def test_registry_entries():
-    from pkd_jax.methods import learner, learners
+    from pkd_jax.experiment.learners import learner, learners
     names = {"potential": "potential", "potential-PKD": "potential", "potential+free": "potential+free",
              "potential+free-PKD": "potential+free"}
     for name, net in names.items():

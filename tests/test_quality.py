@@ -1,4 +1,4 @@
-"""Data-quality checks (pkd_jax.quality): synthetic detection / error paths, then the shared arms."""
+"""Data-quality checks (pkd_jax.recordings.quality): synthetic detection / error paths, then the shared arms."""
 import itertools
 import sys
 import json
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import scipy.io as sio
 
-from pkd_jax import quality as Q
-from pkd_jax.data import load_arm_dir, read_mat
-from pkd_jax.types import Samples
+from pkd_jax.recordings import quality as Q
+from pkd_jax.recordings.dfnn4gcc import load_arm_dir, read_mat
+from pkd_jax.core.types import Samples
 from conftest import REPO
 
 sys.path.insert(0, str(REPO / "sweeps"))
@@ -259,7 +259,7 @@ def test_clean_mtmr_flags_nothing_once_joint_5_unwraps_into_its_range(data_dir):
     assert "row order is not motion order" in rep.notes[1]
     # rows 93 and 236 hold q5 = 175.7 and 175.1 deg (sin/cos); unwrapping joint 5 from -180 deg
     # put them at -184.3 / -184.9 deg and the direction check flagged the moves into and out of
-    # them (rows 93, 94, 236, 237); pkd_jax.data now unwraps joint 5 from -90 deg
+    # them (rows 93, 94, 236, 237); pkd_jax.recordings.dfnn4gcc now unwraps joint 5 from -90 deg
     s = arm.splits["random/N319"]
     np.testing.assert_allclose(np.degrees(np.asarray(s.q)[[93, 236], 4]), [175.74, 175.06], atol=0.01)
 

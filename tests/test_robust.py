@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax.losses import CAUCHY_SCALE, HUBER_DELTA, LOSSES, elementwise, masked_loss
-from pkd_jax.normalisation import IQR_TO_SIGMA, fit_stats, fit_stats_robust, masked_quantile
+from pkd_jax.core.losses import CAUCHY_SCALE, HUBER_DELTA, LOSSES, elementwise, masked_loss
+from pkd_jax.core.normalisation import IQR_TO_SIGMA, fit_stats, fit_stats_robust, masked_quantile
 
 
 def test_robust_losses_known_values():

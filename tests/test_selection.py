@@ -6,9 +6,11 @@ import copy
 
 import numpy as np
 
-from pkd_jax import realstudy, simstudy, sim
-from pkd_jax.data import load_arm_dir
-from pkd_jax.results import select_on_valid
+from pkd_jax.studies import real_arm as realstudy
+from pkd_jax.studies import data_efficiency as simstudy
+from pkd_jax.arms import sim
+from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+from pkd_jax.experiment.results import select_on_valid
 from synthetic_arm import write_arm
 
 

@@ -11,9 +11,9 @@ from conftest import REPO
 SCRIPT = textwrap.dedent("""
     import jax, jax.numpy as jnp, numpy as np
     assert len(jax.devices()) == 4, jax.devices()
-    from pkd_jax.runner import train_many, stack
-    from pkd_jax.train import TrainConfig, hyper
-    from pkd_jax.types import Samples
+    from pkd_jax.experiment.runner import train_many, stack
+    from pkd_jax.core.train import TrainConfig, hyper
+    from pkd_jax.core.types import Samples
 
     def make(key, n):
         q = jax.random.uniform(key, (n, 2), minval=-2, maxval=2)

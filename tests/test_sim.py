@@ -1,4 +1,4 @@
-"""Tests of the simulated MTM (pkd_jax.sim). Small batches: every MJX call here pads to the same
+"""Tests of the simulated MTM (pkd_jax.arms.sim). Small batches: every MJX call here pads to the same
 256-row bucket, so the file compiles the MJX program once per dtype (float64, float32)."""
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from pkd_jax import sim
-from pkd_jax.robots import MTM_COMS, MTM_DH, MTM_JOINTS, MTM_LIMITS, MTM_MASSES, mtm_xml_path
-from pkd_jax.sampling import make_limits, sample_q, within
+from pkd_jax.arms import registry, sim
+from pkd_jax.arms.mtm import MTM_COMS, MTM_DH, MTM_JOINTS, MTM_LIMITS, MTM_MASSES, mtm_xml_path
+from pkd_jax.core.sampling import make_limits, sample_q, within
 
 N = 200  # configurations per check (one 256-row bucket)
 
@@ -217,15 +217,15 @@ def test_bad_q(arm):
 
 
 def test_named_arms_ideal_is_the_packaged_mtm(arm):
-    """``load_named_arm("ideal")`` is bit-identical to ``load_arm()``; the twin keeps the gravity."""
+    """``load_named("ideal")`` is bit-identical to ``load_arm()``; the twin keeps the gravity."""
     q = sample_q(jax.random.PRNGKey(11), 40, MTM_LIMITS)
     u = (q > 0).astype(q.dtype)
-    ideal = sim.load_named_arm("ideal")
+    ideal = registry.load_named("ideal")
     assert ideal.arm.coupling is None and ideal.noise == sim.NoiseLevels()
     np.testing.assert_array_equal(np.asarray(sim.holding_torque(ideal.arm, q, u)),
                                   np.asarray(sim.holding_torque(arm, q, u)))
-    twin = sim.load_named_arm("twin")
+    twin = registry.load_named("twin")
     np.testing.assert_array_equal(np.asarray(sim.gravity(twin.arm, q)), np.asarray(sim.gravity(arm, q)))
     assert not np.allclose(np.asarray(sim.passive(twin.arm, q)), np.asarray(sim.passive(arm, q)))
     with pytest.raises(ValueError, match="unknown simulated arm"):
-        sim.load_named_arm("mtm")
+        registry.load_named("mtm")

@@ -9,11 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax.sampling import make_limits, sample_q, sample_u
-from pkd_jax.realstudy import PKD_REF
-from pkd_jax.simstudy import PKD_PAPER, avg_rrmse, n_valid, perturb, stack_runs, teacher_of_bias
-from pkd_jax.teacher import PTMParams, ptm_predict
-from pkd_jax.types import Samples
+from pkd_jax.core.sampling import make_limits, sample_q, sample_u
+from pkd_jax.studies.real_arm import PKD_REF
+from pkd_jax.studies.data_efficiency import PKD_PAPER, avg_rrmse, n_valid, perturb, stack_runs, teacher_of_bias
+from pkd_jax.teacher.mlse4pol import PTMParams, ptm_predict
+from pkd_jax.core.types import Samples
 from conftest import REPO
 
 sys.path.insert(0, str(REPO / "sweeps"))
@@ -135,8 +135,8 @@ def test_real_mtm_smoke(tmp_path, data_dir):
     res = real_mtm.main(["--arm-dir", str(data_dir / "MTML_34863"), "--out", str(tmp_path), "--seeds", "2",
                          "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation",
                          "--export", str(tmp_path / "model")])
-    from pkd_jax.data import load_arm_dir
-    from pkd_jax.deploy import load_model
+    from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+    from pkd_jax.deploy.export import load_model
     m = load_model(tmp_path / "model" / "MTML_34863_PKD.npz")
     q = np.asarray(load_arm_dir(data_dir / "MTML_34863").splits["random/N40"].q[0], np.float64)
     tp, tn = m.predict_both(q)
@@ -161,8 +161,8 @@ def test_real_mtm_exports_the_residual_ensemble(tmp_path, data_dir):
     grid = res["config"]["beyond_grid"]
     assert len(grid) == 10 and grid[0] == PKD_REF and grid[5] == {**PKD_REF, "T_p": 150}
     assert max(max(c["PKD-val"]) for c in res["choices"].values()) < 10
-    from pkd_jax.data import load_arm_dir
-    from pkd_jax.deploy import load_model
+    from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+    from pkd_jax.deploy.export import load_model
     m = load_model(tmp_path / "model" / "MTML_34863_residual-ensemble.npz")
     assert m.members == 2 and m.ptm is not None and m.meta["method"] == "residual-ensemble"
     test = load_arm_dir(data_dir / "MTML_34863").splits["random/N40"]

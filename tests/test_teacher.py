@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax.metrics import rrmse
-from pkd_jax.sampling import make_limits, sample_q, within
-from pkd_jax.teacher import (PTMParams, from_dvrk_json, gravity_regressor, identify, psi_mtm,
+from pkd_jax.core.metrics import rrmse
+from pkd_jax.core.sampling import make_limits, sample_q, within
+from pkd_jax.teacher.mlse4pol import (PTMParams, from_dvrk_json, gravity_regressor, identify, psi_mtm,
                              ptm_both, ptm_predict, sample_ptm)
 
 LIM = make_limits([-40, -14, -34, -80, -85, -40], [40, 45, 34, 190, 175, 40], (1, 2), -11, 41)
@@ -79,7 +79,7 @@ def test_limits_with_lower_above_upper_are_rejected():
 
 
 def test_json_ptm_reproduces_the_reference_rrmse(data_dir):
-    from pkd_jax.data import load_arm_dir
+    from pkd_jax.recordings.dfnn4gcc import load_arm_dir
     for arm, want in (("MTML_34863", 30.9), ("MTML_41878", 29.2)):
         a = load_arm_dir(data_dir / arm)
         th = from_dvrk_json(a.gc_json)

@@ -3,12 +3,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax.metrics import rms, rrmse
-from pkd_jax.model import predict
-from pkd_jax.methods import train_grid, with_teacher_sizes
-from pkd_jax.runner import pad, stack, take, train_many
-from pkd_jax.train import Hyper, TrainConfig, hyper, init_params, make_train, validate_hyper
-from pkd_jax.types import Samples
+from pkd_jax.core.metrics import rms, rrmse
+from pkd_jax.core.model import predict
+from pkd_jax.experiment.learners import train_grid, with_teacher_sizes
+from pkd_jax.experiment.runner import pad, stack, take, train_many
+from pkd_jax.core.train import Hyper, TrainConfig, hyper, init_params, make_train, validate_hyper
+from pkd_jax.core.types import Samples
 
 CFG = dict(revolute=(True, True), hidden=(8, 8), max_epochs=200, patience=5)
 
@@ -152,7 +152,7 @@ def test_lockstep_groups_equal_separate_calls_and_one_vmapped_call(sets, method)
 
 
 def test_auto_group_follows_the_rows_on_a_cpu():
-    from pkd_jax.runner import GROUP_ROWS, resolve_group
+    from pkd_jax.experiment.runner import GROUP_ROWS, resolve_group
     assert jax.default_backend() == "cpu"
     assert resolve_group("auto", 60, 35000) == 1                       # the full study's PKD cell
     assert resolve_group("auto", 60, 5000) == GROUP_ROWS // 5000        # its LfS cell
@@ -184,10 +184,10 @@ def test_early_stopping_keeps_best_params_and_masks_curves(sets):
     assert np.all(np.isfinite(vc[:stop])) and np.all(np.isnan(vc[stop:]))
     assert np.nanargmin(vc) == best
     # the returned parameters are the best ones: their validation error is the curve's minimum
-    from pkd_jax.losses import masked_loss
-    from pkd_jax.encoding import encode
-    from pkd_jax.nets import dual_apply
-    from pkd_jax.normalisation import normalise_in, normalise_out
+    from pkd_jax.core.losses import masked_loss
+    from pkd_jax.core.encoding import encode
+    from pkd_jax.core.nets import dual_apply
+    from pkd_jax.core.normalisation import normalise_in, normalise_out
     x = normalise_in(r.stats, encode(valid.q, cfg.revolute))
     vl = masked_loss("smooth_l1", dual_apply(r.params, x, valid.u), normalise_out(r.stats, valid.tau), valid.mask)
     assert float(vl) == pytest.approx(float(vc[best]), rel=1e-5)
@@ -307,7 +307,7 @@ def test_teacher_batch_windows_partition_the_teacher_samples(sets):
 
 
 def test_row_buckets_pad_each_group_to_its_own_largest_set():
-    from pkd_jax.runner import row_buckets
+    from pkd_jax.experiment.runner import row_buckets
     full = np.tile([10, 50, 100, 500, 1000, 5000], 10)              # the full study's PKD cell
     b = row_buckets(full, 30000)
     assert [sorted(set(full[i].tolist())) for i in b] == [[10, 50, 100, 500, 1000], [5000]]
@@ -328,7 +328,7 @@ def test_bucketed_groups_equal_separate_calls_on_their_padded_sets(monkeypatch):
     valid = stack([take(toy(jax.random.PRNGKey(21), 40), n) for n in (4, 4, 4, 4, 40, 40)])
     keys = jax.random.split(jax.random.PRNGKey(22), 6)
     hp = Hyper(*(jnp.stack([jnp.asarray(v, jnp.float32)] * 6) for v in hyper(lr=0.05)))
-    import pkd_jax.runner as runner
+    import pkd_jax.experiment.runner as runner
     old = runner.row_buckets
     monkeypatch.setattr(runner, "row_buckets", lambda n, o: old(n, o, min_saved=0))  # small data: split anyway
     res, t = train_many(cfg, keys, hp, sys, None, valid, axes=(0, 0, 0, 0, 0), group=1)

@@ -1,0 +1,401 @@
+"""Calibration of the simulated arms against the real ones (issue 15): the same measurements on
+both and the "twin" MTM's constants derived from them.
+
+Torque model (paper eq. 4-6): tau(q, u) = g(q) + eps_c(q) + (2u - 1) d(q) + e, with e the part of
+a measurement that does not repeat from one visit of a configuration to the next. Per joint:
+
+- ``rms_tau``: RMS of the measured tau on the training grid ``uniform/N4``;
+- ``rms_d``: RMS of d = (tau(u_j = 1) - tau(u_j = 0)) / 2 over the configuration pairs of the
+  grid (every configuration is recorded twice, once on the way out and once on the way back;
+  a pair is a mutual nearest neighbour in q within ``PAIR_TOL_DEG``) whose u_j differ. Two
+  visits: the measured RMS is sqrt(rms(d_true)^2 + std(e)^2 / 2);
+- ``beyond_basis``: RRMSE per joint on each random split of the MLSE4POL model (eq. 20) fitted
+  by least squares on the grid (order 1-4 and ridge chosen on validation, as
+  ``realstudy.identify_on_valid``): the part the basis does not fit plus the non-repeatable
+  part, sqrt(R^2 + std(e)^2) / RMS(tau) (on a real arm also the error of identifying the basis
+  from the grid); ``json_ptm``: the same for a dVRK ``gc-*.json``.
+
+:func:`derive_twin` solves, per joint, for the twin's friction scale c_j, coupling amplitude b_j
+and per-visit std s_j (mean real ratios, :data:`BEYOND_RULES`); the replay is :mod:`pkd_jax.studies.twin.replay`.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pkd_jax.arms import sim
+from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
+from pkd_jax.studies.drift.rollout import grid_configurations
+from pkd_jax.arms.friction import magnitude
+from pkd_jax.arms.mtm import MTM_FRICTION, MTML_TO_SIM
+from pkd_jax.arms import twin
+from pkd_jax.core.sampling import sample_q, sample_u
+from pkd_jax.teacher.mlse4pol import DEGREE, PTMParams, from_dvrk_json, gravity_regressor, ptm_predict
+from pkd_jax.core.types import Samples
+
+PAIR_TOL_DEG = 3.0
+"""Two grid rows are one configuration visited twice if they are mutual nearest neighbours in q
+and no joint differs by more than this (the recorded pairs differ by <= 2.2 deg on the shared arms)."""
+ORDERS = (1, 2, 3, 4)
+RIDGES = (1e-6, 1e-4, 1e-2, 1e-1)
+"""The least-squares PTM's polynomial orders and ridges, chosen on validation (as realstudy)."""
+VALID_MIN_ROWS = 100
+"""A real arm's validation split sets the beyond-basis target only with at least this many rows
+(MTMR_28002's random/N10 does not)."""
+BEYOND_RULES = ("best", "grid")
+"""A real arm's per-joint beyond-basis target on validation. "best" (default): the lower RRMSE of
+the grid's least-squares fit and the arm's dVRK json PTM, an upper bound on what the basis cannot
+fit (the real grid fits are 9-18 points worse than the json PTM, docs/twin.md). "grid": the
+least-squares fit alone (the first twin, up to commit af134ef)."""
+C_RANGE = (0.05, 20.0)
+"""Search range of the twin's per-joint friction scale."""
+
+
+# ------------------------------------------------------------------------------ measurements
+def paired_d(q, u, tau, tol_deg: float = PAIR_TOL_DEG) -> np.ndarray:
+    """(P, n) d = (tau(u_j=1) - tau(u_j=0)) / 2 of every pair of visits of one configuration,
+    NaN where joint j has the same direction in both visits. ValueError if no pair is found."""
+    q, u, tau = (np.asarray(x, np.float64) for x in (q, u, tau))
+    a = _pair_rows(q, tol_deg)
+    qd = np.degrees(q)
+    _, idx = cKDTree(qd).query(qd[a], k=2)
+    b = np.where(idx[:, 1] == a, idx[:, 0], idx[:, 1])   # exact duplicates come in either order
+    if a.size == 0:
+        raise ValueError(f"no configuration of the grid is visited twice (within {tol_deg} deg)")
+    diff = u[a] != u[b]
+    sign = np.where(u[a] > u[b], 1.0, -1.0)
+    return np.where(diff, sign * (tau[a] - tau[b]) / 2, np.nan)
+
+
+def _design(q, u, degree: int) -> np.ndarray:
+    """(N * n, K + 2 n (DEGREE + 1)) regressor rows of :func:`pkd_jax.teacher.mlse4pol.identify`."""
+    q, u = np.asarray(q, np.float64), np.asarray(u, np.float64)
+    n_s, n = q.shape
+    with jax.enable_x64(True):
+        yg = np.asarray(gravity_regressor(jnp.asarray(q)))
+    k, p1 = yg.shape[-1], DEGREE + 1
+    v = q[..., None] ** np.arange(p1) * (np.arange(p1) <= degree)
+    a = np.zeros((n_s, n, k + 2 * n * p1))
+    a[..., :k] = yg
+    for j in range(n):
+        a[:, j, k + j * p1:k + (j + 1) * p1] = u[:, j:j + 1] * v[:, j]
+        a[:, j, k + (n + j) * p1:k + (n + j + 1) * p1] = (1 - u[:, j:j + 1]) * v[:, j]
+    return a.reshape(n_s * n, -1)
+
+
+class LsqPTM(NamedTuple):
+    """Least-squares MLSE4POL fits on fixed (train, valid) configurations for many targets."""
+
+    solvers: list        # per (order, ridge): (order, ridge, scale, cho factor, A_train^T scaled)
+    a_valid: dict        # order -> design of the validation rows
+    n: int
+
+
+def lsq_ptm(train: Samples, valid: Samples) -> LsqPTM:
+    """Factor the normal equations of every (order, ridge) once (rows with mask 0 dropped)."""
+    import scipy.linalg as sl
+
+    tk, vk = np.asarray(train.mask) > 0, np.asarray(valid.mask) > 0
+    solvers, a_valid = [], {}
+    for deg in ORDERS:
+        a = _design(np.asarray(train.q)[tk], np.asarray(train.u)[tk], deg)
+        scale = np.maximum(np.linalg.norm(a, axis=0), 1e-12)
+        an = a / scale
+        gram = an.T @ an
+        a_valid[deg] = _design(np.asarray(valid.q)[vk], np.asarray(valid.u)[vk], deg)
+        for ridge in RIDGES:
+            solvers.append((deg, ridge, scale, sl.cho_factor(gram + ridge * np.eye(len(scale))), an.T))
+    return LsqPTM(solvers, a_valid, int(np.asarray(train.q).shape[1]))
+
+
+def _rrmse(pred, tau) -> np.ndarray:
+    return np.sqrt(((pred - tau) ** 2).mean(0) / (tau ** 2).mean(0))
+
+
+def fit_on_valid(fits: LsqPTM, tau_train, tau_valid) -> tuple[np.ndarray, dict]:
+    """(coefficients, info): the (order, ridge) with the lowest mean validation RRMSE."""
+    import scipy.linalg as sl
+
+    best = None
+    for deg, ridge, scale, cho, at in fits.solvers:
+        x = sl.cho_solve(cho, at @ np.asarray(tau_train, np.float64).reshape(-1)) / scale
+        err = _rrmse((fits.a_valid[deg] @ x).reshape(-1, fits.n), np.asarray(tau_valid, np.float64))
+        if best is None or err.mean() < best[0]:
+            best = (err.mean(), x, {"degree": deg, "ridge": ridge, "valid_rrmse": err})
+    return best[1], best[2]
+
+
+def to_params(x: np.ndarray, n: int) -> PTMParams:
+    """The coefficient vector of :func:`fit_on_valid` as PTMParams (float32)."""
+    p1 = DEGREE + 1
+    k = x.size - 2 * n * p1
+    f32 = lambda z: jnp.asarray(z, jnp.float32)  # noqa: E731
+    return PTMParams(f32(x[:k]), f32(x[k:k + n * p1].reshape(n, p1)), f32(x[k + n * p1:].reshape(n, p1)))
+
+
+def predict(x: np.ndarray, q, u, degree: int) -> np.ndarray:
+    q = np.asarray(q, np.float64)
+    return (_design(q, u, degree) @ x).reshape(q.shape)
+
+
+def visit_std(q, d) -> np.ndarray:
+    """Per joint sqrt(2) x RMS of the paired d (:func:`paired_d`, rows of ``q``) beyond a quartic
+    of the joint's own angle (the MLSE4POL form of the direction part, (P+ - P-) / 2): the
+    part of d that changes from pair to pair, taken as the per-visit std of the holding torque
+    (two visits per pair; an upper bound where d has structure the quartic misses)."""
+    q = np.asarray(q, np.float64)
+    out = np.zeros(q.shape[1])
+    for j in range(q.shape[1]):
+        ok = np.isfinite(d[:, j])
+        v = q[ok, j:j + 1] ** np.arange(DEGREE + 1)
+        coef, *_ = np.linalg.lstsq(v, d[ok, j], rcond=None)
+        out[j] = np.sqrt(2 * np.mean((d[ok, j] - v @ coef) ** 2))
+    return out
+
+
+def _pair_rows(q, tol_deg: float = PAIR_TOL_DEG) -> np.ndarray:
+    qd = np.degrees(np.asarray(q, np.float64))
+    _, idx = cKDTree(qd).query(qd, k=2)
+    i = np.arange(len(qd))
+    nn = np.where(idx[:, 1] == i, idx[:, 0], idx[:, 1])
+    return i[(nn[nn] == i) & (i < nn) & (np.abs(qd - qd[nn]).max(1) <= tol_deg)]
+
+
+def measure(train: Samples, valid: Samples, tests: dict) -> dict:
+    """The per-joint quantities of the module docstring (ratios are fractions, torques N*m)."""
+    d = paired_d(train.q, train.u, train.tau)
+    tau = np.asarray(train.tau, np.float64)[np.asarray(train.mask) > 0]
+    rms_tau = np.sqrt((tau ** 2).mean(0))
+    rms_d = np.sqrt(np.nanmean(d ** 2, 0))
+    x, info = fit_on_valid(lsq_ptm(train, valid), tau, np.asarray(valid.tau)[np.asarray(valid.mask) > 0])
+    beyond = {k: _rrmse(predict(x, s.q, s.u, info["degree"]), np.asarray(s.tau, np.float64)).tolist()
+              for k, s in tests.items()}
+    vs = visit_std(np.asarray(train.q)[_pair_rows(train.q)], d)
+    return {"rms_tau": rms_tau.tolist(), "rms_d": rms_d.tolist(), "d_ratio": (rms_d / rms_tau).tolist(),
+            "visit_std": vs.tolist(), "visit_ratio": (vs / rms_tau).tolist(),
+            "pairs_per_joint": np.isfinite(d).sum(0).tolist(), "valid_rows": int(np.asarray(valid.mask).sum()),
+            "beyond_basis_valid": info["valid_rrmse"].tolist(), "beyond_basis": beyond,
+            "ptm_lsq": {"degree": info["degree"], "ridge": info["ridge"]}, "theta": x}
+
+
+# ------------------------------------------------------------------------------ real arms
+def real_arm_dirs(data_dir, names=None) -> list[Path]:
+    """The arm folders (``<ARM>_<SN>`` with ``real/``) of ``data_dir``, or the ones named."""
+    data_dir = Path(data_dir)
+    if not data_dir.is_dir():
+        raise FileNotFoundError(f"--data {data_dir}: not a folder")
+    found = sorted(p for p in data_dir.iterdir() if (p / "real").is_dir())
+    if not found:
+        raise FileNotFoundError(f"--data {data_dir}: no arm folder (<ARM>_<SN>/real/) in it")
+    if names:
+        known = {p.name: p for p in found}
+        bad = [n for n in names if n not in known]
+        if bad:
+            raise ValueError(f"--arm {bad[0]!r} is not an arm of {data_dir} (its arms: {sorted(known)})")
+        found = [known[n] for n in names]
+    return found
+
+
+def valid_and_tests(arm: ArmData) -> tuple[str, list[str]]:
+    from pkd_jax.studies.real_arm import pick_splits
+
+    return pick_splits(arm.splits)
+
+
+def json_ptm_rrmse(arm: ArmData, names) -> dict | None:
+    """Per split of ``names``: the per-joint RRMSE of the arm's dVRK json PTM (None without a json)."""
+    if arm.gc_json is None:
+        return None
+    theta = from_dvrk_json(arm.gc_json)
+    out = {}
+    for k in names:
+        s = arm.splits[k]
+        keep = np.asarray(s.mask) > 0
+        pred = np.asarray(ptm_predict(theta, jnp.asarray(s.q), jnp.asarray(s.u)), np.float64)
+        out[k] = _rrmse(pred[keep], np.asarray(s.tau, np.float64)[keep]).tolist()
+    return out
+
+
+def measure_real(arm: ArmData) -> dict:
+    """:func:`measure` of one real arm (grid ``uniform/N4``, validation, random splits) + its json PTM's."""
+    valid, tests = valid_and_tests(arm)
+    res = measure(arm.splits["uniform/N4"], arm.splits[valid], {k: arm.splits[k] for k in [valid] + tests})
+    js = json_ptm_rrmse(arm, [valid] + tests)
+    res.update(valid_split=valid, json_ptm=js, json_ptm_valid=None if js is None else js[valid])
+    return res
+
+
+def beyond_target(r: dict, rule: str = "best") -> list:
+    """One real arm's per-joint beyond-basis target on its validation split (:data:`BEYOND_RULES`)."""
+    if rule not in BEYOND_RULES:
+        raise ValueError(f"unknown beyond-basis rule {rule!r}; choose one of {BEYOND_RULES}")
+    grid = np.asarray(r["beyond_basis_valid"], np.float64)
+    if rule == "best" and r.get("json_ptm_valid") is not None:
+        return np.minimum(grid, np.asarray(r["json_ptm_valid"], np.float64)).tolist()
+    return grid.tolist()
+
+
+def grid_pattern(arm: ArmData, per_joint: int = 4, coupling: tuple[int, int] = (1, 2)) -> tuple[np.ndarray, np.ndarray]:
+    """(row index into :func:`pkd_jax.studies.drift.rollout.grid_configurations`, u) of every row of the arm's
+    ``uniform/N4``, in the simulated (right-hand) arm's convention: the grid level of a joint is
+    its rank among the rows (joint 3 among the rows of the same joint-2 level); an MTML's joints
+    1, 4, 6 are mirrored (level reversed, u -> 1 - u)."""
+    s = arm.splits["uniform/N4"]
+    q, u = np.asarray(s.q, np.float64), np.asarray(s.u, np.float64)
+    n = q.shape[1]
+    lev = np.zeros(q.shape, np.int64)
+    for j in range(n):
+        group = lev[:, coupling[0]] if j == coupling[1] else np.zeros(len(q), np.int64)
+        for gv in np.unique(group):
+            m = group == gv
+            rank = np.argsort(np.argsort(q[m, j], kind="stable"), kind="stable")
+            lev[m, j] = rank * per_joint // m.sum()
+    if arm.name.upper().startswith("MTML"):
+        flip = MTML_TO_SIM < 0
+        lev[:, flip] = per_joint - 1 - lev[:, flip]
+        u = np.where(flip, 1 - u, u)
+    idx = (lev * per_joint ** np.arange(n - 1, -1, -1)).sum(1)
+    if np.bincount(idx, minlength=per_joint ** n).max() > 2:
+        raise ValueError(f"{arm.name}: uniform/N4 is not a {per_joint}-per-joint grid visited twice")
+    return idx, u
+
+
+# ------------------------------------------------------------------------------ simulated arms
+class SimSets(NamedTuple):
+    """The real-arm protocol's data of a simulated arm: the grid (both directions as a real
+    file records them), a validation and a test set, all measured (noise and the non-repeatable
+    part), and the test set noiseless."""
+
+    train: Samples
+    valid: Samples
+    test: Samples
+    test_clean: Samples
+
+
+def _ones(m: int):
+    return jnp.ones((m,), jnp.float32)
+
+
+def sim_sets(arm: sim.SimArm, noise: sim.NoiseLevels, key: jax.Array, idx, u, n_valid: int = 160,
+             n_test: int = 400, per_joint: int = 4) -> SimSets:
+    """Ground truth of the grid rows ``idx`` (directions ``u``, :func:`grid_pattern`), ``n_valid``
+    and ``n_test`` random configurations (one MJX call), then the measurement ``noise``."""
+    q_tr = jnp.asarray(grid_configurations(arm.limits, per_joint)[np.asarray(idx)], jnp.float32)
+    kv, kt, kn = jax.random.split(key, 3)
+    q_rest = sample_q(kv, n_valid + n_test, arm.limits)
+    u_rest = sample_u(kt, n_valid + n_test, arm.n)
+    q_all = jnp.concatenate([q_tr, q_rest])
+    u_all = jnp.concatenate([jnp.asarray(u, jnp.float32), u_rest])
+    tau = jnp.asarray(np.asarray(sim.holding_torque(arm, q_all, u_all), np.float32))
+    qn, tn = sim.add_noise(kn, q_all, tau, noise.q_std, noise.tau_std)
+    m, v = len(q_tr), len(q_tr) + n_valid
+    part = lambda a, b, q=qn, t=tn: Samples(q[a:b], u_all[a:b], t[a:b], _ones(b - a))  # noqa: E731
+    return SimSets(part(0, m), part(m, v), part(v, len(q_all)), part(v, len(q_all), q_all, tau))
+
+
+def measure_sim(sets: SimSets) -> dict:
+    """:func:`measure` of a simulated arm, on the same splits as a real one (grid, valid, test)."""
+    res = measure(sets.train, sets.valid, {"valid": sets.valid, "test": sets.test, "test_noiseless": sets.test_clean})
+    res["valid_split"] = "valid"
+    return res
+
+
+def targets(real: dict, rule: str = "best") -> dict:
+    """The twin's targets, per joint: the mean over the real arms of rms_d / rms_tau and of the
+    per-visit std / rms_tau, and of the beyond-basis target (:func:`beyond_target`, ``rule``) on
+    the validation split (arms with >= VALID_MIN_ROWS validation rows)."""
+    arms = list(real)
+    big = [a for a in arms if real[a]["valid_rows"] >= VALID_MIN_ROWS]
+    if not big:
+        raise ValueError(f"no real arm has a validation split of >= {VALID_MIN_ROWS} rows: {arms}")
+    mean = lambda k, names: np.mean([real[a][k] for a in names], 0).tolist()  # noqa: E731
+    per_arm = {a: beyond_target(real[a], rule) for a in big}
+    return {"d_ratio": mean("d_ratio", arms), "visit_ratio": mean("visit_ratio", arms), "arms": arms,
+            "beyond_basis_valid": np.mean(list(per_arm.values()), 0).tolist(), "beyond_basis_arms": big,
+            "beyond_basis_rule": rule, "beyond_basis_valid_per_arm": per_arm}
+
+
+class _Truth(NamedTuple):
+    """Noiseless terms of the ideal arm on the grid (first m rows) and a validation set."""
+
+    q: np.ndarray
+    sgn: np.ndarray        # 2u - 1
+    g: np.ndarray
+    eps_c: np.ndarray
+    h: np.ndarray          # the coupling shape h_j(q) (pkd_jax.arms.twin)
+    m: int
+    fits: LsqPTM
+    pairs: np.ndarray      # grid rows of the first visit of each pair, and whether u differs
+    diff: np.ndarray
+
+
+def _measured(tr: _Truth, c, b, vis_ratio):
+    """(s, d ratio, beyond-basis ratio, rms d) per joint expected when the twin (friction x c,
+    coupling amplitude b, per-visit std s = vis_ratio x measured rms_tau) is measured as a real arm."""
+    fr = MTM_FRICTION._replace(f0=MTM_FRICTION.f0 * c, mu=MTM_FRICTION.mu * c)
+    load = tr.g + tr.eps_c + b * tr.h
+    d = magnitude(fr, tr.q, load, xp=np)
+    tau = load + tr.sgn * d
+    _, info = fit_on_valid(tr.fits, tau[:tr.m], tau[tr.m:])
+    t0, tv0 = np.sqrt((tau[:tr.m] ** 2).mean(0)), np.sqrt((tau[tr.m:] ** 2).mean(0))
+    s2 = vis_ratio ** 2 * t0 ** 2 / (1 - vis_ratio ** 2)
+    dp = np.where(tr.diff, d[tr.pairs], np.nan)
+    dd = np.sqrt(np.nanmean(dp ** 2, 0))
+    rr = info["valid_rrmse"] * tv0
+    return np.sqrt(s2), np.sqrt(dd ** 2 + s2 / 2) / np.sqrt(t0 ** 2 + s2), np.sqrt(rr ** 2 + s2) / np.sqrt(tv0 ** 2 + s2), dd
+
+
+def _truth(ideal: sim.SimArm, idx, u, key, n_valid: int) -> _Truth:
+    q_tr = jnp.asarray(grid_configurations(ideal.limits)[np.asarray(idx)], jnp.float32)
+    q_v = sample_q(key, n_valid, ideal.limits)
+    u_v = sample_u(jax.random.fold_in(key, 1), n_valid, ideal.n)
+    q_all = jnp.concatenate([q_tr, q_v])
+    g, eps_c, _ = (np.asarray(x, np.float64) for x in sim.static_terms(ideal, q_all))
+    u = np.asarray(u, np.float64)
+    m = len(q_tr)
+    fits = lsq_ptm(Samples(q_tr, jnp.asarray(u), q_tr, _ones(m)), Samples(q_v, u_v, q_v, _ones(n_valid)))
+    a = _pair_rows(q_tr)
+    _, nb = cKDTree(np.asarray(q_tr)).query(np.asarray(q_tr)[a], k=2)
+    b = np.where(nb[:, 1] == a, nb[:, 0], nb[:, 1])
+    sgn = 2 * np.concatenate([u, np.asarray(u_v)]) - 1
+    q64 = np.asarray(q_all, np.float64)
+    h = twin.coupled_torque(q64, twin.Coupling(np.ones(ideal.n), *twin.coupling_shape(ideal.n)), xp=np)
+    return _Truth(q64, sgn, g, eps_c, h, m, fits, a, u[a] != u[b])
+
+
+def _scan(tr, c, b, vr, which: int, target, grid) -> np.ndarray:
+    """Per joint the value of ``grid`` (all joints at once) whose measured ratio ``which`` is
+    closest (in log) to ``target``; c (which = 1) or b (which = 2) is the scanned one."""
+    got = np.stack([_measured(tr, c if which == 2 else x, x if which == 2 else b, vr)[which] for x in grid])
+    pick = np.argmin(np.abs(np.log(got / target)), 0)
+    return np.stack(grid)[pick, np.arange(len(target))]
+
+
+def derive_twin(ideal: sim.SimArm, real: dict, idx, u, key: jax.Array, n_valid: int = 2000, points: int = 17,
+                rule: str = "best") -> dict:
+    """Per joint the friction scale c_j, the amplitude b_j (N*m) of the multi-joint cable term
+    and the per-visit std s_j (N*m) of the twin (:mod:`pkd_jax.arms.twin`) such that, measured
+    like a real arm, it has the real arms' mean per-visit std / rms_tau, rms_d / rms_tau and
+    beyond-basis RRMSE: s from the first; then alternately b (all joints at once on a log grid
+    relative to each joint's RMS torque, then around each pick) and c (the same). ``rule``: how
+    the real arms' beyond-basis target is measured (:data:`BEYOND_RULES`)."""
+    tg = targets(real, rule)
+    tr = _truth(ideal, idx, u, key, n_valid)
+    n = ideal.n
+    vr, rho_d, rho_r = (np.asarray(tg[x]) for x in ("visit_ratio", "d_ratio", "beyond_basis_valid"))
+    t_rms = np.sqrt(((tr.g + tr.eps_c)[:tr.m] ** 2).mean(0))
+    c, b = np.ones(n), np.zeros(n)
+    for rnd in range(2):
+        fb = np.geomspace(0.01, 10.0, points) if rnd == 0 else np.geomspace(0.8, 1.25, points)
+        fc = np.geomspace(*C_RANGE, points) if rnd == 0 else np.geomspace(0.8, 1.25, points)
+        b = _scan(tr, c, b, vr, 2, rho_r, [x * t_rms if rnd == 0 else x * b for x in fb])
+        c = _scan(tr, c, b, vr, 1, rho_d, [np.full(n, x) if rnd == 0 else x * c for x in fc])
+    s, dr, br, dd = _measured(tr, c, b, vr)
+    return {"friction_scale": c.tolist(), "coupling_amp": b.tolist(), "visit_std": s.tolist(),
+            "rms_d_true": dd.tolist(), "expected_d_ratio": dr.tolist(), "expected_beyond_basis_valid": br.tolist(),
+            "targets": tg}

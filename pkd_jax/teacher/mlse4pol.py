@@ -1,0 +1,159 @@
+"""The physical teacher model (PTM): the dVRK MLSE4POL gravity + disturbance model.
+
+    tau(q, u) = g dpsi/dq(q) theta_g + u P(q; theta_pos) + (1 - u) P(q; theta_neg)
+
+(the analytical model of the paper's Sec. III-B / eq. 20; the mathematics is in
+``docs/method.md``). Linear in its parameters, so it is identified by least squares.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pkd_jax.core.constants import GRAVITY
+from pkd_jax.core.nets import select
+from pkd_jax.core.sampling import sample_q, sample_u
+from pkd_jax.core.types import JointLimits, Samples
+from pkd_jax.teacher import mtm_basis
+from pkd_jax.teacher.mtm_basis import N_GRAVITY
+
+DEGREE = 4
+
+
+class PTMParams(NamedTuple):
+    theta_g: jnp.ndarray    # (10,) lumped gravity parameters
+    theta_pos: jnp.ndarray  # (n, 5) per-joint polynomial after positive motion, constant term first
+    theta_neg: jnp.ndarray  # (n, 5) the same after negative motion
+
+
+def psi_mtm(q: jnp.ndarray, xp=jnp) -> jnp.ndarray:
+    """The MTM's 10 potential basis functions (:func:`pkd_jax.teacher.mtm_basis.psi_mtm`), by
+    default in ``jax.numpy``."""
+    return mtm_basis.psi_mtm(q, xp)
+
+
+def gravity_regressor(q: jnp.ndarray, psi=psi_mtm) -> jnp.ndarray:
+    """(..., n, 10): g * dpsi/dq, transposed so that tau_g = regressor @ theta_g."""
+    jac = jax.jacfwd(psi)
+    f = lambda x: GRAVITY * jac(x).T  # noqa: E731  (K, n) -> (n, K)
+    flat = q.reshape(-1, q.shape[-1])
+    return jax.vmap(f)(flat).reshape(q.shape + (-1,))
+
+
+def vandermonde(q: jnp.ndarray, degree: int = DEGREE) -> jnp.ndarray:
+    """(..., n, degree + 1): q_j^k, k = 0..degree, per joint."""
+    return q[..., None] ** jnp.arange(degree + 1, dtype=q.dtype)
+
+
+def ptm_both(theta: PTMParams, q: jnp.ndarray, psi=psi_mtm) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(tau+, tau-) of the teacher for configurations q (..., n)."""
+    tg = jnp.einsum("...jk,k->...j", gravity_regressor(q, psi), theta.theta_g)
+    v = vandermonde(q, theta.theta_pos.shape[-1] - 1)
+    return (tg + jnp.einsum("...jk,jk->...j", v, theta.theta_pos),
+            tg + jnp.einsum("...jk,jk->...j", v, theta.theta_neg))
+
+
+def ptm_predict(theta: PTMParams, q: jnp.ndarray, u: jnp.ndarray, psi=psi_mtm) -> jnp.ndarray:
+    """tau(q, u) of the teacher (eq. 20 with the direction select of eq. 19), batched over
+    leading axes of q and u."""
+    return select(u, *ptm_both(theta, q, psi))
+
+
+def identify(q, u, tau, mask=None, degrees=None, ridge: float = 1e-9, psi=psi_mtm) -> PTMParams:
+    """Least-squares fit of (theta_g, theta_pos, theta_neg) from measured (q, u, tau).
+
+    One regularised linear least-squares problem over the stacked regressor rows
+    [g dpsi/dq, u V(q), (1 - u) V(q)] (float64 on the host). ``degrees`` (per joint, <= 4)
+    limits a joint's polynomial order (the dVRK "1POL" joints); unused coefficients are 0.
+    """
+    q = np.asarray(q, np.float64)
+    u = np.asarray(u, np.float64)
+    tau = np.asarray(tau, np.float64)
+    if q.ndim != 2 or u.shape != q.shape or tau.shape != q.shape:
+        raise ValueError(f"identify: q, u, tau must share a shape (N, n); got {q.shape}, {u.shape}, {tau.shape}")
+    w = np.ones(len(q)) if mask is None else np.asarray(mask, np.float64)
+    keep = w > 0
+    q, u, tau = q[keep], u[keep], tau[keep]
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(tau))):
+        raise ValueError("identify: q or tau contains NaN or inf")
+    n_s, n = q.shape
+    deg = np.full(n, DEGREE) if degrees is None else np.asarray(degrees, int)
+    with jax.enable_x64(True):
+        yg = np.asarray(gravity_regressor(jnp.asarray(q), psi))             # (N, n, K)
+    k = yg.shape[-1]
+    v = q[..., None] ** np.arange(DEGREE + 1)                               # (N, n, 5)
+    cols = (np.arange(DEGREE + 1)[None, :] <= deg[:, None])                # (n, 5)
+    a = np.zeros((n_s, n, k + 2 * n * (DEGREE + 1)))
+    a[..., :k] = yg
+    for j in range(n):
+        sl_p = slice(k + j * (DEGREE + 1), k + (j + 1) * (DEGREE + 1))
+        sl_n = slice(k + (n + j) * (DEGREE + 1), k + (n + j + 1) * (DEGREE + 1))
+        a[:, j, sl_p] = u[:, j:j + 1] * v[:, j] * cols[j]
+        a[:, j, sl_n] = (1 - u[:, j:j + 1]) * v[:, j] * cols[j]
+    a = a.reshape(n_s * n, -1)
+    b = tau.reshape(-1)
+    scale = np.maximum(np.linalg.norm(a, axis=0), 1e-12)
+    an = a / scale
+    lhs = an.T @ an + ridge * np.eye(an.shape[1])
+    x = np.linalg.solve(lhs, an.T @ b) / scale
+    tp = x[k:k + n * (DEGREE + 1)].reshape(n, DEGREE + 1)
+    tn = x[k + n * (DEGREE + 1):].reshape(n, DEGREE + 1)
+    f32 = lambda z: jnp.asarray(z, jnp.float32)  # noqa: E731
+    return PTMParams(f32(x[:k]), f32(tp * cols), f32(tn * cols))
+
+
+def from_dvrk_json(path: str | Path) -> PTMParams:
+    """Read the MLSE4POL parameters from a dVRK ``gc-<ARM>-<SN>.json``.
+
+    ``GC_controller.gc_dynamic_params_pos`` / ``_neg``: 40 numbers each, theta_g (10) then
+    6 joints x 5 coefficients (joint-major, constant first); theta_g is shared.
+    """
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"PTM json not found: {path}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    gc = d.get("GC_controller")
+    if not isinstance(gc, dict):
+        raise ValueError(f"{path}: missing field 'GC_controller'")
+    vec = {}
+    for f in ("gc_dynamic_params_pos", "gc_dynamic_params_neg"):
+        if f not in gc:
+            raise ValueError(f"{path}: missing field 'GC_controller.{f}'")
+        a = np.asarray(gc[f], np.float64)
+        if a.shape != (N_GRAVITY + 6 * (DEGREE + 1),):
+            raise ValueError(f"{path}: 'GC_controller.{f}' must hold 40 numbers, has {a.size}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{path}: 'GC_controller.{f}' contains NaN or inf")
+        vec[f] = a
+    pos, neg = vec["gc_dynamic_params_pos"], vec["gc_dynamic_params_neg"]
+    if not np.allclose(pos[:N_GRAVITY], neg[:N_GRAVITY], rtol=1e-9, atol=1e-12):
+        raise ValueError(f"{path}: the gravity parameters (first 10) of gc_dynamic_params_pos and _neg differ")
+    f32 = lambda z: jnp.asarray(z, jnp.float32)  # noqa: E731
+    return PTMParams(f32(pos[:N_GRAVITY]), f32(pos[N_GRAVITY:].reshape(6, DEGREE + 1)),
+                     f32(neg[N_GRAVITY:].reshape(6, DEGREE + 1)))
+
+
+def sample_ptm(key: jax.Array, theta: PTMParams, n: int, limits: JointLimits,
+               psi=psi_mtm) -> Samples:
+    """D_PTM: ``n`` (paper: T^p = 30000) teacher samples, q uniform inside the arm's own joint
+    limits (and coupling limit), u random per joint, tau from the teacher."""
+    kq, ku = jax.random.split(key)
+    q = sample_q(kq, n, limits)
+    u = sample_u(ku, n, q.shape[-1])
+    tau = ptm_predict(theta, q, u, psi)
+    return Samples(q, u, tau.astype(jnp.float32), jnp.ones((n,), jnp.float32))
+
+
+def residual_samples(theta: PTMParams, s: Samples, psi=psi_mtm) -> Samples:
+    """The same samples with the teacher's prediction subtracted: targets of a residual
+    learner tau_hat = PTM(q, u) + net(q, u). Teacher samples become zero targets, so PKD on
+    the residual pulls the correction towards 0 where there are no data."""
+    return s._replace(tau=(s.tau - ptm_predict(theta, s.q, s.u, psi)).astype(s.tau.dtype))
