@@ -25,7 +25,8 @@ from pkd_jax.arms import sim
 from pkd_jax.experiment.cli import parse_group, run_cli
 from pkd_jax.core.sampling import sample_q
 from pkd_jax.experiment.runner import train_many
-from pkd_jax.studies.data_efficiency import SIM, make_study_sets, n_valid, stack_runs
+from pkd_jax.experiment.protocols import SIM
+from pkd_jax.studies.data_efficiency import make_study_sets, n_valid, stack_runs
 from pkd_jax.experiment.store import atomic_write_json, progress
 from pkd_jax.teacher.mlse4pol import identify, sample_ptm
 from pkd_jax.core.train import hyper, make_train

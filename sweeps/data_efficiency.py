@@ -52,7 +52,7 @@ MJCF_QUICK = {**QUICK, "test": 1000, "dense": 3000}
 """--quick with --mjcf: the sizes of sweeps/other_arm.py (a 6-7 joint MJX arm costs more per row)."""
 
 RATIO_OPTIONS = {"spring_ratio": "spring", "cable_ratio": "cable", "friction_ratio": "friction"}
-# settings: pkd_jax.studies.data_efficiency.SIM, learners: pkd_jax.experiment.learners
+# settings: pkd_jax.experiment.protocols.SIM, learners: pkd_jax.experiment.learners
 __all__ = ["add_mjcf_options", "check_mjcf_options", "main", "mjcf_arm", "mjcf_setup", "parse", "run_mjcf",
            "study_config"]
 

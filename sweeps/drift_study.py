@@ -25,7 +25,7 @@ realistic ones), no real poses (they are the MTMs'), and ``--grid-per-joint`` va
    9 % avg RRMSE); LfS and PKD (and with ``--beyond`` the residual student and the four
    physics-structured nets potential, potential-PKD, potential+free, potential+free-PKD of
    docs/physics-nets.md) with the simulation study's settings (the learner registry
-   ``pkd_jax.experiment.learners`` with the profile ``pkd_jax.studies.data_efficiency.SIM``; LfS, PKD and the potential nets
+   ``pkd_jax.experiment.learners`` with the profile ``pkd_jax.experiment.protocols.SIM``; LfS, PKD and the potential nets
    at the paper's setting, the residual student over its lambda grid, chosen per seed on
    validation), all seeds of a learner in one vmapped call; every member is saved as a
    deployable model file (``OUT/models/*.npz``, :mod:`pkd_jax.deploy.export`; the potential nets in

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from pkd_jax.core.sampling import make_limits, sample_q, sample_u
-from pkd_jax.studies.real_arm import PKD_REF
-from pkd_jax.studies.data_efficiency import PKD_PAPER, avg_rrmse, n_valid, perturb, stack_runs, teacher_of_bias
+from pkd_jax.experiment.protocols import PKD_PAPER, PKD_REF
+from pkd_jax.studies.data_efficiency import n_valid, stack_runs
+from pkd_jax.teacher.bias import avg_rrmse, perturb, teacher_of_bias
 from pkd_jax.teacher.mlse4pol import PTMParams, ptm_predict
 from pkd_jax.core.types import Samples
 from conftest import REPO

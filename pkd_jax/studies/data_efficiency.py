@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.arms import sim
-from pkd_jax.experiment.learners import LFS_GRID, Learner, Profile, cell_spec, learners, train_grid, uses_teacher
+from pkd_jax.experiment.learners import Learner, Profile, cell_spec, learners, train_grid, uses_teacher
+from pkd_jax.experiment.protocols import SIM
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.experiment.plots import curves, data_efficiency
 from pkd_jax.experiment.results import column, grid_rows, select_on_valid
@@ -25,6 +26,7 @@ from pkd_jax.experiment.runner import describe_timing, stack, take
 from pkd_jax.core.sampling import sample_q, sample_u
 from pkd_jax.experiment.store import CellStore, atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, \
     run_cells, write_table
+from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
 from pkd_jax.teacher.mlse4pol import PTMParams, identify, psi_mtm, ptm_predict, sample_ptm
 from pkd_jax.core.train import TrainConfig, config_record
 from pkd_jax.core.types import Samples
@@ -73,46 +75,6 @@ def make_study_sets(arm: sim.SimArm, key: jax.Array, seeds: int, pool: int, vali
     return StudySets(out[0:2 * seeds:2], out[1:2 * seeds:2], out[-2], out[-1])
 
 
-def avg_rrmse(theta: PTMParams, s: Samples, psi=psi_mtm) -> float:
-    """Average over joints of the teacher's RRMSE on a set (a fraction, not percent);
-    ``psi``: the teacher's potential basis (default the MTM's)."""
-    return float(np.mean(np.asarray(rrmse(ptm_predict(theta, s.q, s.u, psi), s.tau, s.mask))))
-
-
-def perturb(theta: PTMParams, scale: float, key: jax.Array) -> PTMParams:
-    """theta * (1 + scale * z), z ~ N(0, 1) per parameter, fixed by ``key``."""
-    leaves, tree = jax.tree.flatten(theta)
-    ks = jax.random.split(key, len(leaves))
-    z = [jax.random.normal(k, jnp.shape(x)) for k, x in zip(ks, leaves)]
-    return jax.tree.unflatten(tree, [x * (1.0 + scale * zi) for x, zi in zip(leaves, z)])
-
-
-def teacher_of_bias(theta: PTMParams, target: float, ref: Samples, key: jax.Array,
-                    max_scale: float = 20.0, iters: int = 40, psi=psi_mtm) -> tuple[PTMParams, float, float]:
-    """Perturb ``theta`` (:func:`perturb`) with the scale found by bisection so that its avg
-    RRMSE on ``ref`` equals ``target`` (fraction). Returns (theta', scale, achieved RRMSE).
-
-    If ``theta`` itself is already worse than the target, it is returned unperturbed (scale 0).
-    """
-    if not 0 < target:
-        raise ValueError(f"teacher_of_bias: target RRMSE must be > 0, got {target}")
-    base = avg_rrmse(theta, ref, psi)
-    if base >= target:
-        return theta, 0.0, base
-    lo, hi = 0.0, max_scale
-    if avg_rrmse(perturb(theta, hi, key), ref, psi) < target:
-        raise ValueError(f"teacher_of_bias: a perturbation of scale {max_scale} does not reach "
-                         f"RRMSE {target:.3f}")
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        if avg_rrmse(perturb(theta, mid, key), ref, psi) < target:
-            lo = mid
-        else:
-            hi = mid
-    th = perturb(theta, hi, key)
-    return th, hi, avg_rrmse(th, ref, psi)
-
-
 def stack_runs(pools: Sequence[Samples], valids: Sequence[Samples], t_s: Sequence[int],
                valid_frac: float, valid_min: int) -> tuple[Samples, Samples]:
     """Training and validation sets of all seeds x sizes, run r = seed * len(t_s) + i.
@@ -136,21 +98,6 @@ def stack_runs(pools: Sequence[Samples], valids: Sequence[Samples], t_s: Sequenc
 
 
 # --------------------------------------------------------------------- the whole study
-PKD_PAPER = dict(lam0=1.0, lam1=0.5, lam_steps=100.0)
-"""The paper's PKD schedule: the baseline row "PKD", entry 0 of every PKD grid."""
-GRID = [dict(lam0=1.0, lam1=0.8, lam_steps=100.0), dict(lam0=1.0, lam1=0.2, lam_steps=100.0),
-        dict(lam0=1.0, lam1=0.05, lam_steps=200.0), dict(lam0=0.9, lam1=0.0, lam_steps=300.0)]
-"""Beyond the paper (--beyond): lambda schedules trained in the same vmapped call and chosen per
-seed and T^s on the validation set ("PKD-val"; the additive form L_sys + l L_ptm is the convex
-one with l' = l / (1 + l) and the loss scaled, which Adam nearly ignores)."""
-SIM = Profile(cfg={"lfs": TrainConfig(method="lfs"), "pkd": TrainConfig(method="pkd", mix="convex")},
-              hp={"lfs": dict(lr=0.06, weight_decay=1e-4),
-                  "pkd": dict(lr=0.01, weight_decay=1e-4, **PKD_PAPER)},
-              grid={"lfs": LFS_GRID, "pkd": [PKD_PAPER] + GRID})
-"""The simulated study's settings (and the simulated drift test's): LfS lr 0.06; PKD convex loss
-(eq. 24), lr 0.01, lambda from 1 to 0.5 over 100 epochs; Adam with coupled weight decay 1e-4."""
-
-
 class StudyConfig(NamedTuple):
     """One simulated data-efficiency study (the options of ``sweeps/data_efficiency.py``)."""
 

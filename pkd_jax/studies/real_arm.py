@@ -19,27 +19,18 @@ import numpy as np
 from pkd_jax.deploy.controller import settings_from_dvrk
 from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData
 from pkd_jax.deploy.export import export_ensemble, export_model
-from pkd_jax.experiment.learners import LFS_GRID, Learner, Profile, cell_spec, learner, learners, train_grid, uses_teacher
+from pkd_jax.experiment.learners import Learner, Profile, cell_spec, learner, learners, train_grid, uses_teacher
+from pkd_jax.experiment.protocols import REAL
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.experiment.plots import bars_per_joint, curves
 from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
 from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
 from pkd_jax.experiment.runner import describe_timing
 from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, progress, write_table
-from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify, ptm_predict, sample_ptm
+from pkd_jax.recordings.splits import pick_splits
+from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, ptm_predict, sample_ptm
 from pkd_jax.core.train import TrainConfig, config_record
 
-PKD_REF = dict(lam0=2.0, lam1=1.5, lam_steps=30.0)
-"""The reference implementation's PKD schedule on real arms (additive loss), entry 0 of the grid."""
-GRID = [dict(lam0=1.0, lam1=0.5, lam_steps=30.0), dict(lam0=0.5, lam1=0.1, lam_steps=50.0),
-        dict(lam0=0.2, lam1=0.0, lam_steps=50.0), dict(lam0=4.0, lam1=3.0, lam_steps=30.0)]
-"""--beyond: additive lambda schedules trained with the reference one in the same vmapped call;
-"PKD-val" picks per seed the one with the lowest RRMSE on the validation split."""
-REAL = Profile(cfg={"lfs": TrainConfig(method="lfs"), "pkd": TrainConfig(method="pkd", mix="additive")},
-               hp={"lfs": dict(lr=0.06, weight_decay=1e-4), "pkd": dict(lr=0.01, weight_decay=1e-4, **PKD_REF)},
-               grid={"lfs": LFS_GRID, "pkd": [PKD_REF] + GRID})
-"""The reference implementation's settings on real arms: LfS lr 0.06; PKD lr 0.01, additive
-loss with lambda 2 -> 1.5 over 30 epochs; patience 30, Adam with coupled weight decay 1e-4."""
 ABLATION = {"none": (False, False), "input": (True, False), "output": (False, True)}
 """PKD with (normalise inputs, normalise outputs) switched off (Fig. 5b); "both" is PKD itself."""
 
@@ -57,37 +48,6 @@ class RealConfig(NamedTuple):
     export: str | None = None
     keep_outliers: bool = False   # train and validate on rows pkd_jax.recordings.quality flags (default: excluded)
     learners: tuple = ()          # names of the registry's learners to run (default: all of the study)
-
-
-def pick_splits(splits: dict) -> tuple[str, list[str]]:
-    """(validation split, test splits) of an arm folder."""
-    if "random/N160" in splits:
-        valid = "random/N160"
-    else:
-        rnd = sorted((k for k in splits if k.startswith("random/")), key=lambda k: splits[k].q.shape[0])
-        if len(rnd) < 2:
-            raise ValueError(f"need a validation and a test split under random/, found {rnd}")
-        valid = rnd[0]
-    tests = [k for k in ("random/N40", "random/N400") if k in splits]
-    if not tests:
-        tests = [k for k in splits if k.startswith("random/") and k != valid]
-    return valid, tests
-
-
-def identify_on_valid(train, valid):
-    """Least-squares PTM with polynomial order and ridge chosen on the validation set.
-
-    (A 4-point-per-joint grid cannot determine 4th-order polynomials; an unregularised fit
-    extrapolates wildly between the grid points.)
-    """
-    best = None
-    for deg in (1, 2, 3, 4):
-        for ridge in (1e-6, 1e-4, 1e-2, 1e-1):
-            th = identify(train.q, train.u, train.tau, train.mask, degrees=[deg] * 6, ridge=ridge)
-            err = float(np.mean(rrmse(ptm_predict(th, valid.q, valid.u), valid.tau, valid.mask)))
-            if best is None or err < best[0]:
-                best = (err, th, {"degree": deg, "ridge": ridge, "valid_avg_rrmse": 100 * err})
-    return best[1], best[2]
 
 
 class RealStudy(NamedTuple):

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.core.constants import GRAVITY
+from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.nets import select
 from pkd_jax.core.sampling import sample_q, sample_u
 from pkd_jax.core.types import JointLimits, Samples
@@ -105,6 +106,28 @@ def identify(q, u, tau, mask=None, degrees=None, ridge: float = 1e-9, psi=psi_mt
     tn = x[k + n * (DEGREE + 1):].reshape(n, DEGREE + 1)
     f32 = lambda z: jnp.asarray(z, jnp.float32)  # noqa: E731
     return PTMParams(f32(x[:k]), f32(tp * cols), f32(tn * cols))
+
+
+ORDERS = (1, 2, 3, 4)
+"""Polynomial orders of the direction terms tried by :func:`identify_on_valid`."""
+RIDGES = (1e-6, 1e-4, 1e-2, 1e-1)
+"""Ridge weights tried by :func:`identify_on_valid`."""
+
+
+def identify_on_valid(train, valid):
+    """Least-squares PTM with polynomial order and ridge chosen on the validation set.
+
+    (A 4-point-per-joint grid cannot determine 4th-order polynomials; an unregularised fit
+    extrapolates wildly between the grid points.)
+    """
+    best = None
+    for deg in ORDERS:
+        for ridge in RIDGES:
+            th = identify(train.q, train.u, train.tau, train.mask, degrees=[deg] * train.q.shape[-1], ridge=ridge)
+            err = float(np.mean(rrmse(ptm_predict(th, valid.q, valid.u), valid.tau, valid.mask)))
+            if best is None or err < best[0]:
+                best = (err, th, {"degree": deg, "ridge": ridge, "valid_avg_rrmse": 100 * err})
+    return best[1], best[2]
 
 
 def from_dvrk_json(path: str | Path) -> PTMParams:

@@ -5,8 +5,8 @@ the real arms, the teacher and the trained members, each a resumable cell
 Training data: the 4-points-per-joint grid (:func:`pkd_jax.studies.drift.rollout.grid_configurations`, 4^6
 configurations) x 2 directions of noisy simulated holding torques (paper eq. 4-6,
 ``sim.NoiseLevels``) and a random validation set per seed; the teacher is the least-squares PTM
-(eq. 20) perturbed to a set bias (``simstudy.teacher_of_bias``); the learners are those of the
-registry (:mod:`pkd_jax.experiment.learners`) with the simulated study's settings (``simstudy.SIM``).
+(eq. 20) perturbed to a set bias (``pkd_jax.teacher.bias.teacher_of_bias``); the learners are those of the
+registry (:mod:`pkd_jax.experiment.learners`) with the simulated study's settings (``pkd_jax.experiment.protocols.SIM``).
 """
 from __future__ import annotations
 
@@ -27,7 +27,8 @@ from pkd_jax.experiment.learners import cell_spec, learner, train_grid
 from pkd_jax.experiment.results import choose_on_valid
 from pkd_jax.experiment.runner import describe_timing, stack, train_many
 from pkd_jax.core.sampling import sample_q, sample_u
-from pkd_jax.studies.data_efficiency import SIM, avg_rrmse, teacher_of_bias
+from pkd_jax.experiment.protocols import SIM
+from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
 from pkd_jax.experiment.store import CellStore, progress, run_cells
 from pkd_jax.teacher.mlse4pol import PTMParams, identify, psi_mtm, sample_ptm
 from pkd_jax.core.train import config_record, hyper
@@ -127,7 +128,7 @@ def cell_configs(ts: TrainSetup, revolute: tuple = REVOLUTE):
 
     LfS and PKD (and with --beyond the potential nets) at the paper's setting (grid entry 0), the
     residual student (--beyond) over its whole grid: ``methods.cell_spec`` of the registry with the simulated study's profile
-    ``simstudy.SIM``."""
+    ``pkd_jax.experiment.protocols.SIM``."""
     base = {"seed": ts.seed, "seeds": ts.seeds, "valid": ts.valid, "dense": ts.dense, "test": ts.test,
             "grid": f"{ts.grid_per_joint} per joint x 2 directions", "noise": (ts.noise or sim.NoiseLevels())._asdict(),
             **({} if ts.arm == "ideal" else {"arm": ts.arm}), **({} if ts.arm_id is None else {"arm_id": ts.arm_id})}

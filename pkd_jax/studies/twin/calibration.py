@@ -11,7 +11,7 @@ a measurement that does not repeat from one visit of a configuration to the next
   visits: the measured RMS is sqrt(rms(d_true)^2 + std(e)^2 / 2);
 - ``beyond_basis``: RRMSE per joint on each random split of the MLSE4POL model (eq. 20) fitted
   by least squares on the grid (order 1-4 and ridge chosen on validation, as
-  ``realstudy.identify_on_valid``): the part the basis does not fit plus the non-repeatable
+  ``pkd_jax.teacher.mlse4pol.identify_on_valid``): the part the basis does not fit plus the non-repeatable
   part, sqrt(R^2 + std(e)^2) / RMS(tau) (on a real arm also the error of identifying the basis
   from the grid); ``json_ptm``: the same for a dVRK ``gc-*.json``.
 
@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 
 from pkd_jax.arms import sim
 from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
+from pkd_jax.recordings.splits import pick_splits
 from pkd_jax.studies.drift.rollout import grid_configurations
 from pkd_jax.arms.friction import magnitude
 from pkd_jax.arms.mtm import MTM_FRICTION, MTML_TO_SIM
@@ -202,7 +203,6 @@ def real_arm_dirs(data_dir, names=None) -> list[Path]:
 
 
 def valid_and_tests(arm: ArmData) -> tuple[str, list[str]]:
-    from pkd_jax.studies.real_arm import pick_splits
 
     return pick_splits(arm.splits)
 

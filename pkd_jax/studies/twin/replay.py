@@ -1,4 +1,4 @@
-"""The real-arm protocol (``sweeps/real_mtm.py``, ``realstudy.REAL``) replayed on a simulated arm
+"""The real-arm protocol (``sweeps/real_mtm.py``, ``pkd_jax.experiment.protocols.REAL``) replayed on a simulated arm
 (issue 15): train on the 4-per-joint grid x 2 directions (8192 measured samples), early-stop on
 160 random measured samples, test on 400 random configurations measured the way the real test
 splits are (noise and the non-repeatable part) and noiseless. The PTM is the MLSE4POL model
@@ -17,7 +17,7 @@ from pkd_jax.studies.twin import calibration as cal
 from pkd_jax.recordings.dfnn4gcc import REVOLUTE
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid, uses_teacher
 from pkd_jax.core.metrics import rrmse
-from pkd_jax.studies.real_arm import REAL
+from pkd_jax.experiment.protocols import REAL
 from pkd_jax.experiment.store import progress
 from pkd_jax.teacher.mlse4pol import ptm_predict, sample_ptm
 
