@@ -75,7 +75,7 @@ def _fake_arm(name, grid, u):
 
 
 def test_grid_pattern_maps_rows_to_the_sim_grid():
-    from pkd_jax.studies.drift.rollout import grid_configurations
+    from pkd_jax.core.sampling import grid_configurations
     g = grid_configurations(MTM_LIMITS, 4)
     rng = np.random.default_rng(2)
     perm = rng.permutation(len(g))

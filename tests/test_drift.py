@@ -24,7 +24,7 @@ from pkd_jax.core.nets import dual_init
 from pkd_jax.core.normalisation import Stats
 from pkd_jax.core.potential import potential_init
 from pkd_jax.arms.mtm import MTM_ARMATURE, MTM_DH, MTM_LIMITS, MTML_TO_SIM
-from pkd_jax.core.sampling import sample_q, within
+from pkd_jax.core.sampling import grid_configurations, sample_q, within
 from pkd_jax.teacher.mlse4pol import PTMParams
 
 REPO = Path(__file__).resolve().parents[1]
@@ -60,7 +60,7 @@ def test_coulomb_solve_meets_friction_conditions():
 
 
 def test_grid_and_points():
-    g = drift.grid_configurations(MTM_LIMITS, 4)
+    g = grid_configurations(MTM_LIMITS, 4)
     assert g.shape == (4096, 6)
     assert within(g, MTM_LIMITS, 1e-9).all()
     for j in (0, 1, 3, 4, 5):

@@ -116,3 +116,30 @@ def sample_q(key: jax.Array, n: int, limits: JointLimits, dtype=jnp.float32) -> 
 def sample_u(key: jax.Array, n: int, dof: int, dtype=jnp.float32) -> jnp.ndarray:
     """(n, dof) random directions in {0, 1} (paper eq. 5), independent per joint."""
     return jax.random.bernoulli(key, 0.5, (n, dof)).astype(dtype)
+
+
+def grid_configurations(limits: JointLimits, per_joint: int = 4) -> np.ndarray:
+    """(per_joint^n, n) systematic grid inside the limits, like the real arms' ``uniform/N4``.
+
+    ``per_joint`` evenly spaced values from lower to upper limit per joint; for the coupled
+    pair (i, j) the values of joint j are spread over the part of its range that keeps
+    q_i + q_j inside the coupling limit for that q_i (as in the recorded grids). Row order:
+    the last joint varies fastest.
+    """
+    lo, hi = np.asarray(limits.lower, np.float64), np.asarray(limits.upper, np.float64)
+    n = lo.size
+    if per_joint < 1:
+        raise ValueError(f"grid_configurations: per_joint must be >= 1, got {per_joint}")
+    lin = lambda a, b: np.linspace(a, b, per_joint) if per_joint > 1 else np.array([0.5 * (a + b)])  # noqa: E731
+    axes = [lin(lo[j], hi[j]) for j in range(n)]
+    idx = np.stack(np.meshgrid(*[np.arange(per_joint)] * n, indexing="ij"), -1).reshape(-1, n)
+    q = np.stack([axes[j][idx[:, j]] for j in range(n)], -1)
+    if limits.coupling is not None:
+        i, j = limits.coupling
+        a = np.maximum(lo[j], limits.coupling_lower - q[:, i])
+        b = np.minimum(hi[j], limits.coupling_upper - q[:, i])
+        if np.any(a > b):
+            raise ValueError("grid_configurations: the coupling limit leaves no room for some grid values")
+        t = idx[:, j] / max(per_joint - 1, 1) if per_joint > 1 else np.full(len(q), 0.5)
+        q[:, j] = a + t * (b - a)
+    return q

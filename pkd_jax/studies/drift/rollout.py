@@ -209,33 +209,6 @@ def _rollout_fn(dyn: Dynamics, cfg: DriftConfig, controllers: Sequence[Controlle
 
 
 # ---------------------------------------------------------------------------- test points
-def grid_configurations(limits: JointLimits, per_joint: int = 4) -> np.ndarray:
-    """(per_joint^n, n) systematic grid inside the limits, like the real arms' ``uniform/N4``.
-
-    ``per_joint`` evenly spaced values from lower to upper limit per joint; for the coupled
-    pair (i, j) the values of joint j are spread over the part of its range that keeps
-    q_i + q_j inside the coupling limit for that q_i (as in the recorded grids). Row order:
-    the last joint varies fastest.
-    """
-    lo, hi = np.asarray(limits.lower, np.float64), np.asarray(limits.upper, np.float64)
-    n = lo.size
-    if per_joint < 1:
-        raise ValueError(f"grid_configurations: per_joint must be >= 1, got {per_joint}")
-    lin = lambda a, b: np.linspace(a, b, per_joint) if per_joint > 1 else np.array([0.5 * (a + b)])  # noqa: E731
-    axes = [lin(lo[j], hi[j]) for j in range(n)]
-    idx = np.stack(np.meshgrid(*[np.arange(per_joint)] * n, indexing="ij"), -1).reshape(-1, n)
-    q = np.stack([axes[j][idx[:, j]] for j in range(n)], -1)
-    if limits.coupling is not None:
-        i, j = limits.coupling
-        a = np.maximum(lo[j], limits.coupling_lower - q[:, i])
-        b = np.minimum(hi[j], limits.coupling_upper - q[:, i])
-        if np.any(a > b):
-            raise ValueError("grid_configurations: the coupling limit leaves no room for some grid values")
-        t = idx[:, j] / max(per_joint - 1, 1) if per_joint > 1 else np.full(len(q), 0.5)
-        q[:, j] = a + t * (b - a)
-    return q
-
-
 def random_drift_points(key: jax.Array, n: int, limits: JointLimits, offset_deg: float = 5.0):
     """(ready_q, q), each (n, dof): test poses uniform inside the limits shrunk by the offset
     (coupling by twice it), ready poses offset by +-offset_deg per joint (random sign), so
@@ -364,6 +337,6 @@ def summarise_drift(res: DriftResult, name: str, mask: np.ndarray | None = None)
 
 
 __all__ = [
-    "DriftConfig", "DriftResult", "check_config", "grid_configurations", "random_drift_points",
+    "DriftConfig", "DriftResult", "check_config", "random_drift_points",
     "run_drift", "summarise_drift",
 ]

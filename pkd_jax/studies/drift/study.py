@@ -2,7 +2,7 @@
 the real arms, the teacher and the trained members, each a resumable cell
 (:func:`pkd_jax.experiment.store.run_cells`).
 
-Training data: the 4-points-per-joint grid (:func:`pkd_jax.studies.drift.rollout.grid_configurations`, 4^6
+Training data: the 4-points-per-joint grid (:func:`pkd_jax.core.sampling.grid_configurations`, 4^6
 configurations) x 2 directions of noisy simulated holding torques (paper eq. 4-6,
 ``sim.NoiseLevels``) and a random validation set per seed; the teacher is the least-squares PTM
 (eq. 20) perturbed to a set bias (``pkd_jax.teacher.bias.teacher_of_bias``); the learners are those of the
@@ -26,7 +26,7 @@ from pkd_jax.deploy.export import export_model
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid
 from pkd_jax.experiment.results import choose_on_valid
 from pkd_jax.experiment.runner import describe_timing, stack, train_many
-from pkd_jax.core.sampling import sample_q, sample_u
+from pkd_jax.core.sampling import grid_configurations, sample_q, sample_u
 from pkd_jax.experiment.protocols import SIM
 from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
 from pkd_jax.experiment.store import CellStore, progress, run_cells
@@ -214,7 +214,7 @@ def train_all(store: CellStore, arm, key, ts: TrainSetup, out: Path, timing: dic
 
     @functools.cache
     def data():
-        grid = drift.grid_configurations(arm.limits, ts.grid_per_joint)
+        grid = grid_configurations(arm.limits, ts.grid_per_joint)
         progress(f"simulating the grid ({2 * len(grid)}), {ts.seeds} x {ts.valid} validation, {ts.dense} dense and "
                  f"{ts.test} test samples (two MJX calls)")
         t0 = time.time()

@@ -31,11 +31,10 @@ from scipy.spatial import cKDTree
 from pkd_jax.arms import sim
 from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
 from pkd_jax.recordings.splits import pick_splits
-from pkd_jax.studies.drift.rollout import grid_configurations
 from pkd_jax.arms.friction import magnitude
 from pkd_jax.arms.mtm import MTM_FRICTION, MTML_TO_SIM
 from pkd_jax.arms import twin
-from pkd_jax.core.sampling import sample_q, sample_u
+from pkd_jax.core.sampling import grid_configurations, sample_q, sample_u
 from pkd_jax.teacher.mlse4pol import DEGREE, PTMParams, from_dvrk_json, gravity_regressor, ptm_predict
 from pkd_jax.core.types import Samples
 
@@ -241,7 +240,7 @@ def beyond_target(r: dict, rule: str = "best") -> list:
 
 
 def grid_pattern(arm: ArmData, per_joint: int = 4, coupling: tuple[int, int] = (1, 2)) -> tuple[np.ndarray, np.ndarray]:
-    """(row index into :func:`pkd_jax.studies.drift.rollout.grid_configurations`, u) of every row of the arm's
+    """(row index into :func:`pkd_jax.core.sampling.grid_configurations`, u) of every row of the arm's
     ``uniform/N4``, in the simulated (right-hand) arm's convention: the grid level of a joint is
     its rank among the rows (joint 3 among the rows of the same joint-2 level); an MTML's joints
     1, 4, 6 are mirrored (level reversed, u -> 1 - u)."""
