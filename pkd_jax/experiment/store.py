@@ -1,5 +1,7 @@
-"""Where results go: atomic writes, the resumable store of finished cells, progress lines and
-the provenance every ``results.json`` carries. No numerics; no other pkd_jax module needed."""
+"""Where results go: atomic writes, the resumable store of finished cells (which knows the
+configuration and the input digests each cell was computed from), progress lines and the
+provenance every ``results.json`` carries. No numerics; the only pkd_jax module it needs is
+:mod:`pkd_jax.experiment.digests` (re-exported here), which has none either."""
 from __future__ import annotations
 
 import csv
@@ -9,30 +11,14 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
+from pkd_jax.core.files import atomic_write_bytes, atomic_write_text  # noqa: F401  (re-exported)
+from pkd_jax.experiment.digests import array_digest, file_digest, files_digest, json_digest, splits_digest  # noqa: F401
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write via a temporary file in the same folder and rename, so a killed run never leaves
-    half a file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode())
+_MISSING = object()
 
 
 def atomic_write_json(path: str | Path, obj) -> Path:
@@ -61,23 +47,78 @@ def progress(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
+def _checked_inputs(inputs, who: str) -> dict[str, str]:
+    """``inputs`` as a plain dict name -> digest ({} for None); ``ValueError`` for anything else."""
+    if inputs is None:
+        return {}
+    if not isinstance(inputs, Mapping):
+        raise ValueError(f"{who}: inputs must be a dict name -> digest string, got {type(inputs).__name__}")
+    for name, digest in inputs.items():
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"{who}: input names must be non-empty strings, got {name!r}")
+        if not isinstance(digest, str) or not digest:
+            raise ValueError(f"{who}: input {name!r}: the digest must be a non-empty string "
+                             f"(see pkd_jax.experiment.digests), got {digest!r}")
+    return dict(inputs)
+
+
+def _config_change(stored, wanted) -> str:
+    if isinstance(stored, dict) and isinstance(wanted, dict):
+        names = sorted(k for k in set(stored) | set(wanted) if stored.get(k, _MISSING) != wanted.get(k, _MISSING))
+        if names:
+            return f"configuration changed: {', '.join(names[:8])}{', ...' if len(names) > 8 else ''}"
+    return "configuration changed"
+
+
+def _inputs_change(cell: dict, current: dict[str, str]) -> str | None:
+    """Why the inputs ``cell`` records differ from ``current``, None when they are equal."""
+    if "inputs" not in cell:
+        if not current:
+            return None
+        return f"inputs not recorded (a cell from before inputs were kept), now {', '.join(sorted(current))}"
+    stored = cell["inputs"]
+    if not isinstance(stored, dict):
+        return "inputs unreadable in the cell file"
+    changed = []
+    for name in sorted(set(stored) | set(current)):
+        if name not in current:
+            changed.append(f"{name} (no longer given)")
+        elif name not in stored:
+            changed.append(f"{name} (not recorded)")
+        elif stored[name] != current[name]:
+            changed.append(name)
+    return f"inputs changed: {', '.join(changed)}" if changed else None
+
+
 class CellStore:
     """Finished cells of a sweep, one JSON file each under ``out/cells/``; resuming skips them.
 
-    A cell's key names its configuration; if the stored configuration differs from the one
-    asked for (other flags), the cell is recomputed rather than silently reused. A file that
-    cannot be read back (a killed write from an older version, a disk error) is reported and
-    recomputed, never trusted.
+    A cell's key names it; a stored cell is reused only where it was computed from the same
+    configuration and the same inputs. ``inputs`` (name -> digest, see
+    :mod:`pkd_jax.experiment.digests`) are the digests of everything the study reads besides its
+    configuration: the recorded files a split came from, the simulated arm's model. Every cell
+    written records them, and a cell recorded with other inputs (or none, while the store has
+    some) is recomputed rather than silently mixed with cells of other data. A store without
+    inputs reuses cells that record none, so cells written before inputs were kept stay valid.
+    A file that cannot be read back (a killed write, a disk error) is reported and recomputed,
+    never trusted.
+
+    Cell file: ``{"config": <configuration>, "inputs": {name: digest}, **<value>}``, where the
+    value computed by :func:`run_cells` ends with ``"provenance"`` (commit, dirty files, versions,
+    environment of the run that computed it).
     """
 
-    def __init__(self, out: str | Path):
+    def __init__(self, out: str | Path, inputs: Mapping[str, str] | None = None):
+        self.inputs = _checked_inputs(inputs, "CellStore")
         self.dir = Path(out) / "cells"
         self.dir.mkdir(parents=True, exist_ok=True)
 
     def path(self, key: str) -> Path:
         return self.dir / (key.replace("/", "_") + ".json")
 
-    def get(self, key: str, config: dict | None = None):
+    def read(self, key: str) -> dict | None:
+        """The stored cell as written, unchecked; None when there is none or it cannot be read
+        (reported)."""
         p = self.path(key)
         if not p.exists():
             return None
@@ -88,28 +129,91 @@ class CellStore:
         except (ValueError, UnicodeDecodeError) as e:
             progress(f"warning: cell file {p} is corrupt ({type(e).__name__}: {e}); recomputing it")
             return None
-        if config is not None and d.get("config") != json.loads(json.dumps(config)):
-            return None
         return d
 
+    def lookup(self, key: str, config: dict | None = None) -> tuple[dict | None, str | None]:
+        """``(cell, None)`` when the stored cell can be reused: its configuration equals
+        ``config`` (not checked when ``config`` is None) and its inputs equal the store's;
+        otherwise ``(None, why)``, ``why`` being None when no cell is stored."""
+        if not self.path(key).exists():
+            return None, None
+        d = self.read(key)
+        if d is None:
+            return None, "the cell file could not be read"
+        reasons = []
+        if config is not None:
+            wanted = json.loads(json.dumps(config))
+            if d.get("config") != wanted:
+                reasons.append(_config_change(d.get("config"), wanted))
+        why = _inputs_change(d, self.inputs)
+        if why:
+            reasons.append(why)
+        return (None, "; ".join(reasons)) if reasons else (d, None)
+
+    def get(self, key: str, config: dict | None = None):
+        """The stored cell if it can be reused (:meth:`lookup`), else None."""
+        return self.lookup(key, config)[0]
+
     def put(self, key: str, value: dict, config: dict | None = None) -> None:
-        atomic_write_json(self.path(key), {"config": config, **value})
+        """Store ``value`` as the cell ``key`` computed under ``config`` from the store's inputs."""
+        reserved = sorted({"config", "inputs"} & set(value))
+        if reserved:
+            raise ValueError(f"cell {key}: the value may not hold {', '.join(reserved)} (the store writes those fields)")
+        atomic_write_json(self.path(key), {"config": config, "inputs": self.inputs, **value})
+
+
+def _short(commit: str) -> str:
+    return commit[:12]
+
+
+def _reuse_notes(cell: dict, now: Callable[[], tuple[str | None, dict]]) -> list[str]:
+    """What differs between the run that computed a reused cell and this one without forcing a
+    recompute: the commit (code changes that leave the numbers alone are common) and the
+    recorded environment (``XLA_FLAGS`` and the like)."""
+    prov = cell.get("provenance")
+    if not isinstance(prov, dict):
+        return []
+    commit, env = now()
+    notes = []
+    if prov.get("commit") and commit and prov["commit"] != commit:
+        notes.append(f"computed at commit {_short(prov['commit'])}, now {_short(commit)}")
+    if isinstance(prov.get("env"), dict):
+        for name in sorted(set(prov["env"]) | set(env)):
+            was, is_ = prov["env"].get(name), env.get(name)
+            if was != is_:
+                notes.append(f"computed with {name}={'unset' if was is None else repr(was)}, "
+                             f"now {'unset' if is_ is None else repr(is_)}")
+    return notes
 
 
 def run_cells(store: CellStore, cells: Iterable[tuple[str, dict]], compute: Callable[[str], dict],
-              describe: Callable[[str], str] | None = None) -> dict:
+              describe: Callable[[str], str] | None = None, *, recompute: bool = False) -> dict:
     """The resumable loop of every sweep: for each ``(key, config)``, the stored cell if it was
-    finished with that configuration, else ``compute(key)`` stored under ``config``. Returns
-    ``{key: cell}`` (each cell as read back from its file, so a fresh and a resumed run see the
-    same numbers). Every computed cell records its :func:`provenance` (a resumed cell keeps
-    the one of the run that computed it)."""
+    finished with that configuration and the store's inputs (:meth:`CellStore.lookup`), else
+    ``compute(key)`` stored under ``config``. ``recompute=True`` computes every cell afresh.
+    Returns ``{key: cell}`` (each cell as read back from its file, so a fresh and a resumed run
+    see the same numbers). Every computed cell records its :func:`provenance` (a reused cell
+    keeps the one of the run that computed it).
+
+    Each cell's progress line says why it is computed (no cell yet, its file unreadable, the
+    configuration or which inputs changed, ``recompute``) or, when reused, what differs without
+    forcing a recompute (another commit, other ``XLA_FLAGS``); :func:`cell_commits` summarises
+    the commits for ``results.json``."""
     cells = list(cells)
-    out, prov = {}, None
+    out, prov, here = {}, None, None
+
+    def now():
+        nonlocal here
+        if here is None:
+            here = (_commit(), _env())
+        return here
+
     for i, (key, config) in enumerate(cells):
-        cell = store.get(key, config)
         tag = f"[{i + 1}/{len(cells)}] {key}"
+        cell, why = (None, "recompute asked for every cell") if recompute else store.lookup(key, config)
         if cell is None:
-            progress(f"{tag}: {describe(key) if describe else 'computing'}")
+            what = describe(key) if describe else "computing"
+            progress(f"{tag}: {why}; {what}" if why else f"{tag}: {what}")
             value = compute(key)
             prov = prov or provenance()
             store.put(key, {**value, "provenance": prov}, config)
@@ -117,23 +221,105 @@ def run_cells(store: CellStore, cells: Iterable[tuple[str, dict]], compute: Call
             if cell is None:
                 raise RuntimeError(f"cell {key}: written to {store.path(key)} but cannot be read back")
         else:
-            progress(f"{tag}: finished earlier, reusing {store.path(key)}")
+            notes = _reuse_notes(cell, now)
+            progress(f"{tag}: finished earlier, reusing {store.path(key)}" + (f" ({'; '.join(notes)})" if notes else ""))
         out[key] = cell
+    summary = cell_commits(out)
+    if summary["mixed"]:
+        progress(summary["text"])
     return out
 
 
-def _git(*args: str) -> str | None:
+def cell_commits(cells: Mapping[str, dict]) -> dict:
+    """Which commits computed the cells of a result (``{key: cell}`` as :func:`run_cells` returns
+    it), for ``results.json`` under ``"cell_commits"``: ``by_commit`` ({commit: [keys]},
+    ``"unknown"`` for a cell without a recorded commit), ``mixed`` (more than one commit),
+    ``dirty`` (keys computed on a tree with uncommitted changes) and a one-line ``text``."""
+    by_commit: dict[str, list[str]] = {}
+    dirty = []
+    for key, cell in cells.items():
+        prov = cell.get("provenance") if isinstance(cell, dict) else None
+        prov = prov if isinstance(prov, dict) else {}
+        by_commit.setdefault(prov.get("commit") or "unknown", []).append(key)
+        if prov.get("dirty"):
+            dirty.append(key)
+    n = len(cells)
+    if not by_commit:
+        text = "no cells"
+    elif len(by_commit) == 1:
+        text = f"all {n} cells computed at commit {_short(next(iter(by_commit)))}"
+    else:
+        def keys(ks):
+            return ", ".join(ks[:3]) + (f", ... ({len(ks)} cells)" if len(ks) > 3 else "")
+        text = (f"the {n} cells were computed at {len(by_commit)} commits: "
+                + "; ".join(f"{_short(c)}: {keys(ks)}" for c, ks in by_commit.items()))
+    if dirty:
+        text += f"; {len(dirty)} of them with uncommitted changes"
+    return {"by_commit": by_commit, "mixed": len(by_commit) > 1, "dirty": dirty, "text": text}
+
+
+def add_recompute_option(parser):
+    """Add ``--recompute`` to a study's ``argparse`` parser (pass ``args.recompute`` on to
+    :func:`run_cells`). Returns the parser."""
+    parser.add_argument("--recompute", action="store_true", help="recompute every cell, ignoring OUT/cells")
+    return parser
+
+
+# The folder git runs in to describe the code: this package's checkout.
+GIT_CWD = Path(__file__).resolve().parent
+# Environment variables that change what XLA compiles or computes; recorded in provenance.
+ENV_VARS = ("XLA_FLAGS", "JAX_ENABLE_X64", "JAX_PLATFORMS", "JAX_DEFAULT_MATMUL_PRECISION")
+_MAX_DIRTY_FILES = 20
+
+
+def _git(*args: str, cwd: str | Path | None = None, strip: bool = True) -> str | None:
     try:
-        r = subprocess.run(["git", *args], cwd=Path(__file__).resolve().parent, capture_output=True,
+        r = subprocess.run(["git", *args], cwd=GIT_CWD if cwd is None else cwd, capture_output=True,
                            text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None
-    return r.stdout.strip() if r.returncode == 0 else None
+    if r.returncode != 0:
+        return None
+    return r.stdout.strip() if strip else r.stdout
 
 
-def provenance(argv: list[str] | None = None) -> dict:
-    """What produced a result: git commit (``$PKD_JAX_COMMIT`` for a tree without git) and whether
-    the tree was dirty, the command line,
+def _commit(cwd: str | Path | None = None) -> str | None:
+    """The checked-out commit (``$PKD_JAX_COMMIT`` for an exported tree where git is absent)."""
+    commit = _git("rev-parse", "HEAD", cwd=cwd)
+    if commit is None:
+        commit = os.environ.get("PKD_JAX_COMMIT") or None
+    return commit
+
+
+def _env() -> dict[str, str]:
+    return {k: os.environ[k] for k in ENV_VARS if k in os.environ}
+
+
+def git_state(cwd: str | Path | None = None) -> dict:
+    """The code's state: ``commit`` and whether the tree is ``dirty``, counting modified,
+    staged, deleted and untracked files (what ``.gitignore`` ignores does not count);
+    ``dirty_files`` names at most 20 of them (an untracked folder as one name), ``dirty_count``
+    counts all. ``dirty`` is None where git cannot tell (no git, not a checkout)."""
+    status = _git("status", "--porcelain", "-z", "--untracked-files=normal", cwd=cwd, strip=False)
+    names = []
+    if status is not None:
+        entries = iter(status.split("\0"))
+        for entry in entries:
+            if not entry:
+                continue
+            names.append(entry[3:])
+            if entry[0] in "RC":   # a rename or copy: its source follows
+                next(entries, None)
+    return {"commit": _commit(cwd), "dirty": None if status is None else bool(names),
+            "dirty_files": names[:_MAX_DIRTY_FILES], "dirty_count": len(names)}
+
+
+def provenance(argv: list[str] | None = None, inputs: Mapping[str, str] | None = None) -> dict:
+    """What produced a result: the code (:func:`git_state`: commit, ``$PKD_JAX_COMMIT`` for a
+    tree without git, whether it was dirty and which files), the command line, the digests of
+    the study's ``inputs`` when given (as :class:`CellStore` takes them), the environment
+    variables that change XLA's numbers (``XLA_FLAGS``, ``JAX_ENABLE_X64``, ``JAX_PLATFORMS``,
+    ``JAX_DEFAULT_MATMUL_PRECISION``, those set) and JAX's x64 / matmul precision settings,
     Python / JAX / jaxlib / numpy / scipy / mujoco / mujoco-mjx versions, the device(s).
     Imports JAX lazily (this module stays free of numerics)."""
     import jax
@@ -148,13 +334,13 @@ def provenance(argv: list[str] | None = None) -> dict:
         except metadata.PackageNotFoundError:
             return None
 
-    status = _git("status", "--porcelain", "--untracked-files=no")
-    commit = _git("rev-parse", "HEAD")
-    if commit is None:  # an exported tree (git archive) run where git is absent: its stated commit
-        commit = os.environ.get("PKD_JAX_COMMIT") or None
-    return {"commit": commit, "dirty": None if status is None else bool(status),
+    checked = None if inputs is None else _checked_inputs(inputs, "provenance")
+    return {**git_state(),
             "command": " ".join([Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python",
                                  *(sys.argv[1:] if argv is None else argv)]),
+            **({} if checked is None else {"inputs": checked}),
+            "env": _env(), "jax_enable_x64": bool(getattr(jax.config, "jax_enable_x64", False)),
+            "jax_default_matmul_precision": getattr(jax.config, "jax_default_matmul_precision", None),
             "python": platform.python_version(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
             "numpy": numpy.__version__, "scipy": scipy.__version__, "mujoco": version("mujoco"),
             "mujoco_mjx": version("mujoco-mjx"), "platform": platform.platform(),
