@@ -1,15 +1,18 @@
-"""The reported winner (``selected``) is chosen from validation scores alone: scrambling every
-test number changes the reported test numbers but never which candidate is selected."""
+"""The reported winner (``selected``) is chosen from selection-split scores alone: scrambling every
+test torque changes the reported test numbers but never which candidate is selected."""
 from __future__ import annotations
 
 import copy
 
+import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from pkd_jax.studies import real_arm as realstudy
 from pkd_jax.studies import data_efficiency as simstudy
 from pkd_jax.arms import sim
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+from pkd_jax.recordings.splits import pick_splits
 from pkd_jax.experiment.results import select_on_valid
 from synthetic_arm import write_arm
 
@@ -19,36 +22,51 @@ def test_select_on_valid_takes_the_lowest_score_and_the_declared_order_breaks_ti
     assert select_on_valid({"PKD": 1.0, "LfS": 1.0}) == ("PKD", 1.0)
 
 
-def _scramble_tests(done: dict, tests) -> dict:
-    """The cells with every test row's numbers replaced (reversed ranks, large values)."""
-    out = copy.deepcopy(done)
+def _scrambled_tests(arm, test_names):
+    """The arm with every torque of its test splits replaced (random values of another scale)."""
     rng = np.random.default_rng(0)
-    for cell in out.values():
-        for split in tests:
-            for row in cell["rows"][split].values():
-                if isinstance(row, dict):
-                    for f in ("avg_mean", "avg_std"):
-                        row[f] = (np.asarray(row[f]) * 0 + rng.uniform(50, 500, np.shape(row[f]))).tolist()
-    return out
+    splits = dict(arm.splits)
+    for k in test_names:
+        s = splits[k]
+        splits[k] = s._replace(tau=jnp.asarray(rng.uniform(-50, 50, np.shape(s.tau)), jnp.float32))
+    return arm._replace(splits=splits)
+
+
+def _selection_run(arm, tmp_path):
+    rc = realstudy.RealConfig(seeds=2, T_p=200, max_epochs=4, ablation=False, beyond=True, chunk=None,
+                              learners=("LfS", "PKD", "residual"), draws=200)
+    st = realstudy.prepare(arm, rc)
+    cells = realstudy.study_cells(st)
+    done = {c.key: realstudy.train_cell(st, c.learner, c.spec, tmp_path) for c in cells}
+    return st, realstudy.assemble(st, cells, done, out=tmp_path)
 
 
 def test_real_arm_selection_ignores_the_test_splits(tmp_path):
+    """Every test-split torque scrambled before the study runs: the same selection (row and
+    scores), other test numbers."""
     arm = load_arm_dir(write_arm(tmp_path / "data"))
-    rc = realstudy.RealConfig(seeds=2, T_p=200, max_epochs=4, ablation=False, beyond=True, chunk=None,
-                              learners=("LfS", "PKD", "residual"))
-    st = realstudy.prepare(arm, rc)
-    cells = realstudy.study_cells(st)
-    done = {k: realstudy.train_cell(st, ln, spec, tmp_path) for k, ln, spec, _ in cells}
-    a = realstudy.assemble(st, cells, done)
-    b = realstudy.assemble(st, cells, _scramble_tests(done, st.tests))
+    _, tests = pick_splits(arm.splits)
+    st, a = _selection_run(arm, tmp_path / "a")
+    _, b = _selection_run(_scrambled_tests(arm, tests), tmp_path / "b")
     assert a["selection"] == b["selection"]
-    cand = a["selection"]["valid_scores"]
-    assert {"PTM", "LfS", "LfS-val", "LfS-val-ensemble", "LfS-val2-ensemble", "PKD", "PKD-val", "residual",
-            "PKD+residual-ensemble"} <= set(cand)
-    assert a["selection"]["valid_avg_rrmse"] == min(cand.values())
+    cand = a["selection"]["scores"]
+    assert {"PTM", "LfS", "LfS-val", "LfS-val-ensemble", "LfS-val2-ensemble", "PKD", "PKD-val"} <= set(cand)
+    assert not {"residual", "residual-ensemble", "PKD+residual-ensemble"} & set(cand)   # test-informed: fenced
+    assert a["selection"]["select_avg_rrmse"] == min(cand.values())
     for k in st.tests:
         assert a["rrmse"][k]["selected"] == a["rrmse"][k][a["selection"]["chosen"]]
     assert a["rrmse"]["N40"]["PKD"] != b["rrmse"]["N40"]["PKD"]   # the scramble did reach the test rows
+
+
+def test_the_two_validation_roles_partition_the_recording():
+    from pkd_jax.recordings.splits import validation_roles
+    from pkd_jax.core.types import Samples
+    s = Samples(jnp.zeros((7, 2)), jnp.zeros((7, 2)), jnp.zeros((7, 2)), jnp.asarray([1, 1, 0, 1, 1, 1, 1.0]))
+    early, select = validation_roles(s)
+    assert np.asarray(early.mask).tolist() == [1, 0, 0, 0, 1, 0, 1]
+    assert np.asarray(select.mask).tolist() == [0, 1, 0, 1, 0, 1, 0]
+    with pytest.raises(ValueError, match="selection part"):
+        validation_roles(s._replace(mask=jnp.asarray([1, 0, 1, 0, 1, 0, 1.0])))
 
 
 def test_simulated_selection_ignores_the_test_set(tmp_path):

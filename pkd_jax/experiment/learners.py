@@ -41,6 +41,9 @@ class Learner(NamedTuple):
       "val": the entry chosen on validation, "base_ens" / "val_ens": their seed ensembles);
       ``beyond_rows`` only with --beyond.
     - ``beyond``: the learner exists only with --beyond.
+    - ``test_informed``: why the learner's design was chosen after looking at test numbers
+      (empty if it was not). Its rows are reported but are no candidates of a study's
+      ``selected`` row until a test set drawn after that choice confirms them.
     """
 
     name: str
@@ -51,6 +54,7 @@ class Learner(NamedTuple):
     rows: tuple = ()
     beyond_rows: tuple = ()
     beyond: bool = False
+    test_informed: str = ""
 
     def row_names(self, beyond: bool) -> dict:
         """``{grid_rows key: row name}`` of this learner in a study with or without --beyond."""
@@ -58,7 +62,7 @@ class Learner(NamedTuple):
 
 
 ROBUST = (("robust_stats", True), ("loss", "huber"))
-"""Robust training (issue 13): z-scores from (median, IQR / 1.349) and the Huber loss (its scale
+"""Robust training: z-scores from (median, IQR / 1.349) and the Huber loss (its scale
 in normalised units, :data:`pkd_jax.core.losses.HUBER_DELTA`), so a single row's pull is bounded."""
 
 LEARNERS = (
@@ -69,7 +73,8 @@ LEARNERS = (
             beyond_rows=(("val", "PKD-val"), ("val_ens", "ensemble"))),
     Learner("residual", "pkd", residual=True, grid="always", beyond=True,
             flags=(("zero_output_layer", True), ("stop_after_ramp", True)),
-            rows=(("val", "residual"), ("val_ens", "residual-ensemble"))),
+            rows=(("val", "residual"), ("val_ens", "residual-ensemble")),
+            test_informed="its zero output layer was adopted after comparing simulated test RRMSE"),
     Learner("LfS-robust", "lfs", beyond=True, flags=ROBUST, rows=(("base", "LfS-robust"),)),
     Learner("PKD-robust", "pkd", beyond=True, flags=ROBUST, rows=(("base", "PKD-robust"),)),
     Learner("potential", "lfs", beyond=True, flags=(("net", "potential"),), rows=(("base", "potential"),)),

@@ -1,6 +1,28 @@
-"""The roles of a real arm's recorded splits: which one trains, which one validates, which
-ones test (the DFNN4GCC layout, docs/real-arms.md)."""
+"""The roles of a real arm's recorded splits (the DFNN4GCC layout, docs/real-arms.md).
+
+Four roles, each with its own poses, so that no number is chosen on the poses it is judged on:
+
+- training: ``uniform/N4`` (the grid);
+- early stopping: every run's stopping epoch, the choice among a learner's grid entries, and the
+  least-squares PTM's order and ridge -- the even-numbered rows (0, 2, 4, ...) of the
+  validation recording (``random/N160``; an arm in the older layout: its smallest random split);
+- selection: the choice of the ``selected`` row among the learners -- the odd-numbered rows of
+  the same recording, which no training run has seen; a run's validation score is biased low on
+  the early-stopping rows by the choices made there, not on these;
+- test: the other random splits (``random/N40``, ``random/N400``), never used to choose.
+
+The rule is fixed (every other recorded configuration), so it needs no random seed and is the
+same for every arm; the two halves of ``random/N160`` are 80 poses each (MTMR_28002: 5 + 5 of its
+10, so its selection is a coarse one).
+"""
 from __future__ import annotations
+
+import numpy as np
+
+from pkd_jax.core.types import Samples
+
+SELECTION_RULE = ("early stopping, grid and PTM order/ridge on the even rows of {valid}; "
+                  "the selected row on its odd rows")
 
 
 def pick_splits(splits: dict) -> tuple[str, list[str]]:
@@ -18,4 +40,18 @@ def pick_splits(splits: dict) -> tuple[str, list[str]]:
     return valid, tests
 
 
-__all__ = ["pick_splits"]
+def validation_roles(valid: Samples) -> tuple[Samples, Samples]:
+    """(early-stopping part, selection part) of a validation recording: its even and odd rows
+    (the other rows get mask 0, so both keep the recording's shape and one compiled program
+    serves both). ValueError if either part would be empty."""
+    n = int(np.asarray(valid.mask).shape[0])
+    even = (np.arange(n) % 2 == 0).astype(np.asarray(valid.mask).dtype)
+    m = np.asarray(valid.mask)
+    early, select = valid._replace(mask=m * even), valid._replace(mask=m * (1 - even))
+    for name, part in (("early-stopping", early), ("selection", select)):
+        if float(np.asarray(part.mask).sum()) < 1:
+            raise ValueError(f"the validation split has {n} rows: its {name} part (every other row) is empty")
+    return early, select
+
+
+__all__ = ["SELECTION_RULE", "pick_splits", "validation_roles"]

@@ -1,14 +1,22 @@
 """The real-arm offline study (paper Sec. IV-C, Fig. 5) as compute -> results -> report.
 
-One ``<ARM>_<SN>`` folder (:func:`pkd_jax.recordings.dfnn4gcc.load_arm_dir`): train on ``uniform/N4``,
-early-stop on ``random/N160`` (an arm in the older layout: its smallest random split), test on
-the other random splits. The PTM is the dVRK json one, or identified by least squares on the
-training set (order and ridge chosen on validation) where no json exists. Every learner of the
-registry (:mod:`pkd_jax.experiment.learners`) is one vmapped call over seeds x its grid, kept as a cell;
-the normalisation ablation (Fig. 5b) adds PKD with each normalisation switched off.
+One ``<ARM>_<SN>`` folder (:func:`pkd_jax.recordings.dfnn4gcc.load_arm_dir`): train on
+``uniform/N4``, early-stop (and choose grid entries) on the even rows of ``random/N160``, choose
+the ``selected`` row on its odd rows, test on the other random splits
+(:mod:`pkd_jax.recordings.splits`). The PTM is the dVRK json one, or identified by least squares
+on the training set (order and ridge chosen on the early-stopping rows) where no json exists.
+Every learner of the registry (:mod:`pkd_jax.experiment.learners`) is one vmapped call over
+seeds x its grid, kept as a cell (its members beside it, for the export and the test
+intervals); the normalisation ablation (Fig. 5b) adds PKD with each normalisation switched off.
+Rows whose design saw test numbers are reported, marked, and are no ``selected`` candidates.
+
+    from pkd_jax.studies import real_arm
+    results = real_arm.run("../shared/data/dfnn4gcc/MTML_34863", real_arm.RealConfig(), "results/real/MTML_34863")
 """
 from __future__ import annotations
 
+import io
+import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -17,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.deploy.controller import settings_from_dvrk
-from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData
-from pkd_jax.deploy.export import export_ensemble, export_model
+from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData, load_arm_dir
+from pkd_jax.deploy.export import export_ensemble
 from pkd_jax.experiment.learners import Learner, Profile, cell_spec, learner, learners, train_grid, uses_teacher
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.core.metrics import rrmse
@@ -26,16 +34,21 @@ from pkd_jax.experiment.plots import bars_per_joint, curves
 from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
 from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
 from pkd_jax.experiment.runner import describe_timing
-from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, progress, write_table
-from pkd_jax.recordings.splits import pick_splits
+from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
+from pkd_jax.experiment.store import (CellStore, atomic_write_bytes, atomic_write_csv, atomic_write_json, cell_commits,
+                                     commit_comment, progress, provenance, run_cells, splits_digest, write_table)
+from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, validation_roles
 from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, ptm_predict, sample_ptm
-from pkd_jax.core.train import TrainConfig, config_record
+from pkd_jax.core.train import TrainConfig, config_record, init_params
+from pkd_jax.core.types import Stats, encoded_dim
 
 ABLATION = {"none": (False, False), "input": (True, False), "output": (False, True)}
 """PKD with (normalise inputs, normalise outputs) switched off (Fig. 5b); "both" is PKD itself."""
 
 
 class RealConfig(NamedTuple):
+    """One real-arm study (the options of ``sweeps/real_mtm.py``); every default written here once."""
+
     seeds: int = 10
     T_p: int = 30000
     max_epochs: int = 2000
@@ -45,9 +58,15 @@ class RealConfig(NamedTuple):
     group: object = "auto"        # members in lock-step groups (train_many); None: one vmapped call
     teacher_batch: int = 0        # teacher minibatches of PKD (TrainConfig.teacher_batch); 0: full batch
     choose_tp: tuple = ()
-    export: str | None = None
+    export: str | None = None     # folder: write the selected row's model as <arm>_selected.npz
     keep_outliers: bool = False   # train and validate on rows pkd_jax.recordings.quality flags (default: excluded)
     learners: tuple = ()          # names of the registry's learners to run (default: all of the study)
+    draws: int = DEFAULT_DRAWS    # bootstrap replicates of the test intervals (pkd_jax.experiment.intervals)
+
+    @classmethod
+    def quick(cls) -> "RealConfig":
+        """The smoke-run preset: 2 seeds, 2000 teacher samples, at most 150 epochs, no ablation."""
+        return cls(seeds=2, T_p=2000, max_epochs=150, ablation=False)
 
 
 class RealStudy(NamedTuple):
@@ -55,7 +74,8 @@ class RealStudy(NamedTuple):
     rc: RealConfig
     valid_name: str
     train: object
-    valid: object
+    valid: object         # the early-stopping part of the validation recording
+    select: object        # its selection part (pkd_jax.recordings.splits.validation_roles)
     tests: dict           # short name ("N40") -> Samples
     theta: object         # the PTM
     ptm_info: dict
@@ -65,38 +85,51 @@ class RealStudy(NamedTuple):
     quality: QualityReport  # implausible rows of every split (pkd_jax.recordings.quality)
 
 
+class Cell(NamedTuple):
+    """One cell of the study: its store key, learner, (cfg, hyper, grid) and stored configuration."""
+
+    key: str
+    learner: Learner
+    spec: tuple
+    config: dict
+
+
 def prepare(arm: ArmData, rc: RealConfig) -> RealStudy:
     valid_name, test_names = pick_splits(arm.splits)
     quality = check_arm(arm)
     progress(quality.summary_line())
-    train, valid = arm.splits["uniform/N4"], arm.splits[valid_name]
+    train, valid_all = arm.splits["uniform/N4"], arm.splits[valid_name]
     if not rc.keep_outliers:   # implausible rows leave training and validation (mask 0), reported
         train = exclude(train, quality.flags, "uniform/N4")
-        valid = exclude(valid, quality.flags, valid_name)
+        valid_all = exclude(valid_all, quality.flags, valid_name)
+    valid, select = validation_roles(valid_all)
     tests = {k.split("/")[-1]: arm.splits[k] for k in test_names}
     for k in test_names:   # test splits are never edited: with flagged rows, also scored without them
         if quality.flagged(k).any():
             tests[k.split("/")[-1] + "-unflagged"] = exclude(arm.splits[k], quality.flags, k)
-    progress(f"{arm.name}: train uniform/N4 ({train.q.shape[0]}), valid {valid_name} ({valid.q.shape[0]}), "
-             f"tests {', '.join(f'{k} ({v.q.shape[0]})' for k, v in tests.items())}; limits {arm.limits_source}")
+    n_of = lambda x: int(np.asarray(x.mask).sum())  # noqa: E731
+    progress(f"{arm.name}: train uniform/N4 ({n_of(train)}), {valid_name}: early stopping {n_of(valid)} + "
+             f"selection {n_of(select)}, tests {', '.join(f'{k} ({v.q.shape[0]})' for k, v in tests.items())}; "
+             f"limits {arm.limits_source}")
     if arm.gc_json is not None:
         theta, ptm_info = from_dvrk_json(arm.gc_json), {"source": arm.gc_json.name}
     else:
         theta, ptm_info = identify_on_valid(train, valid)
-        ptm_info["source"] = "least squares on uniform/N4, order and ridge chosen on " + valid_name
+        ptm_info["source"] = f"least squares on uniform/N4, order and ridge chosen on the even rows of {valid_name}"
     progress(f"PTM: {ptm_info}")
     keys = jax.vmap(jax.random.PRNGKey)(np.arange(rc.seeds))
     init_keys, ptm_keys = jax.vmap(lambda k: jax.random.split(k))(keys).transpose(1, 0, 2)
     ptm_sets = jax.vmap(lambda k: sample_ptm(k, theta, rc.T_p, arm.limits))(ptm_keys)
-    base = {"arm": arm.name, "seeds": rc.seeds, "T_p": rc.T_p, "max_epochs": rc.max_epochs, "cell_format": 2,
+    base = {"arm": arm.name, "seeds": rc.seeds, "T_p": rc.T_p, "max_epochs": rc.max_epochs, "cell_format": 3,
+            "roles": SELECTION_RULE.format(valid=valid_name),
             "excluded_rows": {k: int(quality.flagged(k).sum()) for k in ("uniform/N4", valid_name)
                               if not rc.keep_outliers}}
-    return RealStudy(arm, rc, valid_name, train, valid, tests, theta, ptm_info, init_keys, ptm_sets, base, quality)
+    return RealStudy(arm, rc, valid_name, train, valid, select, tests, theta, ptm_info, init_keys, ptm_sets, base,
+                     quality)
 
 
-def study_cells(st: RealStudy, prof: Profile = REAL) -> list[tuple[str, Learner, tuple, dict]]:
-    """(key, learner, (cfg, hp, grid), stored configuration) of every cell: the registry's
-    learners, then the normalisation ablation of PKD."""
+def study_cells(st: RealStudy, prof: Profile = REAL) -> list[Cell]:
+    """Every cell: the registry's learners, then the normalisation ablation of PKD."""
     rc = st.rc
     kw = dict(revolute=REVOLUTE, max_epochs=rc.max_epochs, beyond=rc.beyond, T_p=rc.T_p, choose_tp=rc.choose_tp,
               teacher_batch=rc.teacher_batch)
@@ -110,7 +143,7 @@ def study_cells(st: RealStudy, prof: Profile = REAL) -> list[tuple[str, Learner,
     for ln in lns:
         cfg, hp, grid = spec = cell_spec(ln, prof, **kw)
         conf = {**st.base, "cfg": config_record(cfg), "hyper": hp, "grid": grid, "residual": ln.residual}
-        out.append((ln.name, ln, spec, conf))
+        out.append(Cell(ln.name, ln, spec, conf))
     return out
 
 
@@ -118,58 +151,64 @@ def _per_seed(st: RealStudy, s):
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (st.rc.seeds,) + x.shape), s)
 
 
-def _export(st: RealStudy, ln: Learner, res, verr, grid, hp) -> None:
-    """--export: PKD's seed best on validation (paper schedule); the residual-ensemble as ONE
-    predictor (every seed's schedule chosen on validation, the mean of their nets on the PTM)."""
-    arm, seeds = st.arm, st.rc.seeds
-    settings, defaulted = settings_from_dvrk(arm.gc_controller)
-    meta = {"arm": arm.name, "valid_split": st.valid_name, "controller_defaulted": defaulted}
-    if ln.name == "PKD":
-        best = int(np.argmin(verr[:, 0]))
-        member = lambda tree: jax.tree.map(lambda x: x[best * len(grid)], tree)  # noqa: E731
-        path = Path(st.rc.export) / f"{arm.name}_PKD.npz"
-        export_model(path, member(res.params), member(res.stats), REVOLUTE, arm.limits, settings,
-                     {**meta, "method": "PKD", "seed": best, "hyper": {**hp, **grid[0]}})
-        progress(f"exported the PKD model of seed {best} to {path} (controller settings defaulted: {defaulted or 'none'})")
-    elif ln.name == "residual":
-        choice = choose_on_valid(verr)
-        runs = np.arange(seeds) * len(grid) + choice
-        sel = lambda tree: jax.tree.map(lambda x: x[runs], tree)  # noqa: E731
-        path = Path(st.rc.export) / f"{arm.name}_residual-ensemble.npz"
-        export_ensemble(path, sel(res.params), sel(res.stats), REVOLUTE, arm.limits, settings,
-                        {**meta, "method": "residual-ensemble", "seeds": seeds,
-                         "grid_choice": [grid[int(c)] for c in choice], "hyper": hp, "ptm": st.ptm_info},
-                        base=st.theta)
-        progress(f"exported the residual-ensemble ({seeds} members on the PTM) to {path}")
-
-
 VALID = "valid"
-"""Key of the validation split among a cell's row sets (beside the test splits' short names)."""
-EXPORTED = {"PKD": "PKD", "residual": "residual-ensemble"}
-"""Learners whose model --export writes (file ``<arm>_<name>.npz``)."""
+"""Key of the early-stopping part among a cell's row sets (beside the test splits' short names)."""
+SELECT = "select"
+"""Key of the selection part among a cell's row sets."""
+COMBINED = "PKD+residual-ensemble"
+COMBINED_REASON = "the combination of two ensembles was added after a test miss on one real arm"
+"""The one combination row; it is test-informed (not a ``selected`` candidate)."""
 
 
-def export_path(st: RealStudy, name: str) -> Path | None:
-    if st.rc.export is None or name not in EXPORTED:
-        return None
-    return Path(st.rc.export) / f"{st.arm.name}_{EXPORTED[name]}.npz"
+def members_path(out: Path, key: str) -> Path:
+    """Where a cell keeps what its JSON cannot: every member's parameters and statistics and
+    every member's predictions on every split (for the model export and the test intervals)."""
+    return Path(out) / "members" / f"{key}.npz"
+
+
+def save_members(path: Path, res, pred: dict) -> None:
+    """Write a cell's members (:func:`members_path`) atomically."""
+    leaves = jax.tree.leaves((res.params, res.stats))
+    arrays = {f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)}
+    arrays.update({f"pred_{k}": np.asarray(v, np.float32) for k, v in pred.items()})
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_members(path: Path, cfg) -> tuple:
+    """(params, stats, {split: (seeds, G, N, n) predictions}) of a cell written by :func:`save_members`;
+    ``cfg`` (its TrainConfig) gives the pytree structure."""
+    with np.load(path) as z:
+        template = (init_params(jax.random.PRNGKey(0), cfg), fit_stats_template(cfg))
+        treedef = jax.tree.structure(template)
+        leaves = [z[f"leaf{i}"] for i in range(treedef.num_leaves)]
+        pred = {k[5:]: z[k] for k in z.files if k.startswith("pred_")}
+    params, stats = jax.tree.unflatten(treedef, leaves)
+    return params, stats, pred
+
+
+def fit_stats_template(cfg):
+    """A :class:`~pkd_jax.core.types.Stats` of the right structure for ``cfg`` (values unused)."""
+    e, n = encoded_dim(cfg.revolute), len(cfg.revolute)
+    return Stats(np.zeros(e), np.ones(e), np.zeros(n), np.ones(n))
 
 
 def train_cell(st: RealStudy, ln: Learner, spec: tuple, out: Path) -> dict:
-    """All seeds x the grid of one learner in one vmapped call; rows per test split."""
+    """All seeds x the grid of one learner in one vmapped call; rows per split (the test splits
+    and the two validation parts); the members kept beside the cell (:func:`members_path`)."""
     cfg, hp, grid = spec
-    sets = {**st.tests, VALID: st.valid}   # the validation split too: the rows' validation scores
+    sets = {**st.tests, VALID: st.valid, SELECT: st.select}
     err, verr, pred, res, t = train_grid(cfg, hp, grid, st.init_keys, _per_seed(st, st.train), _per_seed(st, st.valid),
                                          sets, REVOLUTE, st.ptm_sets if uses_teacher(ln) else None,
                                          st.theta if ln.residual else None, chunk=st.rc.chunk,
                                          group=st.rc.group)
-    if export_path(st, ln.name) is not None:
-        _export(st, ln, res, verr, grid, hp)
+    save_members(members_path(out, ln.name), res, pred)
     pick = choose_on_valid(verr)
     cell = {"rows": {k: grid_rows(err[k], verr, pred[k], s) for k, s in sets.items()}, "timing": t,
             "stop_epoch": np.asarray(res.stop_epoch).tolist(), "best_epoch": np.asarray(res.best_epoch).tolist(),
             "valid_rrmse_runs": (100 * verr).round(4).tolist(),
-            # the mean prediction of the validation-chosen members per test split (ensemble combinations)
+            # the mean prediction of the validation-chosen members per split (ensemble combinations)
             "ens_pred": {k: pred[k][np.arange(st.rc.seeds), pick].mean(0).astype(np.float32).tolist()
                          for k in sets}}
     n_g = len(grid)
@@ -179,43 +218,158 @@ def train_cell(st: RealStudy, ln: Learner, spec: tuple, out: Path) -> dict:
     return cell
 
 
-def _rows_of(st: RealStudy, cells: list, done: dict, split: str, samples) -> tuple[dict, dict]:
+def _rows_of(st: RealStudy, cells: list[Cell], done: dict, split: str, samples) -> tuple[dict, dict]:
     """(table, ablation) of one split: the PTM row, every learner's rows (registry names), the
     PKD+residual-ensemble combination (with --beyond) and the normalisation ablation."""
     ptm = rrmse(ptm_predict(st.theta, samples.q, samples.u), samples.tau, samples.mask)
     table = {"PTM": summarise(np.asarray(ptm)[None])}
     ablation = {}
-    for key, ln, _, _ in cells:
-        r = done[key]["rows"][split]
-        for rk, row in ln.row_names(st.rc.beyond).items():
-            (ablation if key.startswith("PKD_norm_") else table)[row] = r[rk]
-        if key == "PKD" and st.rc.ablation:
+    for c in cells:
+        r = done[c.key]["rows"][split]
+        for rk, row in c.learner.row_names(st.rc.beyond).items():
+            (ablation if c.key.startswith("PKD_norm_") else table)[row] = r[rk]
+        if c.key == "PKD" and st.rc.ablation:
             ablation["both"] = r["base"]
     if st.rc.beyond and {"PKD", "residual"} <= set(done):
         # PKD-val ensemble and residual-ensemble together: the mean of all 2 x seeds members
         both = np.stack([np.asarray(done[n]["ens_pred"][split]) for n in ("PKD", "residual")])
-        table["PKD+residual-ensemble"] = summarise(ensemble_rrmse(both, samples.tau, samples.mask)[None])
+        table[COMBINED] = summarise(ensemble_rrmse(both, samples.tau, samples.mask)[None])
     return table, ablation
 
 
-def assemble(st: RealStudy, cells: list, done: dict, prof: Profile = REAL) -> dict:
+def test_informed_rows(st: RealStudy, cells: list[Cell]) -> dict:
+    """{row: reason} of the rows whose rule or setting was chosen after a look at test numbers."""
+    out = {row: c.learner.test_informed for c in cells if c.learner.test_informed
+           for row in c.learner.row_names(st.rc.beyond).values()}
+    if st.rc.beyond and {"PKD", "residual"} <= {c.key for c in cells}:
+        out[COMBINED] = COMBINED_REASON
+    return out
+
+
+# ------------------------------------------------------------------ rows as members (export, intervals)
+def _row_source(st: RealStudy, cells: list[Cell], row: str):
+    """(cell, grid_rows key) that reports ``row``, or None for the PTM and the combination."""
+    for c in cells:
+        for rk, name in c.learner.row_names(st.rc.beyond).items():
+            if name == row and not c.key.startswith("PKD_norm_"):
+                return c, rk
+    return None
+
+
+def _runs_of(rk: str, verr: np.ndarray) -> tuple[np.ndarray, bool]:
+    """(run indices seed * G + g, ensemble?) of the members behind a grid_rows key: "base" /
+    "val" are one member per seed (the row is their mean RRMSE), the "_ens" keys one predictor
+    (the mean of those members' predictions)."""
+    verr = np.asarray(verr)
+    seeds, n_g = verr.shape
+    pick = choose_on_valid(verr)
+    if rk in ("base", "base_ens"):
+        runs = np.arange(seeds) * n_g
+    elif rk in ("val", "val_ens"):
+        runs = np.arange(seeds) * n_g + pick
+    elif rk == "val2_ens":
+        two = np.argsort(verr, axis=-1, kind="stable")[:, :2]
+        runs = np.concatenate([np.arange(seeds) * n_g + two[:, 0], np.arange(seeds) * n_g + two[:, 1]])
+    else:
+        raise ValueError(f"no members for the row kind {rk!r}")
+    return runs, rk.endswith("_ens")
+
+
+def row_predictions(st: RealStudy, cells: list[Cell], done: dict, out: Path, row: str, split: str) -> np.ndarray:
+    """(M, N, n) predictions behind one row on one split: M seeds for a per-seed row, 1 for the
+    PTM and for an ensemble (its mean prediction)."""
+    s = st.tests[split] if split in st.tests else {VALID: st.valid, SELECT: st.select}[split]
+    if row == "PTM":
+        return np.asarray(ptm_predict(st.theta, s.q, s.u))[None]
+    if row == COMBINED:
+        return np.stack([np.asarray(done[n]["ens_pred"][split]) for n in ("PKD", "residual")]).mean(0)[None]
+    c, rk = _row_source(st, cells, row)
+    pred = load_members(members_path(out, c.key), c.spec[0])[2][split]
+    flat = pred.reshape(-1, *pred.shape[2:])
+    runs, ens = _runs_of(rk, done[c.key]["valid_rrmse_runs"])
+    p = flat[runs]
+    return p.mean(0, keepdims=True) if ens else p
+
+
+def _intervals(st: RealStudy, cells: list[Cell], done: dict, out: Path, chosen: str) -> dict:
+    """Per test split: the bootstrap interval of the headline rows and of their differences."""
+    heads = [r for r in ("PTM", "LfS", "PKD", chosen) if r == "PTM" or _row_source(st, cells, r) or r == COMBINED]
+    heads = list(dict.fromkeys(heads))
+    res = {}
+    for k, s in st.tests.items():
+        if float(np.asarray(s.mask).sum()) < 1:   # e.g. a test split whose every row is flagged, unflagged
+            res[k] = {"rows": {}, "differences": {}, "note": "no row to score"}
+            continue
+        errs = {r: row_errors(row_predictions(st, cells, done, out, r, k), np.asarray(s.tau), np.asarray(s.mask))
+                for r in heads}
+        rows = {r: bootstrap_row(e, st.rc.draws, seed=1) for r, e in errs.items()}
+        diffs = {}
+        for a, b in (("PKD", "LfS"), ("PKD", "PTM"), ("LfS", "PTM"), (chosen, "PTM")):
+            if a in errs and b in errs and a != b:
+                diffs[f"{a} - {b}"] = bootstrap_difference(errs[a], errs[b], st.rc.draws, seed=2)
+        res[k] = {"rows": rows, "differences": diffs}
+    return res
+
+
+def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, chosen: str, selection: dict) -> Path:
+    """Write the ``selected`` row's model as ``<export>/<arm>_selected.npz``: a per-seed row as
+    its seed best on the early-stopping rows, an ensemble row as all its members, a residual
+    row with the PTM as its base, the PTM itself as a file whose nets are zero on the PTM."""
+    arm = st.arm
+    settings, defaulted = settings_from_dvrk(arm.gc_controller)
+    meta = {"arm": arm.name, "row": chosen, "reason": selection["rule"], "selection_scores": selection["scores"],
+            "valid_split": st.valid_name, "controller_defaulted": defaulted, "ptm": st.ptm_info}
+    path = Path(st.rc.export) / f"{arm.name}_selected.npz"
+    if chosen == "PTM":
+        c = next(c for c in cells if c.spec[0].net == "dual")
+        params, stats, _ = load_members(members_path(out, c.key), c.spec[0])
+        one = lambda t: jax.tree.map(lambda x: np.zeros_like(np.asarray(x)[:1]), t)  # noqa: E731
+        zero_stats = Stats(*(np.asarray(x)[:1] * 0 + (1.0 if i % 2 else 0.0) for i, x in enumerate(stats)))
+        export_ensemble(path, one(params), zero_stats, REVOLUTE, arm.limits, settings,
+                        {**meta, "method": "PTM", "note": "zero nets on the PTM base: the file is the teacher"},
+                        base=st.theta)
+    else:
+        c, rk = _row_source(st, cells, chosen)
+        params, stats, _ = load_members(members_path(out, c.key), c.spec[0])
+        runs, ens = _runs_of(rk, done[c.key]["valid_rrmse_runs"])
+        if not ens:   # a per-seed row: its seed best on the early-stopping rows
+            v = np.asarray(done[c.key]["valid_rrmse_runs"]).reshape(-1)
+            runs = runs[[int(np.argmin(v[runs]))]]
+        sel = lambda t: jax.tree.map(lambda x: np.asarray(x)[runs], t)  # noqa: E731
+        export_ensemble(path, sel(params), sel(stats), REVOLUTE, arm.limits, settings,
+                        {**meta, "method": chosen, "learner": c.key, "members": len(runs),
+                         "runs": runs.tolist(), "hyper": c.spec[1], "grid": c.spec[2]},
+                        base=st.theta if c.learner.residual else None)
+    progress(f"exported the selected row {chosen} to {path} (controller settings defaulted: {defaulted or 'none'})")
+    return path
+
+
+def assemble(st: RealStudy, cells: list[Cell], done: dict, prof: Profile = REAL, out: Path | None = None) -> dict:
     """The results dict: per test split the PTM row and every learner's rows (registry names),
-    and the ``selected`` row: the candidate (every row of the table, the PTM and the ensembles
-    included) with the lowest avg RRMSE on the validation split, chosen from validation scores
-    alone; the ablation table, choices, timing and configuration."""
+    and the ``selected`` row: among the candidates (every row of the table, the PTM and the
+    ensembles included, less the test-informed rows) the one with the lowest avg RRMSE on the
+    selection rows, which no run has seen; the ablation table, choices, timing, configuration
+    and, where the cells' members are at ``out``, bootstrap intervals of the headline rows."""
     v_table, _ = _rows_of(st, cells, done, VALID, st.valid)
-    chosen, score = select_on_valid({m: r["avg_mean"] for m, r in v_table.items()})
+    s_table, _ = _rows_of(st, cells, done, SELECT, st.select)
+    fenced = test_informed_rows(st, cells)
+    scores = {m: r["avg_mean"] for m, r in s_table.items() if m not in fenced}
+    chosen, score = select_on_valid(scores)
     table, ablation, choices = {}, {}, {}
     for k, s in st.tests.items():
         table[k], ablation[k] = _rows_of(st, cells, done, k, s)
         table[k]["selected"] = table[k][chosen]
-        choices[k] = {dict(ln.row_names(True))["val"]: done[key]["rows"][k]["choice"]
-                      for key, ln, (_, _, grid), _ in cells if len(grid) > 1 and "val" in dict(ln.row_names(True))}
-    grid = next((c[2][2] for c in cells if c[0] == "PKD"), None)
+        choices[k] = {dict(c.learner.row_names(True))["val"]: done[c.key]["rows"][k]["choice"]
+                      for c in cells if len(c.spec[2]) > 1 and "val" in dict(c.learner.row_names(True))}
+    grid = next((c.spec[2] for c in cells if c.key == "PKD"), None)
+    rule = (f"lowest avg RRMSE on the selection rows (odd rows) of {st.valid_name}; early stopping and grid "
+            f"choices on its even rows")
     results = {"arm": st.arm.name, "rrmse": table, "timing": {k: done[k]["timing"] for k in done},
-               "selection": {"rule": f"lowest avg RRMSE on the validation split {st.valid_name}",
-                             "chosen": chosen, "valid_avg_rrmse": score,
-                             "valid_scores": {m: r["avg_mean"] for m, r in v_table.items()}},
+               "selection": {"rule": rule, "chosen": chosen, "select_avg_rrmse": score, "scores": scores,
+                             "fenced": fenced,
+                             "early_stopping_scores": {m: r["avg_mean"] for m, r in v_table.items()},
+                             "fenced_scores": {m: s_table[m]["avg_mean"] for m in fenced if m in s_table}},
+               "test_informed": {m: {"test_informed": True, "reason": why} for m, why in fenced.items()},
                "config": {**st.base, **{o: {"cfg": prof.cfg[o]._asdict(), "hyper": prof.hp[o]} for o in prof.cfg},
                           "grids": prof.grid, "valid_split": st.valid_name,
                           "test_splits": [f"random/{k}" for k in st.tests],
@@ -226,6 +380,41 @@ def assemble(st: RealStudy, cells: list, done: dict, prof: Profile = REAL) -> di
         results["choices"] = choices
     if st.rc.ablation:
         results["normalisation_ablation"] = ablation
+    if out is not None and all(members_path(out, c.key).exists() for c in cells):
+        results["intervals"] = _intervals(st, cells, done, out, chosen)
+    return results
+
+
+def run(arm: ArmData | str | Path, rc: RealConfig, out: str | Path, argv=None, recompute: bool = False) -> dict:
+    """The whole study on one arm (an :class:`ArmData` or its ``<ARM>_<SN>`` folder): prepare ->
+    cells (resumable, ``out/cells``; a cell of other data files is recomputed, ``recompute``
+    recomputes all) -> assemble -> report; with ``rc.export`` also the selected row's model.
+    Returns the results dict (also ``out/results.json``)."""
+    t0 = time.time()
+    out = Path(out)
+    if not isinstance(arm, ArmData):
+        arm = load_arm_dir(arm)
+    inputs = {"data": splits_digest(arm.split_files)} if arm.split_files else {}
+    store = CellStore(out, inputs)
+    st = prepare(arm, rc)
+    cells = study_cells(st)
+    by_key = {c.key: c for c in cells}
+    for c in cells:   # a cell whose members file is missing is recomputed (export and intervals need it)
+        if not members_path(out, c.key).exists():
+            store.path(c.key).unlink(missing_ok=True)
+    done = run_cells(store, [(c.key, c.config) for c in cells],
+                     lambda k: train_cell(st, by_key[k].learner, by_key[k].spec, out),
+                     lambda k: f"{rc.seeds} seeds x {len(by_key[k].spec[2])} settings in one jitted call",
+                     recompute=recompute)
+    results = assemble(st, cells, done, out=out)
+    results["cell_commits"] = cell_commits(done)
+    if rc.export is not None:
+        results["exported"] = str(export_selected(st, cells, done, out, results["selection"]["chosen"],
+                                                  results["selection"]))
+    results["wall_s"] = round(time.time() - t0, 1)
+    results["provenance"] = provenance(argv, inputs)
+    report(results, out)
+    progress(f"done in {time.time() - t0:.0f} s")
     return results
 
 
@@ -246,7 +435,19 @@ def report(results: dict, out: Path) -> str:
         if ablation.get(k):
             bars_per_joint(ablation[k], f"{name}, PKD normalisation ablation, {k}", out / f"ablation_{k}.png")
     sel = results["selection"]
-    lines.append(f"  selected on validation: {sel['chosen']} (valid avg RRMSE {sel['valid_avg_rrmse']:.1f} %)")
+    lines.append(f"  selected: {sel['chosen']} (avg RRMSE {sel['select_avg_rrmse']:.1f} % on the selection rows; "
+                 f"{sel['rule']})")
+    lines.append("  selection-split scores: " + ", ".join(f"{m} {v:.1f}" for m, v in sorted(sel["scores"].items(),
+                                                                                          key=lambda kv: kv[1])))
+    for m, why in sel["fenced"].items():
+        lines.append(f"  test-informed, not a candidate: {m} ({why})")
+    for k, iv in results.get("intervals", {}).items():
+        lines.append(f"  {k}: 95 % bootstrap intervals over test poses and seeds:")
+        for m, r in iv["rows"].items():
+            lines.append(f"    {m:>24}: {r['value']:5.1f} [{r['ci95'][0]:.1f}, {r['ci95'][1]:.1f}]")
+        for m, d in iv["differences"].items():
+            lines.append(f"    {m:>24}: {d['value']:+5.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
+                         f"{'' if d['excludes_0'] else '  (includes 0)'}")
     atomic_write_csv(out / "results.csv", rows, commit_comment(results.get("provenance", {})))
     for m, t in results["timing"].items():
         lines.append(f"  time {m:>16}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s ({t['runs']} runs)")
