@@ -131,7 +131,7 @@ def test_bad_ratios_and_noise():
 
 
 def test_packaged_arm7_through_the_loader_is_the_packaged_arm():
-    """--mjcf arm7.xml --disturbance file --facts arm7 builds the arm of sweeps/other_arm.py:
+    """--mjcf arm7.xml --disturbance file --facts arm7 builds the arm of --arm arm7:
     the same joints, limits, friction, gravity and passive load (plain MuJoCo, float64)."""
     facts = packaged_arm_facts("arm7")
     a = load_mjcf_arm(facts.xml, limits=facts.limits, friction=facts.friction, joint_names=facts.joints)
@@ -194,7 +194,7 @@ def test_mjcf_generated_options_reach_the_study(files, tmp_path, monkeypatch):
     assert info["friction"]["f0"] == np.round(arm.friction.f0, 6).tolist()
 
 
-def test_quick_with_mjcf_has_the_other_arm_sizes():
+def test_quick_with_mjcf_has_the_mjcf_sizes():
     a = data_efficiency.parse(["--out", "x", "--mjcf", "arm.xml", "--quick"], mjcf=True)
     assert (a.test, a.dense, a.seeds, a.sizes) == (1000, 3000, 2, (10, 100, 1000)) and a.disturbance == "generated"
     b = data_efficiency.parse(["--out", "x", "--quick"], mjcf=True)

@@ -1,5 +1,5 @@
-"""The second simulated arm (pkd_jax/arms/arm7.xml), the generic DH potential basis of the
-teacher (pkd_jax.teacher.dh_basis) and a smoke run of sweeps/other_arm.py.
+"""The second simulated arm (pkd_jax/arms/models/arm7.xml), the generic DH potential basis of the
+teacher (pkd_jax.teacher.dh_basis) and a smoke run of sweeps/data_efficiency.py --arm arm7.
 
 Every MJX call pads to one 256-row bucket, so the file compiles the arm's MJX program once per
 dtype (float64 here, float32 in the smoke run)."""
@@ -25,7 +25,7 @@ from pkd_jax.teacher.mlse4pol import gravity_regressor, identify, ptm_predict
 from conftest import REPO
 
 sys.path.insert(0, str(REPO / "sweeps"))
-import other_arm  # noqa: E402
+import data_efficiency  # noqa: E402
 
 N = 200  # configurations per check (one 256-row bucket)
 
@@ -157,33 +157,34 @@ def test_disturbance_is_not_representable(terms):
 
 def test_cli_rejects_impossible_configs(capsys):
     with pytest.raises(SystemExit):
-        other_arm.parse(["--out", "x", "--sizes", "10", "100", "--pool", "50"])
+        data_efficiency.parse(["--arm", "arm7", "--out", "x", "--sizes", "10", "100", "--pool", "50"], mjcf=True)
     assert "larger than the pool" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        other_arm.parse(["--out", "x", "--low-bias", "60", "--high-bias", "50"])
+        data_efficiency.parse(["--arm", "arm7", "--out", "x", "--low-bias", "60", "--high-bias", "50"], mjcf=True)
 
 
-def test_other_arm_is_the_mjcf_study_of_the_packaged_file(capsys):
-    """sweeps/other_arm.py parses as data_efficiency.py --mjcf arm7.xml --disturbance file --facts
-    arm7 --basis dh (its --quick sizes: MJCF_QUICK), and refuses the options it sets, one line,
-    exit 2."""
-    a = other_arm.parse(["--out", "x", "--quick"])
-    assert a.mjcf == arm7_xml_path() and (a.disturbance, a.facts, a.basis) == ("file", "arm7", "dh")
+def test_arm7_is_the_mjcf_study_of_the_packaged_file(capsys):
+    """--arm arm7 is data_efficiency.py --mjcf arm7.xml --disturbance file --facts arm7 --basis dh
+    (its --quick sizes: MJCF_QUICK); with --mjcf too: one line, exit 2."""
+    from pkd_jax.studies.sim_arms import ArmChoice
+    a = data_efficiency.parse(["--arm", "arm7", "--out", "x", "--quick"], mjcf=True)
+    c = ArmChoice(**{f: getattr(a, f) for f in ArmChoice._fields}).resolved()
+    assert c.mjcf == arm7_xml_path() and (c.disturbance, c.facts, c.basis) == ("file", "arm7", "dh")
     assert (a.seeds, a.sizes, a.test, a.dense, a.teacher_samples, a.max_epochs) == (2, (10, 100, 1000), 1000, 3000,
                                                                                    5000, 300)
     from pkd_jax.experiment.cli import run_cli
-    assert run_cli(other_arm.main, ["--out", "x", "--mjcf", "mine.xml"]) == 2
-    assert "--mjcf is set by this alias" in capsys.readouterr().err
+    assert run_cli(data_efficiency.main, ["--arm", "arm7", "--out", "x", "--mjcf", "mine.xml"]) == 2
+    assert "exclude each other" in capsys.readouterr().err
 
 
-def test_other_arm_smoke(tmp_path):
+def test_arm7_smoke(tmp_path):
     # 2 x (20 + 10) + 90 + 100 = 250 rows: one 256-row MJX bucket
-    args = ["--out", str(tmp_path), "--seeds", "2", "--sizes", "5", "20", "--teacher-samples", "200",
+    args = ["--arm", "arm7", "--out", str(tmp_path), "--seeds", "2", "--sizes", "5", "20", "--teacher-samples", "200",
             "--max-epochs", "5", "--test", "100", "--dense", "90"]
-    res = other_arm.main(args)
+    res = data_efficiency.main(args)
     on_disk = json.loads((tmp_path / "results.json").read_text())
     assert on_disk["teachers"] == json.loads(json.dumps(res["teachers"]))
-    arm = on_disk["arm"]   # the --mjcf record of the packaged file (other_arm.py is an alias)
+    arm = on_disk["arm"]   # the --mjcf record of the packaged file (--arm arm7 stands for it)
     assert arm["file"] == "arm7.xml" and arm["facts"] == "arm7" and arm["basis"] == "dh" and len(arm["joints"]) == 7
     assert arm["disturbance"] == "file" and arm["generated"] == [] and set(arm["magnitudes"]) >= {"g", "eps_c", "d"}
     for name in ("low_bias", "high_bias"):

@@ -132,51 +132,69 @@ def test_data_efficiency_smoke_and_resume(tmp_path, capsys):
     assert res2["teachers"] == res["teachers"]
 
 
+def _file_rrmse(m, s) -> float:
+    q, u, tau = (np.asarray(x, np.float64) for x in (s.q, s.u, s.tau))
+    pred = np.stack([np.where(ui > 0.5, *m.predict_both(qi)) for qi, ui in zip(q, u)])
+    return 100 * np.sqrt(np.mean((pred - tau) ** 2, 0) / np.mean(tau ** 2, 0)).mean()
+
+
 def test_real_mtm_smoke(tmp_path, data_dir):
     res = real_mtm.main(["--arm-dir", str(data_dir / "MTML_34863"), "--out", str(tmp_path), "--seeds", "2",
-                         "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation",
+                         "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation", "--draws", "200",
                          "--export", str(tmp_path / "model")])
     from pkd_jax.recordings.dfnn4gcc import load_arm_dir
-    from pkd_jax.deploy.export import load_model
-    m = load_model(tmp_path / "model" / "MTML_34863_PKD.npz")
-    q = np.asarray(load_arm_dir(data_dir / "MTML_34863").splits["random/N40"].q[0], np.float64)
-    tp, tn = m.predict_both(q)
-    assert tp.shape == (6,) and np.all(np.isfinite(tp)) and np.all(np.isfinite(tn))
+    from pkd_jax.deploy.numpy_model import load_model
     for split in ("N40", "N400"):
         for m in ("PTM", "LfS", "PKD"):
             r = res["rrmse"][split][m]
             assert len(r["per_joint_mean"]) == 6 and len(r["per_joint_std"]) == 6
             assert np.isfinite(r["avg_mean"]) and np.isfinite(r["avg_std"])
         assert (tmp_path / f"rrmse_{split}.png").is_file()
+        iv = res["intervals"][split]
+        for m in ("PTM", "LfS", "PKD"):   # the interval is around the row's own figure
+            lo, hi = iv["rows"][m]["ci95"]
+            assert lo <= res["rrmse"][split][m]["avg_mean"] <= hi
     assert abs(res["rrmse"]["N40"]["PTM"]["avg_mean"] - 30.9) < 0.1
     assert set(res["timing"]) == {"LfS", "PKD"}
     assert (tmp_path / "results.csv").is_file()
+    # the exported file is the selected row's model, and says so
+    chosen = res["selection"]["chosen"]
+    m = load_model(tmp_path / "model" / "MTML_34863_selected.npz")
+    assert m.meta["row"] == chosen and m.meta["selection_scores"] == res["selection"]["scores"]
+    if chosen == "PTM":
+        got = _file_rrmse(m, load_arm_dir(data_dir / "MTML_34863").splits["random/N40"])
+        assert abs(got - res["rrmse"]["N40"]["PTM"]["avg_mean"]) < 0.05
 
 
-def test_real_mtm_exports_the_residual_ensemble(tmp_path, data_dir):
-    """--beyond --export: the residual-ensemble file reproduces the results' residual-ensemble row."""
-    res = real_mtm.main(["--arm-dir", str(data_dir / "MTML_34863"), "--out", str(tmp_path), "--seeds", "2",
-                         "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation", "--beyond",
-                         "--choose-tp", "150", "--export", str(tmp_path / "model"), "--learners", "LfS", "PKD", "residual"])
-    # --choose-tp crosses the 5 schedules with T^p 300 and 150; choices index that grid
-    grid = res["config"]["beyond_grid"]
-    assert len(grid) == 10 and grid[0] == PKD_REF and grid[5] == {**PKD_REF, "T_p": 150}
-    assert max(max(c["PKD-val"]) for c in res["choices"].values()) < 10
+def test_the_exported_file_reproduces_each_kind_of_row(tmp_path, data_dir):
+    """export_selected for an ensemble on the PTM (residual-ensemble), a per-seed row (PKD: its
+    seed best on the early-stopping rows) and the PTM itself: the numpy file's test RRMSE equals
+    the row's figure (ensemble, PTM) or that seed's (per-seed row)."""
     from pkd_jax.recordings.dfnn4gcc import load_arm_dir
-    from pkd_jax.deploy.export import load_model
-    m = load_model(tmp_path / "model" / "MTML_34863_residual-ensemble.npz")
-    assert m.members == 2 and m.ptm is not None and m.meta["method"] == "residual-ensemble"
-    test = load_arm_dir(data_dir / "MTML_34863").splits["random/N40"]
-    q, u, tau = (np.asarray(x, np.float64) for x in (test.q, test.u, test.tau))
-    pred = np.stack([np.where(ui > 0.5, *m.predict_both(qi)) for qi, ui in zip(q, u)])
-    got = 100 * np.sqrt(np.mean((pred - tau) ** 2, 0) / np.mean(tau ** 2, 0)).mean()
-    assert abs(got - res["rrmse"]["N40"]["residual-ensemble"]["avg_mean"]) < 0.05
-    # the PKD + residual combination is the mean of the two ensembles' mean predictions
-    cells = {n: json.loads((tmp_path / "cells" / f"{n}.json").read_text()) for n in ("PKD", "residual")}
-    cells = {n: c.get("cell", c) for n, c in cells.items()}
-    both = 0.5 * (np.asarray(cells["PKD"]["ens_pred"]["N40"]) + np.asarray(cells["residual"]["ens_pred"]["N40"]))
-    want = 100 * np.sqrt(np.mean((both - tau) ** 2, 0) / np.mean(tau ** 2, 0)).mean()
-    assert abs(want - res["rrmse"]["N40"]["PKD+residual-ensemble"]["avg_mean"]) < 0.01
+    from pkd_jax.deploy.numpy_model import load_model
+    from pkd_jax.studies import real_arm
+    arm = load_arm_dir(data_dir / "MTML_34863")
+    rc = real_arm.RealConfig(seeds=2, T_p=300, max_epochs=3, ablation=False, beyond=True, chunk=None,
+                             learners=("LfS", "PKD", "residual"), export=str(tmp_path / "model"), draws=200)
+    st = real_arm.prepare(arm, rc)
+    cells = real_arm.study_cells(st)
+    done = {c.key: real_arm.train_cell(st, c.learner, c.spec, tmp_path) for c in cells}
+    res = real_arm.assemble(st, cells, done, out=tmp_path)
+    test = arm.splits["random/N40"]
+    for row in ("residual-ensemble", "PTM", "PKD"):
+        path = real_arm.export_selected(st, cells, done, tmp_path, row, res["selection"])
+        m = load_model(path)
+        got = _file_rrmse(m, test)
+        if row == "PKD":
+            seed = int(np.argmin(np.asarray(done["PKD"]["valid_rrmse_runs"])[:, 0]))
+            pred = real_arm.row_predictions(st, cells, done, tmp_path, "PKD", "N40")[seed]
+            want = 100 * np.sqrt(np.mean((pred - np.asarray(test.tau)) ** 2, 0) / np.mean(np.asarray(test.tau) ** 2, 0)).mean()
+            assert m.members == 1 and abs(got - want) < 0.05
+        else:
+            assert abs(got - res["rrmse"]["N40"][row]["avg_mean"]) < 0.05
+    assert res["test_informed"]["residual-ensemble"]["test_informed"] is True
+    assert "PKD+residual-ensemble" in res["selection"]["fenced"]
+    assert not set(res["selection"]["fenced"]) & set(res["selection"]["scores"])
 
 
 def test_data_efficiency_beyond_rows(tmp_path):
@@ -190,5 +208,32 @@ def test_data_efficiency_beyond_rows(tmp_path):
     choice = np.asarray(t["PKD_choice"])
     assert choice.shape == (2, 2) and choice.min() >= 0 and choice.max() < len(t["PKD_grid"])
     assert t["PKD_grid"][0] == PKD_PAPER
+    # the residual rows are test-informed: reported on the fresh test set, not selected
+    fresh = t["fresh_test"]
+    assert set(fresh["test_informed"]) == {"residual", "residual-ensemble"}
+    assert not set(fresh["test_informed"]) & set(t["selection"]["candidates"])
+    assert all(np.isfinite(fresh["rows"]["residual"]["avg_mean"])) and fresh["rows"]["PKD"] != t["PKD"]
     # an ensemble of the seeds has one number per size and no spread
     assert t["ensemble"]["avg_std"] == [0.0, 0.0]
+
+
+def test_a_changed_data_file_recomputes_the_cells_and_says_why(tmp_path, capsys):
+    """The real-arm study on a synthetic arm, resumed: with the same files every cell is reused;
+    after one training file changes, every cell is recomputed and the progress line names the
+    input; results.json lists the commits of its cells."""
+    from synthetic_arm import TRAIN, write_arm
+    from pkd_jax.studies import real_arm
+    arm_dir = write_arm(tmp_path / "data")
+    rc = real_arm.RealConfig(seeds=1, T_p=100, max_epochs=3, ablation=False, learners=("LfS",), draws=100)
+    real_arm.run(arm_dir, rc, tmp_path / "out")
+    capsys.readouterr()
+    again = real_arm.run(arm_dir, rc, tmp_path / "out")
+    assert "finished earlier" in capsys.readouterr().out
+    assert not again["cell_commits"]["mixed"]
+    import scipy.io as sio
+    d = sio.loadmat(str(arm_dir / TRAIN))
+    sio.savemat(str(arm_dir / TRAIN), {"input_mat": d["input_mat"], "output_mat": d["output_mat"] * 1.01})
+    third = real_arm.run(arm_dir, rc, tmp_path / "out")
+    out = capsys.readouterr().out
+    assert "inputs changed: data" in out and "finished earlier" not in out
+    assert third["rrmse"]["N40"]["LfS"] != again["rrmse"]["N40"]["LfS"]

@@ -24,8 +24,9 @@ from pkd_jax.experiment.plots import curves, data_efficiency
 from pkd_jax.experiment.results import column, grid_rows, select_on_valid
 from pkd_jax.experiment.runner import describe_timing, stack, take
 from pkd_jax.core.sampling import sample_q, sample_u
-from pkd_jax.experiment.store import CellStore, atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, \
-    run_cells, write_table
+from pkd_jax.experiment.store import (CellStore, atomic_write_csv, atomic_write_json, cell_commits, commit_comment,
+                                     progress, provenance, run_cells, write_table)
+from pkd_jax.studies.sim_arms import arm_inputs
 from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
 from pkd_jax.teacher.mlse4pol import PTMParams, identify, psi_mtm, ptm_predict, sample_ptm
 from pkd_jax.core.train import TrainConfig, config_record
@@ -123,6 +124,12 @@ class StudyConfig(NamedTuple):
     quick: bool = False                 # recorded only
 
 
+FRESH_TEST_SEED = 20261217
+"""The key of the fresh test set (``jax.random.PRNGKey(FRESH_TEST_SEED)``), declared before any
+run used it: the test set on which the test-informed rows (the residual student, whose zero
+output layer was adopted on the ordinary test set) are reported anew."""
+
+
 class Study(NamedTuple):
     """Everything a study's cells share: the data, the teachers and the stacked runs."""
 
@@ -139,6 +146,7 @@ class Study(NamedTuple):
     seed_keys: jax.Array        # teacher-sample key per run
     base: dict                  # the configuration every cell records
     t_data: float
+    fresh: Samples              # the fresh test set (FRESH_TEST_SEED), noiseless
 
 
 def prepare_study(arm: sim.SimArm, sc: StudyConfig, psi=psi_mtm, label: str = "simulated MTM",
@@ -153,6 +161,7 @@ def prepare_study(arm: sim.SimArm, sc: StudyConfig, psi=psi_mtm, label: str = "s
              f"{sc.test} test configurations (one MJX call)")
     t0 = time.time()
     data = make_study_sets(arm, k_data, sc.seeds, sc.pool, nv_max, sc.dense, sc.test, sc.noise)
+    fresh = sim.make_samples(arm, jax.random.PRNGKey(FRESH_TEST_SEED), sc.test)
     t_data = time.time() - t0
     theta_best = identify(data.dense.q, data.dense.u, data.dense.tau, psi=psi)
     best_joint = np.asarray(rrmse(ptm_predict(theta_best, data.test.q, data.test.u, psi), data.test.tau), np.float64)
@@ -173,8 +182,10 @@ def prepare_study(arm: sim.SimArm, sc: StudyConfig, psi=psi_mtm, label: str = "s
     base = {**(config_extra or {}), "seeds": sc.seeds, "T_s": list(sizes), "T_p": sc.T_p,
             "max_epochs": sc.max_epochs, "test": sc.test, "dense": sc.dense, "pool": sc.pool,
             "valid_frac": sc.valid_frac, "valid_min": sc.valid_min,
-            "noise": None if sc.noise is None else sc.noise._asdict(), "seed": sc.seed, "cell_format": 2}
-    return Study(arm, sc, psi, label, data, best_joint, teachers, sys_runs, val_runs, run_keys, seed_keys, base, t_data)
+            "noise": None if sc.noise is None else sc.noise._asdict(), "seed": sc.seed, "cell_format": 3,
+            "fresh_test_seed": FRESH_TEST_SEED}
+    return Study(arm, sc, psi, label, data, best_joint, teachers, sys_runs, val_runs, run_keys, seed_keys, base, t_data,
+                 fresh)
 
 
 def study_cells(st: Study, prof: Profile = SIM) -> list[tuple[str, Learner, str | None, tuple, dict]]:
@@ -217,7 +228,7 @@ def train_cell(st: Study, ln: Learner, teacher: str | None, spec: tuple, out: Pa
         ptm = jax.vmap(lambda k: sample_ptm(k, theta, st.sc.T_p, st.arm.limits, st.psi))(st.seed_keys)
     pooled = {f"valid_{t}": pooled_valid(st, j) for j, t in enumerate(sizes)}
     err, verr, pred, res, t = train_grid(cfg, hp0, grid, st.run_keys, st.sys_runs, st.val_runs,
-                                         {"test": test, **pooled}, cfg.revolute, ptm,
+                                         {"test": test, "fresh": st.fresh, **pooled}, cfg.revolute, ptm,
                                          theta if ln.residual else None, st.psi, chunk=st.sc.chunk,
                                          group=st.sc.group)
     n_t, n_g = len(sizes), len(grid)
@@ -225,6 +236,9 @@ def train_cell(st: Study, ln: Learner, teacher: str | None, spec: tuple, out: Pa
     by_size = lambda a: a.reshape(seeds, n_t, n_g, *a.shape[2:])  # noqa: E731
     per_size = [grid_rows(by_size(err["test"])[:, j], verr[:, j], by_size(pred["test"])[:, j], test) for j in range(n_t)]
     rows = {k: [r[k] for r in per_size] for k in ROW_KEYS if k in per_size[0]}
+    per_fresh = [grid_rows(by_size(err["fresh"])[:, j], verr[:, j], by_size(pred["fresh"])[:, j], st.fresh)
+                 for j in range(n_t)]
+    fresh_rows = {k: [r[k] for r in per_fresh] for k in rows}
     v_rows = [grid_rows(by_size(err[k])[:, j], verr[:, j], by_size(pred[k])[:, j], pooled[k])
               for j, k in enumerate(pooled)]
     valid_rows = {k: [r[k]["avg_mean"] for r in v_rows] for k in rows}
@@ -236,19 +250,22 @@ def train_cell(st: Study, ln: Learner, teacher: str | None, spec: tuple, out: Pa
                out / f"curves_{name}_Ts{sizes[j]}.png")
     progress(f"{name}: {describe_timing(t)}; avg RRMSE % "
              + ", ".join(f"{s}: {r['avg_mean']:.1f}" for s, r in zip(sizes, rows["base"])))
-    return {"rows": rows, "valid_rows": valid_rows, "choice": np.stack([r["choice"] for r in per_size], 1).tolist(),
+    return {"rows": rows, "fresh_rows": fresh_rows, "valid_rows": valid_rows, "choice": np.stack([r["choice"] for r in per_size], 1).tolist(),
             "rrmse_runs": (100 * err).round(3).tolist(), "valid_rrmse_runs": (100 * verr).round(3).tolist(),
             "timing": t, "stop_epoch": np.asarray(res.stop_epoch).reshape(seeds, n_t, n_g).tolist()}
 
 
-def _selected(rows: dict, valid: dict, n_sizes: int) -> tuple[dict, dict]:
+def _selected(rows: dict, valid: dict, n_sizes: int, fenced: dict) -> tuple[dict, dict]:
     """The ``selected`` column: per T^s the candidate (every row, the PTM and the ensembles
-    included) with the lowest avg RRMSE on the pooled validation set; its test numbers, name
-    and validation score (:func:`pkd_jax.experiment.results.select_on_valid`)."""
-    picks = [select_on_valid({m: v[j] for m, v in valid.items()}) for j in range(n_sizes)]
+    included, less the test-informed rows ``fenced``) with the lowest avg RRMSE on the pooled
+    validation set; its test numbers, name and validation score
+    (:func:`pkd_jax.experiment.results.select_on_valid`)."""
+    cand = {m: v for m, v in valid.items() if m not in fenced}
+    picks = [select_on_valid({m: v[j] for m, v in cand.items()}) for j in range(n_sizes)]
     col = {f: [rows[m][f][j] for j, (m, _) in enumerate(picks)] for f in rows["PTM"]}
-    return col, {"rule": "lowest avg RRMSE on the validation rows of all seeds at that T^s",
-                 "candidates": list(valid), "chosen": [m for m, _ in picks],
+    return col, {"rule": "lowest avg RRMSE on the validation rows of all seeds at that T^s (the rows that also "
+                         "early-stopped every run), test-informed rows excluded",
+                 "candidates": list(cand), "fenced": dict(fenced), "chosen": [m for m, _ in picks],
                  "valid_avg_rrmse": [round(v, 3) for _, v in picks],
                  "valid_scores": {m: [round(x, 3) for x in v] for m, v in valid.items()}}
 
@@ -263,17 +280,28 @@ def assemble(st: Study, cells: list, done: dict, prof: Profile = SIM) -> dict:
         ptm_err = 100 * np.asarray(rrmse(ptm_predict(tinfo["theta"], test.q, test.u, st.psi), test.tau), np.float64)
         ptm_row = {"per_joint_mean": ptm_err.round(3).tolist(), "per_joint_std": [0.0] * n_j,
                    "avg_mean": round(float(ptm_err.mean()), 3), "avg_std": 0.0}
-        rows, extra = {"PTM": column([ptm_row] * len(sizes))}, {}
+        rows, extra, fresh, fenced = {"PTM": column([ptm_row] * len(sizes))}, {}, {}, {}
         valid = {"PTM": [100 * avg_rrmse(tinfo["theta"], pooled_valid(st, j), st.psi) for j in range(len(sizes))]}
         for key, ln, t, (_, _, grid), _ in cells:
             if t not in (None, tname):
                 continue
             for k, row in ln.row_names(st.sc.beyond).items():
                 rows[row] = column(done[key]["rows"][k])
+                fresh[row] = column(done[key]["fresh_rows"][k])
                 valid[row] = done[key]["valid_rows"][k]
+                if ln.test_informed:
+                    fenced[row] = ln.test_informed
             if len(grid) > 1:
                 extra[f"{ln.name}_choice"], extra[f"{ln.name}_grid"] = done[key]["choice"], grid
-        rows["selected"], extra["selection"] = _selected(rows, valid, len(sizes))
+        rows["selected"], extra["selection"] = _selected(rows, valid, len(sizes), fenced)
+        ptm_fresh = 100 * np.asarray(rrmse(ptm_predict(tinfo["theta"], st.fresh.q, st.fresh.u, st.psi), st.fresh.tau),
+                                     np.float64)
+        fresh["PTM"] = column([{"per_joint_mean": ptm_fresh.round(3).tolist(), "per_joint_std": [0.0] * n_j,
+                                "avg_mean": round(float(ptm_fresh.mean()), 3), "avg_std": 0.0}] * len(sizes))
+        fresh["selected"] = {f: [fresh[m][f][j] for j, m in enumerate(extra["selection"]["chosen"])]
+                             for f in fresh["PTM"]}
+        extra["fresh_test"] = {"seed": FRESH_TEST_SEED, "rows": fresh,
+                               "test_informed": {m: {"test_informed": True, "reason": why} for m, why in fenced.items()}}
         res_t[tname] = {"T_s": sizes, **rows, **extra,
                         "teacher": {"perturbation": "theta * (1 + scale * z), z ~ N(0, 1) fixed",
                                     "scale": tinfo["scale"], "target_avg_rrmse": tinfo["target"],
@@ -311,6 +339,14 @@ def report(results: dict, out: Path, label: str, seeds: int) -> list[str]:
                                                       for mu, sd in zip(rows[m]["avg_mean"], rows[m]["avg_std"])))
         if "selection" in tr:
             lines.append("  " + "selected is".rjust(18) + "".join(f"{m[:13]:>14}" for m in tr["selection"]["chosen"]))
+        ft = tr.get("fresh_test", {})
+        if ft.get("test_informed"):
+            lines.append(f"  fresh test set (seed {ft['seed']}), the test-informed rows beside PTM / PKD / selected:")
+            for m in ["PTM", "PKD", "selected", *ft["test_informed"]]:
+                if m in ft["rows"]:
+                    r = ft["rows"][m]
+                    lines.append("  " + m.rjust(18) + "".join(f"{mu:8.1f} +-{sd:4.1f}"
+                                                              for mu, sd in zip(r["avg_mean"], r["avg_std"])))
     atomic_write_csv(out / "results.csv", csv_rows, commit_comment(results.get("provenance", {})))
     for m, t in results["timing"].items():
         if isinstance(t, dict):
@@ -321,7 +357,8 @@ def report(results: dict, out: Path, label: str, seeds: int) -> list[str]:
 
 
 def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm, label: str = "simulated MTM",
-              config_extra: dict | None = None, results_extra: dict | None = None, prof: Profile = SIM) -> dict:
+              config_extra: dict | None = None, results_extra: dict | None = None, prof: Profile = SIM,
+              recompute: bool = False, argv=None) -> dict:
     """The simulated data-efficiency study on ``arm`` (all joints revolute), resumable:
     :func:`prepare_study` -> every cell of :func:`study_cells` (one vmapped call each, kept in
     ``out/cells``) -> :func:`assemble` -> :func:`report` (``out/results.json``, ``results.csv``,
@@ -334,13 +371,16 @@ def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm,
     cells = study_cells(st, prof)
     by_key = {c[0]: c for c in cells}
     g = lambda k: len(by_key[k][3][2])  # noqa: E731
-    done = run_cells(CellStore(out), [(c[0], c[4]) for c in cells],
+    inputs = arm_inputs(arm)
+    done = run_cells(CellStore(out, inputs), [(c[0], c[4]) for c in cells],
                      lambda k: train_cell(st, by_key[k][1], by_key[k][2], by_key[k][3], out, k),
                      lambda k: f"{sc.seeds} seeds x {len(sc.sizes)} sizes x {g(k)} settings = "
-                               f"{sc.seeds * len(sc.sizes) * g(k)} trainings in one jitted call")
+                               f"{sc.seeds * len(sc.sizes) * g(k)} trainings in one jitted call",
+                     recompute=recompute)
     results = assemble(st, cells, done, prof)
+    results["cell_commits"] = cell_commits(done)
     results["timing"]["wall_s"] = time.time() - t_start
     results.update(results_extra or {})
-    results["provenance"] = provenance()
+    results["provenance"] = provenance(argv, inputs)
     report(results, out, label, sc.seeds)
     return results
