@@ -1,6 +1,10 @@
-"""The trained side of the simulated drift test (``sweeps/drift_study.py``): training data as on
-the real arms, the teacher and the trained members, each a resumable cell
-(:func:`pkd_jax.experiment.store.run_cells`).
+"""The simulated drift test (paper Tables I, II) as one study: training data as on the real
+arms, the teacher and the trained members, each a resumable cell
+(:func:`pkd_jax.experiment.store.run_cells`), then one jitted rollout of every controller at
+every pose (:mod:`pkd_jax.studies.drift.rollout`) and the report.
+
+    from pkd_jax.studies.drift import study
+    results = study.run(study.DriftStudyConfig.quick_preset(), "results/drift_quick")
 
 Training data: the 4-points-per-joint grid (:func:`pkd_jax.core.sampling.grid_configurations`, 4^6
 configurations) x 2 directions of noisy simulated holding torques (paper eq. 4-6,
@@ -19,9 +23,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax.deploy import controller
-from pkd_jax.studies.drift import rollout as drift
-from pkd_jax.arms import sim
+from pkd_jax.arms import registry, sim
+from pkd_jax.arms.dynamics import make_dynamics
+from pkd_jax.arms.kinematics import tip_pose_fn
+from pkd_jax.arms.mtm import MTM_DH, MTML_TO_SIM
+from pkd_jax.core.sampling import within
+from pkd_jax.deploy.numpy_model import load_model
+from pkd_jax.deploy.settings import CONTROL_PERIOD, default_settings, with_limits
+from pkd_jax.experiment.plots import bars_per_joint
+from pkd_jax.recordings.dfnn4gcc import load_drift_points
+from pkd_jax.studies.drift.controllers import exact_model, gravity_only, net_controller, ptm_controller
+from pkd_jax.studies.drift.rollout import (DriftConfig, DriftResult, random_drift_points, run_drift,
+                                           summarise_drift)
+from pkd_jax.studies.sim_arms import ArmChoice, arm_inputs, mjcf_setup
 from pkd_jax.deploy.export import export_model
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid
 from pkd_jax.experiment.results import choose_on_valid
@@ -29,7 +43,8 @@ from pkd_jax.experiment.runner import describe_timing, stack, train_many
 from pkd_jax.core.sampling import grid_configurations, sample_q, sample_u
 from pkd_jax.experiment.protocols import SIM
 from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
-from pkd_jax.experiment.store import CellStore, progress, run_cells
+from pkd_jax.experiment.store import (CellStore, atomic_write_csv, atomic_write_json, cell_commits, commit_comment,
+                                     progress, provenance, run_cells, write_table)
 from pkd_jax.teacher.mlse4pol import PTMParams, identify, psi_mtm, sample_ptm
 from pkd_jax.core.train import config_record, hyper
 from pkd_jax.core.types import Samples
@@ -183,7 +198,7 @@ def train_cell(name: str, spec, theta: PTMParams, data, key, ts: TrainSetup, arm
     """Train one learner (:func:`train_members`) and export every member as a model file."""
     cfg, hp, grid = spec
     res, t, choice = train_members(name, spec, theta, data, key, ts, arm, psi)
-    settings0, _ = controller.default_settings(arm.n)
+    settings0, _ = default_settings(arm.n)
     files = []
     for s in range(ts.seeds):
         pick = lambda tree: jax.tree.map(lambda x: x[s], tree)  # noqa: E731
@@ -236,5 +251,246 @@ def train_all(store: CellStore, arm, key, ts: TrainSetup, out: Path, timing: dic
     return done["teacher"], {n: done[f"train_{n}"] for n in specs}
 
 
-__all__ = ["BEYOND", "LEARNERS", "TrainSetup", "cell_configs", "make_data", "revolute_of", "safe_limits", "stack_members", "teacher_cell",
-           "theta_from", "theta_json", "train_all", "train_cell", "train_members"]
+# ----------------------------------------------------------------------------- the whole study
+QUICK = dict(points=4, real_points=1, seeds=1, max_epochs=120, teacher_samples=3000, dense=1200, test=600,
+             physics_dt=0.002, settle=0.2)
+"""The smoke-run preset (``DriftStudyConfig.quick()``)."""
+PAPER_TABLE1 = {"note": "real MTMs, paper Table I: joint drift in deg averaged over 6 joints, mean +- std, MTM 1/2/3",
+                "PTM": [[0.7, 2.4], [2.0, 2.9], [1.3, 0.5]], "LfS": [[6.1, 14.9], [5.5, 12.8], [6.9, 6.7]],
+                "PKD": [[1.0, 5.7], [2.1, 5.2], [2.0, 7.2]]}
+PLOTTED = ("PTM", "PTM_lsq", "LfS", "PKD", "residual", "residual-ensemble", "potential", "potential-PKD")
+
+
+class DriftStudyConfig(NamedTuple):
+    """One drift study (the options of ``sweeps/drift_study.py``); every default written here once."""
+
+    arm_choice: ArmChoice = ArmChoice(arm="ideal")
+    points: int = 400               # random test poses
+    real_points: int | None = None  # real drift-test poses per arm (None: all)
+    data_dir: str | None = None     # folder of <ARM>_<SN> folders with drift-test poses (None or absent: none)
+    seeds: int = 5
+    max_epochs: int = 2000
+    teacher_samples: int = 30000
+    dense: int = 15000
+    test: int = 15000
+    valid: int = 160
+    low_bias: float = 9.0
+    duration: float = 2.0           # controller-only phase, s
+    physics_dt: float = 0.001
+    approach: float = 0.3           # ready -> test pose move, s
+    settle: float = 0.3             # hold at the test pose before the switch, s
+    vel_limit: float = 1.0          # safety stop above this joint speed, rad/s
+    offset_deg: float = 5.0         # ready pose offset per joint, deg
+    env_batch: int | None = None    # None: vmap every environment; an int: environments per lax.map chunk
+    seed: int = 0
+    beyond: bool = False
+    grid_per_joint: int = 4
+    quick: bool = False             # recorded only
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per 2 ms control period."""
+        return int(round(0.002 / self.physics_dt))
+
+    @classmethod
+    def quick_preset(cls, **kw) -> "DriftStudyConfig":
+        """The smoke-run sizes (:data:`QUICK`), other fields from ``kw``."""
+        return cls(**{**QUICK, "quick": True, **kw})
+
+
+# ------------------------------------------------------------------------------ drift test
+def pose_sets(arm, key, a, mjcf: bool = False) -> tuple[dict, dict]:
+    """({set: (ready poses, test poses)}, {set: counts}): the random poses and, if the data are
+    there, the real arms' drift-test poses (MTML mirrored into the simulated right arm)."""
+    sets = {"random": random_drift_points(jax.random.fold_in(key, 6), a.points, arm.limits, a.offset_deg)}
+    data_dir = Path(a.data_dir) if a.data_dir is not None else None
+    if not mjcf and a.data_dir is not None and a.real_points != 0 and data_dir.is_dir():   # the MTMs' poses fit the MTM only
+        for arm_dir in sorted(p for p in data_dir.iterdir() if p.is_dir()):
+            try:
+                rq, qq = load_drift_points(arm_dir)
+            except (FileNotFoundError, ValueError) as e:
+                progress(f"{arm_dir.name}: no drift points ({e})")
+                continue
+            if arm_dir.name.upper().startswith("MTML"):
+                rq, qq = rq * MTML_TO_SIM, qq * MTML_TO_SIM
+            k = len(qq) if a.real_points is None else min(a.real_points, len(qq))
+            sets[arm_dir.name] = (rq[:k], qq[:k])
+    info = {k: {"points": int(len(q)), "inside_sim_limits": int(within(q, arm.limits, 1e-9).sum()),
+                "ready_inside_sim_limits": int(within(r, arm.limits, 1e-9).sum())} for k, (r, q) in sets.items()}
+    return sets, info
+
+
+def make_controllers(teacher: dict, members: dict, beyond: bool) -> list:
+    """The controllers under test: PTM, PTM_lsq, LfS, PKD, exact model, gravity only (and with
+    --beyond the seed ensembles, the residual student alone and as an ensemble, and the
+    physics-structured nets of :data:`pkd_jax.studies.drift.study.BEYOND`, member by member)."""
+    theta = theta_from(teacher["theta"])
+    nets = {n: stack_members(m) for n, m in members.items()}
+    out = [ptm_controller(theta, "PTM"), ptm_controller(theta_from(teacher["theta_lsq"]), "PTM_lsq"),
+           net_controller(*nets["LfS"], "LfS"), net_controller(*nets["PKD"], "PKD"),
+           exact_model("exact model"), gravity_only("gravity only")]
+    if beyond:
+        out += [net_controller(*nets["LfS"], "LfS-ensemble", combine="mean"),
+                net_controller(*nets["PKD"], "ensemble", combine="mean"),
+                net_controller(*nets["residual"], "residual", base=theta),
+                net_controller(*nets["residual"], "residual-ensemble", base=theta, combine="mean")]
+        out += [net_controller(*nets[n], n) for n in BEYOND if n != "residual" and n in nets]
+    return out
+
+
+def rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a, psi=psi_mtm, tip=MTM_DH, mjcf: bool = False) -> dict:
+    """One jitted rollout of every controller at every pose, as a cell (lists, NaN -> None)."""
+    e = sum(c.members for c in controllers) * len(q_test)
+    progress(f"drift rollout: {len(q_test)} poses x {len(controllers)} controllers ({e} environments), "
+             f"{a.duration} s at 500 Hz, physics {1 / a.physics_dt:.0f} Hz, one jitted call on {jax.default_backend()}")
+    # an --mjcf arm's inertias are its file's (explicit inertials); the MTM's are placeholders for
+    # statics, replaced by realistic ones (pkd_jax.arms.dynamics.dynamics_model)
+    dyn = make_dynamics(arm, arm.mj_model) if mjcf else None
+    res = run_drift(arm, ready, q_test, controllers, settings, dcfg, revolute=(True,) * arm.n,
+                          env_batch=a.env_batch, dh=tip, psi=psi, dyn=dyn)
+    t = res.timing
+    progress(f"rollout: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s ({t['us_per_env_step']:.0f} us per "
+             f"environment and physics step)")
+    cell = {"timing": res.timing,
+            **{f: {n: np.asarray(getattr(res, f)[n]).round(6).tolist() for n in res.drift_deg}
+               for f in ("drift_deg", "tip_mm", "tip_deg", "t_stop", "vmax")},
+            "unsafe": {n: np.asarray(res.unsafe[n]).tolist() for n in res.drift_deg}}
+    cell["t_stop"] = {n: [[None if np.isnan(x) else x for x in row] for row in v] for n, v in cell["t_stop"].items()}
+    return cell
+
+
+def result_of(cell: dict) -> DriftResult:
+    """The DriftResult (without positions) of a stored rollout cell."""
+    arr = lambda f, dtype=None: {n: np.asarray(v, dtype) for n, v in cell[f].items()}  # noqa: E731
+    return DriftResult(
+        q0={}, q_end={}, drift_deg=arr("drift_deg"), tip_mm=arr("tip_mm"), tip_deg=arr("tip_deg"),
+        unsafe=arr("unsafe", bool), vmax=arr("vmax"),
+        t_stop={n: np.asarray([[np.nan if x is None else x for x in r] for r in v]) for n, v in cell["t_stop"].items()})
+
+
+def gc_settings(teacher: dict, n: int = 6):
+    """(GCSettings, fields taken from the dVRK defaults): the dVRK json defaults
+    (:func:`pkd_jax.deploy.default_settings` for n joints) with the simulated arm's safe
+    torque limits."""
+    settings, defaulted = default_settings(n)
+    settings = with_limits(settings, teacher["safe_lower"], teacher["safe_upper"])
+    return settings, [f for f in defaulted if not f.startswith("safe_")]
+
+
+# ----------------------------------------------------------------------------- the study
+def run(a: DriftStudyConfig, out: str | Path, argv=None, recompute: bool = False) -> dict:
+    """The drift study: train (or reuse) the teacher and the members, run (or reuse) the rollout,
+    report (:func:`report`); the results dict."""
+    t_start = time.time()
+    out = Path(out)
+    choice = a.arm_choice.resolved()
+    arm_info, psi, tip, noise, arm_id, arm_name = None, psi_mtm, MTM_DH, None, None, choice.arm
+    if choice.mjcf is not None:
+        arm, psi, noise, arm_id, arm_info = mjcf_setup(choice)
+        arm_name, source, static = "mjcf", str(choice.mjcf), {}
+        tip = tip_pose_fn(arm)
+        inputs = arm_inputs(arm)
+    else:
+        named = registry.load_named(choice.arm)
+        arm, source = named.arm, named.source
+        static = {} if choice.arm == "ideal" else {"static_factor": tuple(named.static_factor)}
+        if choice.arm != "ideal":
+            noise = named.noise
+        inputs = arm_inputs(arm)
+    store = CellStore(out, inputs)
+    if recompute:
+        for p in store.dir.glob("*.json"):
+            p.unlink()
+    (out / "models").mkdir(parents=True, exist_ok=True)
+    ts = TrainSetup(seed=a.seed, seeds=a.seeds, valid=a.valid, dense=a.dense, test=a.test, low_bias=a.low_bias,
+                    teacher_samples=a.teacher_samples, max_epochs=a.max_epochs, beyond=a.beyond, arm=arm_name,
+                    noise=noise, grid_per_joint=a.grid_per_joint, arm_id=arm_id)
+    key = jax.random.PRNGKey(a.seed)
+    timing = {}
+    teacher, trained = train_all(store, arm, key, ts, out, timing, psi)
+    timing.update({f"train_{n}": c["timing"] for n, c in trained.items()})
+    members = {n: [load_model(f) for f in c["files"]] for n, c in trained.items()}
+    sets, set_info = pose_sets(arm, key, a, choice.mjcf is not None)
+    ready = np.concatenate([r for r, _ in sets.values()])
+    q_test = np.concatenate([q for _, q in sets.values()])
+    bounds = np.cumsum([0] + [len(q) for _, q in sets.values()])
+    settings, defaulted = gc_settings(teacher, arm.n)
+    controllers = make_controllers(teacher, members, a.beyond)
+    dcfg = DriftConfig(physics_dt=a.physics_dt, substeps=a.substeps, duration=a.duration,
+                             approach_s=a.approach, settle_s=a.settle, vel_limit=a.vel_limit, **static)
+    r_conf = {"train": cell_configs(ts, revolute_of(arm))[2], "teacher_scale": teacher["scale"], "drift": dcfg._asdict(),
+              "sets": {k: v["points"] for k, v in set_info.items()}, "offset_deg": a.offset_deg,
+              "settings": {k: np.asarray(v).tolist() for k, v in settings._asdict().items()}}
+    if arm_id is not None:
+        r_conf["arm_id"] = arm_id
+    cell = run_cells(store, [("rollout", r_conf)],
+                     lambda _: rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a, psi, tip,
+                                                 choice.mjcf is not None))["rollout"]
+    timing["rollout"] = cell["timing"]
+    res = result_of(cell)
+    per_set = {}
+    for i, k in enumerate(sets):
+        m = np.zeros(len(q_test), bool)
+        m[bounds[i]:bounds[i + 1]] = True
+        per_set[k] = {c.name: summarise_drift(res, c.name, m) for c in controllers}
+    timing["wall_s"] = time.time() - t_start
+    results = {
+        "controllers": per_set["random"],
+        "real_points": {k: {"controllers": v, **set_info[k]} for k, v in per_set.items() if k != "random"},
+        "sets": set_info,
+        "teacher": {kk: teacher[kk] for kk in ("scale", "avg_rrmse", "best_lsq_avg_rrmse")},
+        "settings": {"source": "dVRK json defaults (pkd_jax.deploy.controller.DVRK_DEFAULTS) for " + ", ".join(defaulted)
+                     + "; safe torque limits from the simulated arm's torque range + 0.1 N*m",
+                     "period_s": CONTROL_PERIOD, "dq_unit": "rad per control tick",
+                     **{kk: np.asarray(v).round(8).tolist() for kk, v in settings._asdict().items()}},
+        "training": {n: {"stop_epoch": c["stop_epoch"]} for n, c in trained.items()},
+        "paper_table1": PAPER_TABLE1,
+        "timing": timing,
+        **({} if arm_info is None else {"arm": arm_info}),
+        "config": {"arm": arm_name, "arm_source": source,
+                   "points": a.points, "real_points": a.real_points, "seeds": a.seeds, "max_epochs": a.max_epochs,
+                   "T_p": a.teacher_samples, "drift": dcfg._asdict(), "offset_deg": a.offset_deg,
+                   "quick": a.quick, "beyond": a.beyond, "device": str(jax.devices()[0]),
+                   **{n: {"cfg": spec[0]._asdict(), "hyper": spec[1]} for n, spec in cell_configs(ts, revolute_of(arm))[1].items()
+                      if n in LEARNERS}},
+        "cell_commits": cell_commits({"rollout": cell, **{f"train_{n}": c for n, c in trained.items()}, "teacher": teacher}),
+        "provenance": provenance(argv, inputs),
+    }
+    report(results, out)
+    return results
+
+
+def report(results: dict, out: Path) -> None:
+    """results.json, results.csv (the commit in its first line), one bar plot per pose set and
+    the table (printed and saved as table.txt)."""
+    out = Path(out)
+    atomic_write_json(out / "results.json", results)
+    duration = results["config"]["drift"]["duration"]
+    per_set = {"random": results["controllers"], **{k: v["controllers"] for k, v in results["real_points"].items()}}
+    n_j = len(next(iter(results["controllers"].values()))["joint_drift_deg_mean"])
+    rows = [["set", "controller", "members", "points", "avg_deg_mean", "avg_deg_std", "tip_mm_mean", "tip_deg_mean",
+             "unsafe_points"] + [f"J{j + 1}_deg_mean" for j in range(n_j)] + [f"J{j + 1}_deg_std" for j in range(n_j)]]
+    lines = [f"drift after {duration} s (deg, mean +- std over members x poses; unsafe = safety stops)"]
+    for k, tab in per_set.items():
+        n_pts = results["sets"][k]["points"]
+        lines.append(f"  {k} ({n_pts} poses)")
+        for n, r in tab.items():
+            rows.append([k, n, r["members"], r["points"], r["avg_deg_mean"], r["avg_deg_std"], r["tip_mm_mean"],
+                         r["tip_deg_mean"], r["unsafe_points"], *r["joint_drift_deg_mean"], *r["joint_drift_deg_std"]])
+            lines.append(f"    {n:>13}: avg {r['avg_deg_mean']:7.3f} +- {r['avg_deg_std']:7.3f}  tip {r['tip_mm_mean']:7.2f} mm "
+                         f"{r['tip_deg_mean']:6.2f} deg  unsafe {r['unsafe_points']}/{r['points']}")
+        table = {n: {"per_joint_mean": r["joint_drift_deg_mean"], "per_joint_std": r["joint_drift_deg_std"],
+                     "avg_mean": r["avg_deg_mean"], "avg_std": r["avg_deg_std"]} for n, r in tab.items() if n in PLOTTED}
+        bars_per_joint(table, f"simulated drift test, {k} poses ({n_pts}), {duration} s",
+                       out / f"drift_{k}.png", ylabel="joint drift (deg)")
+    atomic_write_csv(out / "results.csv", rows, commit_comment(results.get("provenance", {})))
+    t, tm = results["timing"]["rollout"], results["timing"]
+    lines.append(f"  rollout: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s, {t['envs']} envs x "
+                 f"{t['physics_steps']} steps on {t['backend']}; wall {tm['wall_s']:.0f} s")
+    write_table(out, lines)
+
+
+
+__all__ = ["BEYOND", "DriftStudyConfig", "LEARNERS", "QUICK", "TrainSetup", "cell_configs", "gc_settings", "make_controllers",
+           "make_data", "pose_sets", "report", "result_of", "revolute_of", "rollout_cell", "run", "safe_limits",
+           "stack_members", "teacher_cell", "theta_from", "theta_json", "train_all", "train_cell", "train_members"]
