@@ -108,6 +108,45 @@ def _arm_side(name: str) -> str:
     return side if side in _J4_RANGE_DEG else "MTML"
 
 
+CONFIG_NAME = "dataCollection_config_customized.json"
+"""The dVRK data-collection config of an arm folder: joint limits (degrees) and the joint 2 + 3
+coupling limit used when the recordings were made."""
+
+
+def read_limits_config(path: str | Path) -> JointLimits:
+    """Joint limits (radians) of a dVRK ``dataCollection_config_customized.json``; ValueError
+    naming the file and the missing or malformed field."""
+    path = Path(path)
+    try:
+        cfg = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"limits config not found: {path}") from None
+    except ValueError as e:
+        raise ValueError(f"{path}: not a JSON file ({e})") from None
+    if not isinstance(cfg, dict):
+        raise ValueError(f"{path}: expected a JSON object")
+    for k in ("joint_pos_lower_limit", "joint_pos_upper_limit"):
+        if k not in cfg:
+            raise ValueError(f"{path}: missing field '{k}'")
+    coupling = None
+    if "coupling_index_list" in cfg:
+        try:
+            ci = [int(c) - 1 for c in cfg["coupling_index_list"]]   # 1-based joint numbers
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: 'coupling_index_list' must be two joint numbers") from None
+        for k in ("coupling_lower_limit", "coupling_upper_limit"):
+            if k not in cfg:
+                raise ValueError(f"{path}: 'coupling_index_list' given but field '{k}' is missing")
+        if len(ci) != 2:
+            raise ValueError(f"{path}: 'coupling_index_list' must be two joint numbers, got {cfg['coupling_index_list']}")
+        coupling = (ci[0], ci[1])
+    try:
+        return make_limits(cfg["joint_pos_lower_limit"], cfg["joint_pos_upper_limit"], coupling,
+                           cfg.get("coupling_lower_limit", -np.inf), cfg.get("coupling_upper_limit", np.inf))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: malformed limits ({e})") from None
+
+
 def load_arm_dir(arm_dir: str | Path, require: tuple[str, ...] = ("uniform/N4",)) -> ArmData:
     """Load every split of one ``<ARM>_<SN>`` folder (the one that holds ``real/``).
 
@@ -131,22 +170,9 @@ def load_arm_dir(arm_dir: str | Path, require: tuple[str, ...] = ("uniform/N4",)
                 want = str(real / r / "D6_SinCosInput" / "data" / "*.mat")
             raise FileNotFoundError(f"{name}: split '{r}' is missing (looked for {want})")
 
-    cfg_path = real / "dataCollection_config_customized.json"
+    cfg_path = real / CONFIG_NAME
     if cfg_path.exists():
-        cfg = json.loads(cfg_path.read_text())
-        for k in ("joint_pos_lower_limit", "joint_pos_upper_limit"):
-            if k not in cfg:
-                raise ValueError(f"{cfg_path}: missing field '{k}'")
-        coupling = None
-        if "coupling_index_list" in cfg:
-            ci = [int(c) - 1 for c in cfg["coupling_index_list"]]   # 1-based joint numbers
-            for k in ("coupling_lower_limit", "coupling_upper_limit"):
-                if k not in cfg:
-                    raise ValueError(f"{cfg_path}: 'coupling_index_list' given but field '{k}' is missing")
-            coupling = (ci[0], ci[1])
-        limits = make_limits(cfg["joint_pos_lower_limit"], cfg["joint_pos_upper_limit"], coupling,
-                             cfg.get("coupling_lower_limit", -np.inf), cfg.get("coupling_upper_limit", np.inf))
-        source = cfg_path.name
+        limits, source = read_limits_config(cfg_path), cfg_path.name
     else:
         limits, source = None, "inferred from data"
 

@@ -1,0 +1,572 @@
+"""Which poses to record next on an arm: a batch of K configurations inside the joint limits,
+each with the direction to approach it from, in a short visiting order.
+
+Two criteria, one per situation:
+
+- **An ensemble exists** (:func:`ensemble_spread_fn`): score every candidate pose by the
+  ensemble's predictive spread (:mod:`pkd_jax.experiment.uncertainty`, member disagreement
+  plus the student–teacher gap), per joint and per approach direction. Per joint the plan
+  approaches from the direction (u = 1 positive, 0 negative, paper eq. 5) whose spread is the
+  larger: the net of that direction is the one the recording teaches (:func:`pose_scores`).
+  :func:`greedy_batch` takes the candidate of largest score, then multiplies every other
+  candidate's score by 1 - exp(-d^2 / (2 l^2)), d the distance to the nearest pose already
+  recorded or already chosen, in joint coordinates scaled by each joint's range (so 1 is a
+  joint's whole travel), l = :data:`LENGTH_SCALE`; recorded poses penalise from the start.
+  A batch is therefore never K copies of the one region the ensemble is least sure about.
+- **Teacher only** (no ensemble yet, :func:`d_optimal`): a greedy D-optimal design on the
+  identification regressor of the physical teacher (eq. 20: g dpsi/dq and the per-joint,
+  per-direction polynomial terms, as :func:`pkd_jax.teacher.mlse4pol.identify` stacks them).
+  Each step adds the candidate whose rows raise log det of the information matrix the most;
+  per joint its direction is the one whose row has the larger leverage. The information
+  matrix starts at ridge * I (plus the rows of poses already recorded), its columns scaled to
+  unit RMS over the candidate pool so that the ridge is relative.
+
+Candidates come from :func:`candidate_pool` (uniform inside the box and the coupling limit,
+:func:`pkd_jax.core.sampling.sample_q`) or from the caller (a grid). :func:`visit_order` puts
+the batch in a short open path from a start pose (nearest neighbour, then 2-opt; Euclidean
+distance in radians). :func:`plan_poses` runs it all; :func:`write_plan` and :func:`plot_plan`
+write the CSV (degrees) and the figure. Arrays in, arrays out; host numpy in float64.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from types import SimpleNamespace
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from matplotlib.figure import Figure
+from scipy.spatial import cKDTree
+
+from pkd_jax.core.jaxutil import CompileCache
+from pkd_jax.core.sampling import check_within, sample_q
+from pkd_jax.core.types import JointLimits
+from pkd_jax.experiment.results import predict_runs
+from pkd_jax.experiment.store import atomic_write_csv
+from pkd_jax.experiment.uncertainty import GAP_WEIGHT, ensemble_spread
+from pkd_jax.recordings.dfnn4gcc import CONFIG_NAME, read_limits_config
+from pkd_jax.teacher.mlse4pol import DEGREE, gravity_regressor, psi_mtm, ptm_both, ptm_predict
+
+LENGTH_SCALE = 0.2
+"""Length l of the distance penalty, in range-normalised joint coordinates (a fifth of each
+joint's travel): a candidate at distance l from a chosen or recorded pose keeps 39 % of its
+score, one at 2 l keeps 86 %."""
+RIDGE = 1e-6
+"""Ridge of the D-optimal information matrix (its columns have unit RMS over the pool)."""
+N_POOL = 4000
+"""Default number of candidate poses drawn inside the limits."""
+
+_gravity_jit = jax.jit(gravity_regressor, static_argnums=1)
+_ptm_both_jit = jax.jit(ptm_both, static_argnums=2)
+_ptm_predict_jit = jax.jit(ptm_predict, static_argnums=3)
+_POOL_DRAWS = CompileCache(maxsize=4)
+
+
+# ------------------------------------------------------------------------------- inputs
+def limits_from_config(path: str | Path) -> JointLimits:
+    """Joint limits (radians) from a dVRK ``dataCollection_config_customized.json``
+    (:func:`pkd_jax.recordings.dfnn4gcc.read_limits_config`, the loader's own reader)."""
+    return read_limits_config(path)
+
+
+def _q2(q, name: str, n: int | None = None) -> np.ndarray:
+    a = np.asarray(q, np.float64)
+    if a.ndim != 2 or (n is not None and a.shape[1] != n):
+        want = f"(N, {n})" if n is not None else "(N, n)"
+        raise ValueError(f"{name} must have shape {want}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return a
+
+
+def _u2(u, shape: tuple, name: str) -> np.ndarray:
+    a = np.asarray(u, np.float64)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    if np.any((a != 0) & (a != 1)):
+        raise ValueError(f"{name} must hold directions 0 (negative) or 1 (positive)")
+    return a
+
+
+def candidate_pool(limits: JointLimits, n: int = N_POOL, seed: int = 0) -> np.ndarray:
+    """(n, dof) candidate poses, uniform inside the box and the coupling limit (float64)."""
+    if n < 1:
+        raise ValueError(f"candidate_pool: n must be >= 1, got {n}")
+    key = (int(n), limits.lower.tobytes(), limits.upper.tobytes(), limits.coupling,
+           float(limits.coupling_lower), float(limits.coupling_upper))
+    with jax.enable_x64(True):   # one compiled program per (n, limits): sample_q's n and limits are static
+        draw = _POOL_DRAWS.get(key, lambda: jax.jit(lambda k: sample_q(k, n, limits, jnp.float64)))
+        return np.asarray(draw(jax.random.PRNGKey(seed)))
+
+
+def normalise(q, limits: JointLimits) -> np.ndarray:
+    """q in range-normalised coordinates (q - lower) / (upper - lower): 0..1 over each joint."""
+    return (np.asarray(q, np.float64) - limits.lower) / (limits.upper - limits.lower)
+
+
+# ------------------------------------------------------------------ ensemble criterion
+def direction_spreads(pos, neg, ptm_pos=None, ptm_neg=None, gap_weight: float = GAP_WEIGHT) -> np.ndarray:
+    """(Nc, n, 2) spread per pose, joint and direction, index 0 = negative (u = 0), 1 = positive.
+
+    ``pos``, ``neg`` (M, Nc, n): the members' tau+ / tau- at the candidates; ``ptm_pos``,
+    ``ptm_neg`` (Nc, n): the teacher's, for the gap term (both or neither)
+    (:func:`pkd_jax.experiment.uncertainty.ensemble_spread`).
+    """
+    if (ptm_pos is None) != (ptm_neg is None):
+        raise ValueError("direction_spreads: give both ptm_pos and ptm_neg, or neither")
+    _, s_pos = ensemble_spread(pos, ptm_pos, gap_weight)
+    _, s_neg = ensemble_spread(neg, ptm_neg, gap_weight)
+    if s_pos.shape != s_neg.shape:
+        raise ValueError(f"direction_spreads: pos gives {s_pos.shape}, neg {s_neg.shape}")
+    return np.stack([s_neg, s_pos], axis=-1)
+
+
+def pose_scores(spreads, reduce: str = "max", weight=None) -> tuple[np.ndarray, np.ndarray]:
+    """(score (Nc,), u (Nc, n)) from per-direction spreads (Nc, n, 2) (:func:`direction_spreads`).
+
+    Per joint u = the direction of the larger spread (positive on a tie) and that spread,
+    times ``weight`` (n,) (e.g. 1 / RMS torque per joint, so that joints of small torques
+    count as much as in the RRMSE, or calibrated scale / RMS torque); ``reduce`` over joints:
+    "max" (the worst joint decides) or "mean".
+    """
+    s = np.asarray(spreads, np.float64)
+    if s.ndim != 3 or s.shape[-1] != 2:
+        raise ValueError(f"pose_scores: spreads must have shape (Nc, n, 2), got {s.shape}")
+    if not np.all(np.isfinite(s)) or np.any(s < 0):
+        raise ValueError("pose_scores: spreads must be finite and >= 0")
+    if reduce not in ("max", "mean"):
+        raise ValueError(f"pose_scores: reduce must be 'max' or 'mean', got {reduce!r}")
+    u = (s[..., 1] >= s[..., 0]).astype(np.float64)
+    per = s.max(-1)
+    if weight is not None:
+        w = np.asarray(weight, np.float64)
+        if w.shape != (s.shape[1],) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError(f"pose_scores: weight must be ({s.shape[1]},) finite and >= 0, got {w.shape}")
+        per = per * w
+    return (per.max(-1) if reduce == "max" else per.mean(-1)), u
+
+
+def member_predictions(params, stats, revolute, q, u, base=None, psi=psi_mtm) -> np.ndarray:
+    """(M, N, n) every member's tau(q, u) in N*m, float64: ``params`` / ``stats`` with a
+    leading member axis (a vmapped TrainResult's, or a loaded model file's
+    ``NumpyModel.params`` / ``.stats``); ``base`` (PTMParams or None), a residual student's PTM
+    base, is added to every member (:func:`pkd_jax.experiment.results.predict_runs`)."""
+    rev = tuple(bool(r) for r in revolute)
+    qj = jnp.asarray(np.asarray(q, np.float32))
+    uj = jnp.asarray(np.asarray(u, np.float32))
+    offset = None if base is None else _ptm_predict_jit(base, qj, uj, psi)
+    return np.asarray(predict_runs(SimpleNamespace(params=params, stats=stats), qj, uj, rev, offset), np.float64)
+
+
+def teacher_predictions(theta, q, u, psi=psi_mtm) -> np.ndarray:
+    """(N, n) the physical teacher's tau(q, u) in N*m, float64 (jitted
+    :func:`pkd_jax.teacher.mlse4pol.ptm_predict`): the ``ptm`` of the spread's gap term."""
+    qj = jnp.asarray(np.asarray(q, np.float32))
+    uj = jnp.asarray(np.asarray(u, np.float32))
+    return np.asarray(_ptm_predict_jit(theta, qj, uj, psi), np.float64)
+
+
+def ensemble_spread_fn(params, stats, revolute, teacher=None, base=None, gap_weight: float = GAP_WEIGHT,
+                       psi=psi_mtm) -> Callable[[np.ndarray], np.ndarray]:
+    """``spread_fn(q) -> (Nc, n, 2)`` of an ensemble (:func:`member_predictions`; M >= 2
+    members, or one member with a ``teacher``) for :func:`plan_poses`.
+
+    ``teacher`` (PTMParams or None): the physical teacher of the gap term; ``base``: a residual
+    student's PTM base, added to every member.
+    """
+
+    def spread_fn(q) -> np.ndarray:
+        q = np.asarray(q, np.float64)
+        one, zero = np.ones_like(q), np.zeros_like(q)
+        pos = member_predictions(params, stats, revolute, q, one, base, psi)
+        neg = member_predictions(params, stats, revolute, q, zero, base, psi)
+        tp = tn = None
+        if teacher is not None:
+            qj = jnp.asarray(q, jnp.float32)
+            tp, tn = (np.asarray(t, np.float64) for t in _ptm_both_jit(teacher, qj, psi))
+        return direction_spreads(pos, neg, tp, tn, gap_weight)
+
+    return spread_fn
+
+
+def greedy_batch(cand, score, k: int, limits: JointLimits, recorded=None,
+                 length_scale: float = LENGTH_SCALE) -> tuple[np.ndarray, np.ndarray]:
+    """(index (k,), penalised score at the pick (k,)): k distinct candidates, greedily.
+
+    ``cand`` (Nc, n) radians, ``score`` (Nc,) >= 0, ``recorded`` (N0, n) poses already
+    measured. Step i takes the candidate of the largest score x (1 - exp(-d^2 / (2 l^2))),
+    d its distance to the nearest recorded or already chosen pose in range-normalised
+    coordinates (:func:`normalise`), l = ``length_scale``.
+    """
+    c = _q2(cand, "cand", limits.lower.size)
+    sc = np.asarray(score, np.float64)
+    if sc.shape != (len(c),):
+        raise ValueError(f"greedy_batch: score must have shape ({len(c)},), got {sc.shape}")
+    if not np.all(np.isfinite(sc)) or np.any(sc < 0):
+        raise ValueError("greedy_batch: score must be finite and >= 0")
+    if not 1 <= k <= len(c):
+        raise ValueError(f"greedy_batch: k must be in [1, {len(c)}] (the candidates), got {k}")
+    if not length_scale > 0:
+        raise ValueError(f"greedy_batch: length_scale must be > 0, got {length_scale}")
+    z = normalise(c, limits)
+    d2 = np.full(len(c), np.inf)
+    if recorded is not None:
+        r = _q2(recorded, "recorded", limits.lower.size)
+        if len(r):
+            d2 = cKDTree(normalise(r, limits)).query(z, k=1)[0] ** 2
+    taken = np.zeros(len(c), bool)
+    idx, got = np.empty(k, np.int64), np.empty(k)
+    for i in range(k):
+        pen = sc * -np.expm1(-d2 / (2.0 * length_scale ** 2))
+        pen[taken] = -np.inf
+        j = int(np.argmax(pen))
+        idx[i], got[i], taken[j] = j, pen[j], True
+        d2 = np.minimum(d2, ((z - z[j]) ** 2).sum(-1))
+    return idx, got
+
+
+# ---------------------------------------------------------------- teacher criterion
+def _features(q, psi, degree) -> tuple[np.ndarray, np.ndarray]:
+    """(g dpsi/dq (N, n, K), q_j^0..degree (N, n, d + 1)) at q (N, n), float64. The rows are
+    padded to a power of two (at least 1024) for the jitted regressor, so that pools, designs
+    and recorded sets of many sizes share a few compiled programs."""
+    q = np.asarray(q, np.float64)
+    rows = max(1024, 1 << max(len(q) - 1, 0).bit_length())
+    padded = np.concatenate([q, np.zeros((rows - len(q), q.shape[1]))])
+    with jax.enable_x64(True):
+        yg = np.asarray(_gravity_jit(jnp.asarray(padded, jnp.float64), psi))[:len(q)]
+    return yg, q[..., None] ** np.arange(degree + 1)
+
+
+def _assemble(yg: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+    n_s, n, k = yg.shape
+    d1 = v.shape[-1]
+    rows = np.zeros((n_s, n, k + 2 * n * d1))
+    rows[..., :k] = yg
+    for j in range(n):
+        rows[:, j, k + j * d1:k + (j + 1) * d1] = u[:, j:j + 1] * v[:, j]
+        rows[:, j, k + (n + j) * d1:k + (n + j + 1) * d1] = (1 - u[:, j:j + 1]) * v[:, j]
+    return rows
+
+
+def identification_rows(q, u, psi=psi_mtm, degree: int = DEGREE) -> np.ndarray:
+    """(N, n, p) rows of the teacher's identification regressor (eq. 20) at (q, u), float64.
+
+    Columns as :func:`pkd_jax.teacher.mlse4pol.identify` stacks them: g dpsi/dq (K), then
+    u_j q_j^0..q_j^degree in joint j's positive block, then (1 - u_j) q_j^0..degree in its
+    negative block; p = K + 2 n (degree + 1). Row j of a pose is joint j's torque.
+    """
+    q = _q2(q, "q")
+    u = _u2(u, q.shape, "u")
+    return _assemble(*_features(q, psi, degree), u)
+
+
+def _information(rows: np.ndarray, scale: np.ndarray, ridge: float) -> np.ndarray:
+    """ridge I + A^T A of identification rows (..., p), columns divided by ``scale``."""
+    a = rows.reshape(-1, scale.size) / scale
+    return ridge * np.eye(scale.size) + a.T @ a
+
+
+def _recorded_rows(yg, v, recorded_u) -> np.ndarray:
+    """Rows of the recorded poses from their features; ``recorded_u`` None: both directions."""
+    if recorded_u is None:
+        q_shape = yg.shape[:2]
+        return np.concatenate([_assemble(yg, v, np.zeros(q_shape)), _assemble(yg, v, np.ones(q_shape))], axis=1)
+    return _assemble(yg, v, _u2(recorded_u, yg.shape[:2], "recorded_u"))
+
+
+def _log_det(m: np.ndarray) -> float:
+    return float(2.0 * np.log(np.diag(np.linalg.cholesky(m))).sum())
+
+
+def information_log_det(q, u, scale, ridge: float = RIDGE, recorded=None, recorded_u=None,
+                        psi=psi_mtm, degree: int = DEGREE) -> float:
+    """log det(ridge I + A^T A) of the poses (q, u) (and any recorded ones; ``recorded_u`` None:
+    both directions of each), A their identification rows with columns divided by ``scale``
+    (:attr:`Design.scale`, so that designs compare under one scaling)."""
+    q = _q2(q, "q")
+    sc = np.asarray(scale, np.float64)
+    rows = identification_rows(q, u, psi, degree).reshape(-1, sc.size)
+    if recorded is not None and len(recorded):
+        r = _q2(recorded, "recorded", q.shape[1])
+        rows = np.concatenate([rows, _recorded_rows(*_features(r, psi, degree), recorded_u).reshape(-1, sc.size)])
+    return _log_det(_information(rows, sc, ridge))
+
+
+class Design(NamedTuple):
+    """A greedy D-optimal batch (:func:`d_optimal`)."""
+
+    index: np.ndarray    # (k,) rows of the candidate pool, in pick order
+    u: np.ndarray        # (k, n) direction per joint, 1 positive / 0 negative
+    log_det: np.ndarray  # (k + 1,) log det of the information matrix before the first pick and after each
+    scale: np.ndarray    # (p,) the column scaling (unit RMS over the pool's rows)
+
+
+def d_optimal(cand, k: int, recorded=None, recorded_u=None, ridge: float = RIDGE, psi=psi_mtm,
+              degree: int = DEGREE) -> Design:
+    """Greedy D-optimal choice of k distinct candidates (Nc, n) on the teacher's regressor.
+
+    Step: per candidate and joint take the direction whose row has the larger leverage
+    a M^-1 a^T, then the candidate of largest gain log det(I + A M^-1 A^T) (its n rows A);
+    M and every candidate's Gram matrix are updated by the Woodbury identity (no p x p
+    solve per candidate). Each gain is > 0, so log det rises at every step.
+    """
+    c = _q2(cand, "cand")
+    nc, n = c.shape
+    if not 1 <= k <= nc:
+        raise ValueError(f"d_optimal: k must be in [1, {nc}] (the candidates), got {k}")
+    if not ridge > 0:
+        raise ValueError(f"d_optimal: ridge must be > 0, got {ridge}")
+    r = None if recorded is None else _q2(recorded, "recorded", n)
+    yg, v = _features(c if r is None else np.concatenate([c, r]), psi, degree)   # one compiled shape
+    yg_c, v_c = yg[:nc], v[:nc]
+    rows = np.concatenate([_assemble(yg_c, v_c, np.zeros((nc, n))), _assemble(yg_c, v_c, np.ones((nc, n)))], axis=1)
+    kg, d1 = yg.shape[-1], v.shape[-1]
+    p = rows.shape[-1]
+    scale = np.sqrt((rows ** 2).reshape(-1, p).mean(0))
+    scale[scale <= 0] = 1.0
+    rows /= scale
+    m = ridge * np.eye(p)
+    if r is not None and len(r):
+        m = _information(_recorded_rows(yg[nc:], v[nc:], recorded_u), scale, ridge)
+    minv = np.linalg.inv(m)
+    minv = 0.5 * (minv + minv.T)
+    b = (rows.reshape(-1, p) @ np.linalg.cholesky(minv)).reshape(nc, 2 * n, p)
+    gram = b @ b.transpose(0, 2, 1)                                   # (Nc, 2n, 2n): A M^-1 A^T
+    del b
+    # a row (joint j, direction) is [g dpsi/dq_j, the q_j powers in block (j, direction)]: with the
+    # columns' scaling folded into the features, C = rows @ w costs K + d + 1 per row, not p
+    ygs = (yg_c / scale[:kg]).reshape(-1, kg)                         # (Nc n, K)
+    vs = v_c / scale[kg:].reshape(2, n, d1)[:, None]                  # (2, Nc, n, d + 1): pos, neg blocks
+    log_det = [_log_det(m)]
+    taken = np.zeros(nc, bool)
+    idx, us = np.empty(k, np.int64), np.empty((k, n))
+    joints = np.arange(n)
+    cands = np.arange(nc)[:, None, None]
+    for i in range(k):
+        lev = np.diagonal(gram, axis1=1, axis2=2)                     # (Nc, 2n)
+        pos = lev[:, n:] >= lev[:, :n]                                # (Nc, n)
+        sel = joints + n * pos                                        # row of each joint's chosen direction
+        g = gram[cands, sel[:, :, None], sel[:, None, :]]             # (Nc, n, n)
+        gain = np.linalg.slogdet(np.eye(n) + g)[1]
+        gain[taken] = -np.inf
+        j = int(np.argmax(gain))
+        a = rows[j, sel[j]]                                           # (n, p)
+        w = minv @ a.T                                                # (p, n)
+        s_half = np.linalg.cholesky(np.linalg.inv(np.eye(n) + a @ w))
+        ws = w @ s_half                                               # M^-1 a^T S^-1/2
+        wb = ws[kg:].reshape(2, n, d1, n)                             # its pos, neg blocks
+        cg = (ygs @ ws[:kg]).reshape(nc, n, n)
+        f = np.concatenate([cg + np.einsum("cjd,jdm->cjm", vs[1], wb[1]),     # neg rows
+                            cg + np.einsum("cjd,jdm->cjm", vs[0], wb[0])], axis=1)   # pos rows
+        gram -= f @ f.transpose(0, 2, 1)                              # Woodbury: A M'^-1 A^T
+        minv -= ws @ ws.T
+        idx[i], us[i], taken[j] = j, pos[j], True
+        log_det.append(log_det[-1] + float(gain[j]))
+    return Design(idx, us, np.asarray(log_det), scale)
+
+
+# ------------------------------------------------------------------------ visiting path
+def _start(start, limits: JointLimits | None, n: int) -> np.ndarray:
+    if start is not None:
+        s = np.asarray(start, np.float64).reshape(-1)
+        if s.shape != (n,) or not np.all(np.isfinite(s)):
+            raise ValueError(f"start must be {n} finite joint angles, got {np.shape(start)}")
+        return s
+    if limits is None:
+        return np.zeros(n)
+    return np.clip(np.zeros(n), limits.lower, limits.upper)
+
+
+def path_length(q, order=None, start=None) -> float:
+    """Length (radians, Euclidean in joint space) of the open path start -> q[order[0]] -> ...;
+    ``order`` None: the given order; ``start`` None: the path begins at q[order[0]]."""
+    q = _q2(q, "q")
+    pts = q if order is None else q[np.asarray(order)]
+    if start is not None:
+        pts = np.vstack([_start(start, None, q.shape[1]), pts])
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+
+def _two_opt(d: np.ndarray, path: list[int]) -> list[int]:
+    """2-opt on an open path over the distance matrix ``d`` whose first node is fixed."""
+    p = np.asarray(path)
+    m = len(p)
+    improved = True
+    while improved:
+        improved = False
+        for i in range(1, m - 1):
+            j = np.arange(i + 1, m)
+            nxt = np.where(j + 1 < m, p[np.minimum(j + 1, m - 1)], -1)
+            old = d[p[i - 1], p[i]] + np.where(nxt >= 0, d[p[j], np.maximum(nxt, 0)], 0.0)
+            new = d[p[i - 1], p[j]] + np.where(nxt >= 0, d[p[i], np.maximum(nxt, 0)], 0.0)
+            delta = new - old
+            b = int(np.argmin(delta))
+            if delta[b] < -1e-12:
+                jj = int(j[b])
+                p[i:jj + 1] = p[i:jj + 1][::-1]
+                improved = True
+    return p.tolist()
+
+
+def visit_order(q, start=None, limits: JointLimits | None = None) -> np.ndarray:
+    """(K,) a short visiting order of the poses q (K, n), an open path from ``start``.
+
+    Nearest neighbour from ``start`` (default: the zero pose clipped into the limits' box,
+    the dVRK MTM's home; the origin without limits), then 2-opt; the same 2-opt also runs
+    on the given order, and the shorter of the two is returned, so the result is never
+    longer than the input order. Distance: Euclidean in radians (the joints move together).
+    """
+    q = _q2(q, "q")
+    kk, n = q.shape
+    if kk == 0:
+        return np.zeros(0, np.int64)
+    s = _start(start, limits, n)
+    pts = np.vstack([s, q])
+    d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
+    left = set(range(1, kk + 1))
+    nn = [0]
+    while left:
+        cur = nn[-1]
+        nxt = min(left, key=lambda x: (d[cur, x], x))
+        nn.append(nxt)
+        left.remove(nxt)
+    best = None
+    for path in (nn, list(range(kk + 1))):
+        p = _two_opt(d, path)
+        length = d[p[:-1], p[1:]].sum()
+        if best is None or length < best[0] - 1e-12:
+            best = (length, p)
+    return np.asarray(best[1][1:], np.int64) - 1
+
+
+# ----------------------------------------------------------------------------- the plan
+class Plan(NamedTuple):
+    """K poses to record, in visiting order (:func:`plan_poses`)."""
+
+    q: np.ndarray          # (K, n) radians
+    u: np.ndarray          # (K, n) direction to approach each joint from, 1 positive / 0 negative
+    score: np.ndarray      # (K,) "ensemble-spread": the pose's score (pose_scores); "d-optimal": its log-det gain
+    criterion: str         # "ensemble-spread" or "d-optimal"
+    log_det: np.ndarray    # "d-optimal": (K + 1,) log det before and after each pick (pick order); else empty
+    path_length: float     # radians, start -> the poses in order
+    start: np.ndarray      # (n,) the start pose of the path
+    pool_size: int         # candidates considered
+
+
+def plan_poses(limits: JointLimits, k: int, spread_fn: Callable | None = None, recorded=None, recorded_u=None,
+               pool=None, n_pool: int = N_POOL, seed: int = 0, start=None, length_scale: float = LENGTH_SCALE,
+               reduce: str = "max", weight=None, ridge: float = RIDGE, psi=psi_mtm) -> Plan:
+    """Plan the next k poses inside ``limits``.
+
+    ``spread_fn(q (Nc, n)) -> (Nc, n, 2)`` (:func:`ensemble_spread_fn`): the ensemble
+    criterion (:func:`pose_scores` with ``reduce`` / ``weight``, then :func:`greedy_batch`);
+    None: the teacher-only D-optimal start (:func:`d_optimal` with ``ridge`` and basis
+    ``psi``). ``recorded`` (N0, n) / ``recorded_u`` (N0, n): poses already measured (both
+    directions of each when ``recorded_u`` is None). ``pool`` (Nc, n) the candidates (every
+    row inside the limits; duplicates dropped), else ``n_pool`` drawn with ``seed``
+    (:func:`candidate_pool`). The batch is put in :func:`visit_order` from ``start``.
+    """
+    n = limits.lower.size
+    if isinstance(k, bool) or int(k) != k or k < 1:
+        raise ValueError(f"plan_poses: k must be an integer >= 1, got {k}")
+    k = int(k)
+    if pool is None:
+        cand = candidate_pool(limits, n_pool, seed)
+    else:
+        cand = _q2(pool, "pool", n)
+        check_within(cand, limits, "plan_poses: pool")
+        _, first = np.unique(cand, axis=0, return_index=True)
+        cand = cand[np.sort(first)]
+    if len(cand) < k:
+        raise ValueError(f"plan_poses: the pool has {len(cand)} distinct poses, fewer than k = {k}")
+    rec = None if recorded is None else _q2(recorded, "recorded", n)
+    if spread_fn is None:
+        des = d_optimal(cand, k, rec, recorded_u, ridge, psi)
+        idx, u, score, log_det = des.index, des.u, np.diff(des.log_det), des.log_det
+        criterion = "d-optimal"
+    else:
+        sp = np.asarray(spread_fn(cand), np.float64)
+        if sp.shape != (len(cand), n, 2):
+            raise ValueError(f"plan_poses: spread_fn returned shape {sp.shape}, want ({len(cand)}, {n}, 2)")
+        raw, u_all = pose_scores(sp, reduce, weight)
+        idx, _ = greedy_batch(cand, raw, k, limits, rec, length_scale)
+        u, score, log_det = u_all[idx], raw[idx], np.zeros(0)
+        criterion = "ensemble-spread"
+    q = cand[idx]
+    s = _start(start, limits, n)
+    order = visit_order(q, s)
+    return Plan(q[order], u[order], score[order], criterion, log_det, path_length(q, order, s), s, len(cand))
+
+
+# ------------------------------------------------------------------------------ outputs
+def write_plan(path_csv: str | Path, q, u, comment: str | None = None) -> Path:
+    """CSV of the plan in visiting order: header q1_deg..qn_deg, u1..un; angles in DEGREES
+    (4 decimals), u as 0 / 1. ``comment`` becomes a first line ``# ...``. Atomic."""
+    q = _q2(q, "q")
+    u = _u2(u, q.shape, "u")
+    n = q.shape[1]
+    header = [f"q{j + 1}_deg" for j in range(n)] + [f"u{j + 1}" for j in range(n)]
+    rows = [header] + [[f"{x:.4f}" for x in np.degrees(qi)] + [str(int(x)) for x in ui] for qi, ui in zip(q, u)]
+    return atomic_write_csv(path_csv, rows, comment)
+
+
+def plot_plan(png: str | Path, q_recorded, q_planned, limits: JointLimits, title: str = "planned poses") -> Path:
+    """PNG of the plan in degrees: one panel per pair of consecutive joints, recorded poses
+    grey, planned poses numbered in visiting order with the path drawn, the joint box dashed
+    and, on the coupled pair's panel, the coupling limit (a Figure, no pyplot state)."""
+    n = limits.lower.size
+    qp = _q2(q_planned, "q_planned", n)
+    qr = np.zeros((0, n)) if q_recorded is None else _q2(q_recorded, "q_recorded", n)
+    lo, hi = np.degrees(limits.lower), np.degrees(limits.upper)
+    pairs = [(j, j + 1) for j in range(n - 1)] or [(0, 0)]
+    if limits.coupling is not None and tuple(sorted(limits.coupling)) not in pairs:
+        pairs.append(tuple(sorted(limits.coupling)))
+    cols = min(3, len(pairs))
+    rows = int(np.ceil(len(pairs) / cols))
+    fig = Figure(figsize=(4.0 * cols, 3.6 * rows))
+    axes = np.atleast_1d(fig.subplots(rows, cols)).ravel()
+    dr, dp = np.degrees(qr), np.degrees(qp)
+    for ax, (a, b) in zip(axes, pairs):
+        if a == b:                               # one joint: angle against pose number
+            ax.plot(np.arange(len(dp)), dp[:, 0], "-o", c="C3", ms=4)
+            ax.axhline(lo[0], ls="--", c="k", lw=0.8)
+            ax.axhline(hi[0], ls="--", c="k", lw=0.8)
+            ax.set_xlabel("pose")
+            ax.set_ylabel("q1 (deg)")
+            continue
+        if len(dr):
+            ax.scatter(dr[:, a], dr[:, b], s=4, c="0.6", alpha=0.4, label=f"recorded ({len(dr)})", lw=0)
+        ax.plot(dp[:, a], dp[:, b], "-", c="C3", lw=0.8, alpha=0.6)
+        ax.scatter(dp[:, a], dp[:, b], s=18, c="C3", zorder=3, label=f"planned ({len(dp)})")
+        for i, (x, y) in enumerate(zip(dp[:, a], dp[:, b])):
+            ax.annotate(str(i + 1), (x, y), fontsize=6, xytext=(2, 2), textcoords="offset points")
+        ax.plot([lo[a], hi[a], hi[a], lo[a], lo[a]], [lo[b], lo[b], hi[b], hi[b], lo[b]], "--", c="k", lw=0.8)
+        if limits.coupling is not None and tuple(sorted(limits.coupling)) == (a, b):
+            x = np.linspace(lo[a], hi[a], 2)
+            for c in (limits.coupling_lower, limits.coupling_upper):
+                ax.plot(x, np.degrees(c) - x, ":", c="C0", lw=1.0)
+            ax.set_ylim(lo[b] - 0.05 * (hi[b] - lo[b]), hi[b] + 0.05 * (hi[b] - lo[b]))
+        ax.set_xlabel(f"q{a + 1} (deg)")
+        ax.set_ylabel(f"q{b + 1} (deg)")
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    for ax in axes[len(pairs):]:
+        ax.set_axis_off()
+    if len(axes) > len(pairs):                   # a spare panel holds the legend
+        axes[len(pairs)].legend(handles, labels, loc="center", fontsize=9)
+    else:
+        axes[0].legend(fontsize=7, loc="best")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    return Path(png)
+
+
+__all__ = ["CONFIG_NAME", "Design", "LENGTH_SCALE", "N_POOL", "Plan", "RIDGE", "candidate_pool", "d_optimal",
+           "direction_spreads", "ensemble_spread_fn", "greedy_batch", "identification_rows", "member_predictions",
+           "teacher_predictions",
+           "information_log_det", "limits_from_config", "normalise", "path_length", "plan_poses", "plot_plan",
+           "pose_scores", "visit_order", "write_plan"]
