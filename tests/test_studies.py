@@ -109,11 +109,18 @@ def test_data_efficiency_smoke_and_resume(tmp_path, capsys):
             assert len(t[m]["avg_mean"]) == 2 and len(t[m]["avg_std"]) == 2
             assert all(np.isfinite(t[m]["avg_mean"]))
         assert (tmp_path / f"data_efficiency_{name}.png").stat().st_size > 0
-    # the teachers' bias is calibrated on the dense set, not on the test set
+    # the teachers' bias is calibrated on the dense set, not on the test set; on the twin (the
+    # default arm) the best least-squares teacher is already worse than the low-bias target, so
+    # that teacher stays unperturbed (scale 0)
     for name, target in (("low_bias", 9.0), ("high_bias", 50.0)):
-        assert res["teachers"][name]["teacher"]["calibrated_on"] == "dense"
-        assert abs(res["teachers"][name]["teacher"]["dense_avg_rrmse"] - target) < 0.01
-        assert abs(res["teachers"][name]["PTM"]["avg_mean"][0] - target) < 0.25 * target
+        t = res["teachers"][name]["teacher"]
+        assert t["calibrated_on"] == "dense"
+        if t["scale"] > 0:
+            assert abs(t["dense_avg_rrmse"] - target) < 0.01
+            assert abs(res["teachers"][name]["PTM"]["avg_mean"][0] - target) < 0.25 * target
+        else:
+            assert t["dense_avg_rrmse"] >= target
+    assert res["teachers"]["high_bias"]["teacher"]["scale"] > 0
     # the selected row is one of the candidates at every size, chosen by validation score
     sel = res["teachers"]["low_bias"]["selection"]
     assert set(sel["candidates"]) == {"PTM", "LfS", "PKD"}

@@ -121,7 +121,8 @@ def arm_inputs(arm: sim.SimArm) -> dict:
     limits, friction and coupling it is used through (:class:`pkd_jax.experiment.store.CellStore` inputs)."""
     facts = {"qpos_adr": arm.qpos_adr.tolist(), "dof_adr": arm.dof_adr.tolist(), "joints": list(arm.joint_names),
              "limits": [np.asarray(arm.limits.lower).tolist(), np.asarray(arm.limits.upper).tolist(),
-                        arm.limits.coupling, float(arm.limits.coupling_lower), float(arm.limits.coupling_upper)],
+                        arm.limits.coupling, repr(float(arm.limits.coupling_lower)),
+                        repr(float(arm.limits.coupling_upper))],   # repr: +-inf where there is no coupling
              "friction": {k: np.asarray(v).tolist() for k, v in arm.friction._asdict().items()},
              "coupling": None if arm.coupling is None else {k: np.asarray(v).tolist()
                                                             for k, v in arm.coupling._asdict().items()}}
