@@ -144,8 +144,11 @@ def _write_cells(out: Path, a, mod):
     rollout: random nets stand in for trained ones."""
     from pkd_jax.studies.drift.study import theta_json
     from pkd_jax.experiment.store import CellStore
-    store = CellStore(out)
-    t_conf, cfgs, confs = mod.cell_configs(a)
+    from pkd_jax.arms import registry
+    from pkd_jax.studies.drift import study
+    from pkd_jax.studies.sim_arms import arm_inputs
+    store = CellStore(out, arm_inputs(registry.load_named("ideal").arm))   # the cells of the run's arm
+    t_conf, cfgs, confs = study.cell_configs(study.train_setup(mod.config(a)))
     th = PTMParams(jnp.zeros(10), jnp.zeros((6, 5)), jnp.zeros((6, 5)))
     js = theta_json(th)
     store.put("teacher", {"theta": js, "theta_lsq": js, "scale": 0.0, "avg_rrmse": 100.0, "best_lsq_avg_rrmse": 100.0,

@@ -378,6 +378,14 @@ def gc_settings(teacher: dict, n: int = 6):
 
 
 # ----------------------------------------------------------------------------- the study
+def train_setup(a: DriftStudyConfig, arm_name: str = "ideal", noise=None, arm_id: dict | None = None) -> TrainSetup:
+    """What the trained cells of a study depend on: its config's training fields and the arm's
+    name, measurement noise (None: the ideal MTM's) and, for an MJCF arm, its identity."""
+    return TrainSetup(seed=a.seed, seeds=a.seeds, valid=a.valid, dense=a.dense, test=a.test, low_bias=a.low_bias,
+                      teacher_samples=a.teacher_samples, max_epochs=a.max_epochs, beyond=a.beyond, arm=arm_name,
+                      noise=noise, grid_per_joint=a.grid_per_joint, arm_id=arm_id)
+
+
 def run(a: DriftStudyConfig, out: str | Path, argv=None, recompute: bool = False) -> dict:
     """The drift study: train (or reuse) the teacher and the members, run (or reuse) the rollout,
     report (:func:`report`); the results dict."""
@@ -402,9 +410,7 @@ def run(a: DriftStudyConfig, out: str | Path, argv=None, recompute: bool = False
         for p in store.dir.glob("*.json"):
             p.unlink()
     (out / "models").mkdir(parents=True, exist_ok=True)
-    ts = TrainSetup(seed=a.seed, seeds=a.seeds, valid=a.valid, dense=a.dense, test=a.test, low_bias=a.low_bias,
-                    teacher_samples=a.teacher_samples, max_epochs=a.max_epochs, beyond=a.beyond, arm=arm_name,
-                    noise=noise, grid_per_joint=a.grid_per_joint, arm_id=arm_id)
+    ts = train_setup(a, arm_name, noise, arm_id)
     key = jax.random.PRNGKey(a.seed)
     timing = {}
     teacher, trained = train_all(store, arm, key, ts, out, timing, psi)
@@ -493,4 +499,4 @@ def report(results: dict, out: Path) -> None:
 
 __all__ = ["BEYOND", "DriftStudyConfig", "LEARNERS", "QUICK", "TrainSetup", "cell_configs", "gc_settings", "make_controllers",
            "make_data", "pose_sets", "report", "result_of", "revolute_of", "rollout_cell", "run", "safe_limits",
-           "stack_members", "teacher_cell", "theta_from", "theta_json", "train_all", "train_cell", "train_members"]
+           "stack_members", "teacher_cell", "theta_from", "theta_json", "train_all", "train_cell", "train_members", "train_setup"]
