@@ -14,17 +14,28 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from pkd_jax.experiment.cli import add_run_options, check_run_options, run_cli
 from pkd_jax.experiment.store import add_recompute_option
-from pkd_jax.studies.real_arm import RealConfig, run
+from pkd_jax.studies.real_arm import RealConfig, recordings_arm, run
 
 D = RealConfig()
 
 
 def parse(argv) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--arm-dir", required=True, help="an <ARM>_<SN> folder of the DFNN4GCC layout (holds real/)")
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--arm-dir", help="an <ARM>_<SN> folder of the DFNN4GCC layout (holds real/)")
+    src.add_argument("--recordings", type=Path, metavar="FILE",
+                     help="recordings of any arm as CSV or .npz (docs/interchange.md): q1..qn (rad), u1..un, tau1..taun "
+                          "(N m), split = train / valid / test...")
+    ap.add_argument("--mjcf", type=Path, default=None,
+                    help="with --recordings: the arm's MJCF (hinge joints in the recordings' order); the teacher's "
+                         "gravity basis is derived from it (default: the MTM's basis, for 6 joints)")
+    ap.add_argument("--limits-json", type=Path, default=None,
+                    help="with --recordings: a dVRK dataCollection_config_customized.json with the joint limits "
+                         "(default: the MJCF's joint ranges, else read off the data)")
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--seeds", type=int, default=D.seeds)
     ap.add_argument("--teacher-samples", type=int, default=D.T_p, help="T^p")
@@ -33,6 +44,9 @@ def parse(argv) -> argparse.Namespace:
     ap.add_argument("--export", metavar="DIR", default=None,
                     help="write the selected row's model as DIR/<arm>_selected.npz (pkd_jax.deploy.export; its "
                          "metadata names the row, the rule and the selection scores)")
+    ap.add_argument("--export-dvrk-json", action="store_true",
+                    help="with --export: also the selected model as DIR/gc-<ARM>-<SN>.json, its MLSE4POL fit written into "
+                         "a copy of the arm's own gc json, which the dVRK console loads (pkd_jax.deploy.dvrk_json)")
     ap.add_argument("--beyond", action="store_true",
                     help="also PKD-val (lambda chosen on validation), seed ensembles and the residual student")
     ap.add_argument("--keep-outliers", action="store_true",
@@ -50,19 +64,26 @@ def parse(argv) -> argparse.Namespace:
     if a.draws < 100:
         ap.error(f"--draws must be >= 100, got {a.draws}")
     check_run_options(ap, a)
+    if a.export_dvrk_json and a.export is None:
+        ap.error("--export-dvrk-json needs --export DIR")
+    if a.recordings is None and (a.mjcf is not None or a.limits_json is not None):
+        ap.error("--mjcf and --limits-json go with --recordings")
     return a
 
 
 def config(a: argparse.Namespace) -> RealConfig:
     return RealConfig(seeds=a.seeds, T_p=a.teacher_samples, max_epochs=a.max_epochs, ablation=not a.no_ablation,
                       beyond=a.beyond, chunk=a.chunk or None, group=a.group, teacher_batch=a.teacher_batch,
-                      choose_tp=tuple(a.choose_tp), export=a.export, keep_outliers=a.keep_outliers,
+                      choose_tp=tuple(a.choose_tp), export=a.export, export_dvrk_json=a.export_dvrk_json, keep_outliers=a.keep_outliers,
                       learners=tuple(a.learners), draws=a.draws)
 
 
 def main(argv=None) -> dict:
     a = parse(argv)
-    return run(a.arm_dir, config(a), a.out, argv, recompute=a.recompute)
+    if a.recordings is None:
+        return run(a.arm_dir, config(a), a.out, argv, recompute=a.recompute)
+    arm, psi, record = recordings_arm(a.recordings, a.mjcf, a.limits_json)
+    return run(arm, config(a), a.out, argv, recompute=a.recompute, psi=psi, arm_record=record)
 
 
 if __name__ == "__main__":

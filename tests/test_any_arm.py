@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 import xml.etree.ElementTree as ET
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -313,3 +314,35 @@ def test_drift_study_mjcf_bad_input(arm3, tmp_path, capsys):
             code = e.code
         err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
         assert code == 2 and needle in err[-1], err
+
+
+def test_recordings_of_a_3_joint_arm_run_the_real_arm_study_end_to_end(arm3, tmp_path, capsys):
+    """Simulated holding torques of the 3-joint arm written as a CSV table (train / valid / test)
+    go through sweeps/real_mtm.py --recordings --mjcf: the teacher identified on the training
+    split with the basis of the MJCF, every row per joint, selection from the selection rows;
+    a malformed table gives one line naming file, row and column, and exit 2."""
+    import real_mtm
+    from pkd_jax.arms import sim
+    from pkd_jax.recordings.dfnn4gcc import ArmData
+    from pkd_jax.recordings.table import write_recordings
+    arm = load_mjcf_arm(arm3, disturbance="generated")
+    splits = {name: sim.make_samples(arm, jax.random.PRNGKey(i), n)
+              for i, (name, n) in enumerate((("train", 300), ("valid", 60), ("test", 80)))}
+    csv = write_recordings(ArmData("arm3", splits, arm.limits, "test", None, None), tmp_path / "arm3.csv")
+    res = real_mtm.main(["--recordings", str(csv), "--mjcf", str(arm3), "--out", str(tmp_path / "out"), "--seeds", "2",
+                         "--max-epochs", "30", "--teacher-samples", "500", "--no-ablation", "--draws", "200"])
+    t = res["rrmse"]["test"]
+    assert {"PTM", "LfS", "PKD", "selected"} <= set(t) and len(t["PKD"]["per_joint_mean"]) == 3
+    assert res["config"]["PTM"]["source"].startswith("least squares on train")
+    assert res["selection"]["chosen"] in res["selection"]["scores"]
+    assert res["arm_record"]["basis"] and res["arm_record"]["mjcf"] == str(arm3)
+    bad = tmp_path / "bad.csv"
+    lines = csv.read_text().splitlines()
+    head = lines[0].split(",")
+    row = lines[1].split(",")
+    row[head.index("q2")] = "nan"
+    bad.write_text("\n".join([lines[0], ",".join(row), *lines[2:]]) + "\n")
+    capsys.readouterr()
+    code = run_cli(real_mtm.main, ["--recordings", str(bad), "--mjcf", str(arm3), "--out", str(tmp_path / "o2")])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert code == 2 and len(err) == 1 and "bad.csv" in err[0] and "q2" in err[0], err

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import sys
 
 import jax
@@ -199,6 +200,11 @@ def test_the_exported_file_reproduces_each_kind_of_row(tmp_path, data_dir):
             assert m.members == 1 and abs(got - want) < 0.05
         else:
             assert abs(got - res["rrmse"]["N40"][row]["avg_mean"]) < 0.05
+        if row == "PTM":   # the teacher's file as a gc json: the MLSE4POL fit gives the dVRK tool's json back
+            ex = real_arm.export_dvrk(st, path, n_poses=3000)
+            sc = ex["test_avg_rrmse"]["N40"]
+            assert abs(sc["exported_json"] - sc["dvrk_tool_json"]) < 0.05 and abs(sc["selected_model"] - got) < 0.05
+            assert json.loads(Path(ex["path"]).read_text())["pkd_jax"]["row"] == "PTM"
     assert res["test_informed"]["residual-ensemble"]["test_informed"] is True
     assert "PKD+residual-ensemble" in res["selection"]["fenced"]
     assert not set(res["selection"]["fenced"]) & set(res["selection"]["scores"])

@@ -2,7 +2,7 @@
 
 Four roles, each with its own poses, so that no number is chosen on the poses it is judged on:
 
-- training: ``uniform/N4`` (the grid);
+- training: ``uniform/N4`` (the grid; a table of recordings: its ``train`` split);
 - early stopping: every run's stopping epoch, the choice among a learner's grid entries, and the
   least-squares PTM's order and ridge -- the even-numbered rows (0, 2, 4, ...) of the
   validation recording (``random/N160``; an arm in the older layout: its smallest random split);
@@ -25,14 +25,34 @@ SELECTION_RULE = ("early stopping, grid and PTM order/ridge on the even rows of 
                   "the selected row on its odd rows")
 
 
+TRAIN_NAMES = ("uniform/N4", "train")
+"""The training split of an arm: the DFNN4GCC grid, or a table's ``train`` split."""
+
+
+def training_split(splits: dict) -> str:
+    """The name of the training split (ValueError naming the splits present if there is none)."""
+    for k in TRAIN_NAMES:
+        if k in splits:
+            return k
+    raise ValueError(f"no training split ({' or '.join(TRAIN_NAMES)}) among {sorted(splits)}")
+
+
 def pick_splits(splits: dict) -> tuple[str, list[str]]:
-    """(validation split, test splits) of an arm folder."""
+    """(validation split, test splits) of an arm: a table's ``valid`` and ``test*`` splits, or the
+    DFNN4GCC ``random/N160`` (an arm in the older layout: its smallest random split) and the other
+    random splits."""
+    if "valid" in splits:
+        tests = [k for k in splits if k.startswith("test")]
+        if not tests:
+            raise ValueError(f"a 'valid' split needs at least one 'test...' split, found {sorted(splits)}")
+        return "valid", tests
     if "random/N160" in splits:
         valid = "random/N160"
     else:
         rnd = sorted((k for k in splits if k.startswith("random/")), key=lambda k: splits[k].q.shape[0])
         if len(rnd) < 2:
-            raise ValueError(f"need a validation and a test split under random/, found {rnd}")
+            raise ValueError(f"need a validation and a test split under random/ (or splits 'valid' and 'test'), "
+                             f"found {sorted(splits)}")
         valid = rnd[0]
     tests = [k for k in ("random/N40", "random/N400") if k in splits]
     if not tests:
@@ -54,4 +74,4 @@ def validation_roles(valid: Samples) -> tuple[Samples, Samples]:
     return early, select
 
 
-__all__ = ["SELECTION_RULE", "pick_splits", "validation_roles"]
+__all__ = ["SELECTION_RULE", "TRAIN_NAMES", "pick_splits", "training_split", "validation_roles"]

@@ -24,9 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax.deploy.controller import settings_from_dvrk
-from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData, load_arm_dir
+from pkd_jax.deploy.settings import default_settings, settings_from_dvrk
+from pkd_jax.arms.mjcf import load_mjcf_arm
+from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData, load_arm_dir, read_limits_config
+from pkd_jax.recordings.table import read_recordings
+from pkd_jax.deploy.dvrk_json import dvrk_json_name, fit_error, fit_mlse4pol, template_degrees, write_dvrk_json
 from pkd_jax.deploy.export import export_ensemble
+from pkd_jax.deploy.numpy_model import load_model
 from pkd_jax.experiment.learners import Learner, Profile, cell_spec, learner, learners, train_grid, uses_teacher
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.core.metrics import rrmse
@@ -37,8 +41,9 @@ from pkd_jax.experiment.runner import describe_timing
 from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
 from pkd_jax.experiment.store import (CellStore, atomic_write_bytes, atomic_write_csv, atomic_write_json, cell_commits,
                                      commit_comment, progress, provenance, run_cells, splits_digest, write_table)
-from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, validation_roles
-from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, ptm_predict, sample_ptm
+from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, training_split, validation_roles
+from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
+from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, ptm_predict, sample_ptm
 from pkd_jax.core.train import TrainConfig, config_record, init_params
 from pkd_jax.core.types import Stats, encoded_dim
 
@@ -59,6 +64,7 @@ class RealConfig(NamedTuple):
     teacher_batch: int = 0        # teacher minibatches of PKD (TrainConfig.teacher_batch); 0: full batch
     choose_tp: tuple = ()
     export: str | None = None     # folder: write the selected row's model as <arm>_selected.npz
+    export_dvrk_json: bool = False  # with export: also the selected model as the arm's gc json (MLSE4POL fit)
     keep_outliers: bool = False   # train and validate on rows pkd_jax.recordings.quality flags (default: excluded)
     learners: tuple = ()          # names of the registry's learners to run (default: all of the study)
     draws: int = DEFAULT_DRAWS    # bootstrap replicates of the test intervals (pkd_jax.experiment.intervals)
@@ -80,9 +86,12 @@ class RealStudy(NamedTuple):
     theta: object         # the PTM
     ptm_info: dict
     init_keys: jax.Array
-    ptm_sets: object      # (seeds, T_p, 6) teacher samples
+    ptm_sets: object      # (seeds, T_p, n) teacher samples
     base: dict
     quality: QualityReport  # implausible rows of every split (pkd_jax.recordings.quality)
+    psi: object = psi_mtm   # the teacher's potential basis (the MTM's, or an MJCF arm's)
+    revolute: tuple = REVOLUTE
+    basis: str | None = "mtm"   # its name in the numpy predictor (None: the file cannot carry this teacher)
 
 
 class Cell(NamedTuple):
@@ -94,13 +103,24 @@ class Cell(NamedTuple):
     config: dict
 
 
-def prepare(arm: ArmData, rc: RealConfig) -> RealStudy:
+def prepare(arm: ArmData, rc: RealConfig, psi=None) -> RealStudy:
+    """Splits, quality flags, the teacher and its samples of one arm. ``psi``: the teacher's
+    potential basis (default the MTM's, for a 6-joint arm; another arm needs its own, e.g.
+    :func:`pkd_jax.teacher.mjcf_basis.mjcf_potential_basis` of its MJCF)."""
+    train_name = training_split(arm.splits)
     valid_name, test_names = pick_splits(arm.splits)
+    n = int(arm.splits[train_name].q.shape[-1])
+    if psi is None and n != 6:
+        raise ValueError(f"{arm.name} has {n} joints: the MTM's teacher basis needs 6; give the arm's MJCF (--mjcf)")
+    basis = "mtm" if psi is None else None
+    psi = psi_mtm if psi is None else psi
+    if arm.gc_json is not None and n != 6:
+        raise ValueError(f"{arm.name}: a dVRK gc json describes a 6-joint MTM, the recordings have {n} joints")
     quality = check_arm(arm)
     progress(quality.summary_line())
-    train, valid_all = arm.splits["uniform/N4"], arm.splits[valid_name]
+    train, valid_all = arm.splits[train_name], arm.splits[valid_name]
     if not rc.keep_outliers:   # implausible rows leave training and validation (mask 0), reported
-        train = exclude(train, quality.flags, "uniform/N4")
+        train = exclude(train, quality.flags, train_name)
         valid_all = exclude(valid_all, quality.flags, valid_name)
     valid, select = validation_roles(valid_all)
     tests = {k.split("/")[-1]: arm.splits[k] for k in test_names}
@@ -108,30 +128,32 @@ def prepare(arm: ArmData, rc: RealConfig) -> RealStudy:
         if quality.flagged(k).any():
             tests[k.split("/")[-1] + "-unflagged"] = exclude(arm.splits[k], quality.flags, k)
     n_of = lambda x: int(np.asarray(x.mask).sum())  # noqa: E731
-    progress(f"{arm.name}: train uniform/N4 ({n_of(train)}), {valid_name}: early stopping {n_of(valid)} + "
+    progress(f"{arm.name}: train {train_name} ({n_of(train)}), {valid_name}: early stopping {n_of(valid)} + "
              f"selection {n_of(select)}, tests {', '.join(f'{k} ({v.q.shape[0]})' for k, v in tests.items())}; "
              f"limits {arm.limits_source}")
     if arm.gc_json is not None:
         theta, ptm_info = from_dvrk_json(arm.gc_json), {"source": arm.gc_json.name}
     else:
-        theta, ptm_info = identify_on_valid(train, valid)
-        ptm_info["source"] = f"least squares on uniform/N4, order and ridge chosen on the even rows of {valid_name}"
+        theta, ptm_info = identify_on_valid(train, valid, psi)
+        ptm_info["source"] = f"least squares on {train_name}, order and ridge chosen on the even rows of {valid_name}"
     progress(f"PTM: {ptm_info}")
     keys = jax.vmap(jax.random.PRNGKey)(np.arange(rc.seeds))
     init_keys, ptm_keys = jax.vmap(lambda k: jax.random.split(k))(keys).transpose(1, 0, 2)
-    ptm_sets = jax.vmap(lambda k: sample_ptm(k, theta, rc.T_p, arm.limits))(ptm_keys)
+    ptm_sets = jax.vmap(lambda k: sample_ptm(k, theta, rc.T_p, arm.limits, psi))(ptm_keys)
     base = {"arm": arm.name, "seeds": rc.seeds, "T_p": rc.T_p, "max_epochs": rc.max_epochs, "cell_format": 3,
             "roles": SELECTION_RULE.format(valid=valid_name),
-            "excluded_rows": {k: int(quality.flagged(k).sum()) for k in ("uniform/N4", valid_name)
+            "excluded_rows": {k: int(quality.flagged(k).sum()) for k in (train_name, valid_name)
                               if not rc.keep_outliers}}
+    if basis is None:
+        base["basis"] = list(getattr(psi, "names", [])) or repr(psi)
     return RealStudy(arm, rc, valid_name, train, valid, select, tests, theta, ptm_info, init_keys, ptm_sets, base,
-                     quality)
+                     quality, psi, (True,) * n, basis)
 
 
 def study_cells(st: RealStudy, prof: Profile = REAL) -> list[Cell]:
     """Every cell: the registry's learners, then the normalisation ablation of PKD."""
     rc = st.rc
-    kw = dict(revolute=REVOLUTE, max_epochs=rc.max_epochs, beyond=rc.beyond, T_p=rc.T_p, choose_tp=rc.choose_tp,
+    kw = dict(revolute=st.revolute, max_epochs=rc.max_epochs, beyond=rc.beyond, T_p=rc.T_p, choose_tp=rc.choose_tp,
               teacher_batch=rc.teacher_batch)
     lns = learners(rc.beyond, rc.learners)
     if rc.ablation:
@@ -200,8 +222,8 @@ def train_cell(st: RealStudy, ln: Learner, spec: tuple, out: Path) -> dict:
     cfg, hp, grid = spec
     sets = {**st.tests, VALID: st.valid, SELECT: st.select}
     err, verr, pred, res, t = train_grid(cfg, hp, grid, st.init_keys, _per_seed(st, st.train), _per_seed(st, st.valid),
-                                         sets, REVOLUTE, st.ptm_sets if uses_teacher(ln) else None,
-                                         st.theta if ln.residual else None, chunk=st.rc.chunk,
+                                         sets, st.revolute, st.ptm_sets if uses_teacher(ln) else None,
+                                         st.theta if ln.residual else None, st.psi, chunk=st.rc.chunk,
                                          group=st.rc.group)
     save_members(members_path(out, ln.name), res, pred)
     pick = choose_on_valid(verr)
@@ -221,7 +243,7 @@ def train_cell(st: RealStudy, ln: Learner, spec: tuple, out: Path) -> dict:
 def _rows_of(st: RealStudy, cells: list[Cell], done: dict, split: str, samples) -> tuple[dict, dict]:
     """(table, ablation) of one split: the PTM row, every learner's rows (registry names), the
     PKD+residual-ensemble combination (with --beyond) and the normalisation ablation."""
-    ptm = rrmse(ptm_predict(st.theta, samples.q, samples.u), samples.tau, samples.mask)
+    ptm = rrmse(ptm_predict(st.theta, samples.q, samples.u, st.psi), samples.tau, samples.mask)
     table = {"PTM": summarise(np.asarray(ptm)[None])}
     ablation = {}
     for c in cells:
@@ -280,7 +302,7 @@ def row_predictions(st: RealStudy, cells: list[Cell], done: dict, out: Path, row
     PTM and for an ensemble (its mean prediction)."""
     s = st.tests[split] if split in st.tests else {VALID: st.valid, SELECT: st.select}[split]
     if row == "PTM":
-        return np.asarray(ptm_predict(st.theta, s.q, s.u))[None]
+        return np.asarray(ptm_predict(st.theta, s.q, s.u, st.psi))[None]
     if row == COMBINED:
         return np.stack([np.asarray(done[n]["ens_pred"][split]) for n in ("PKD", "residual")]).mean(0)[None]
     c, rk = _row_source(st, cells, row)
@@ -316,16 +338,22 @@ def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, cho
     its seed best on the early-stopping rows, an ensemble row as all its members, a residual
     row with the PTM as its base, the PTM itself as a file whose nets are zero on the PTM."""
     arm = st.arm
-    settings, defaulted = settings_from_dvrk(arm.gc_controller)
+    n = len(st.revolute)
+    settings, defaulted = settings_from_dvrk(arm.gc_controller) if n == 6 else default_settings(n)
     meta = {"arm": arm.name, "row": chosen, "reason": selection["rule"], "selection_scores": selection["scores"],
             "valid_split": st.valid_name, "controller_defaulted": defaulted, "ptm": st.ptm_info}
     path = Path(st.rc.export) / f"{arm.name}_selected.npz"
+    src = None if chosen == "PTM" else _row_source(st, cells, chosen)
+    needs_base = chosen == "PTM" or (src is not None and src[0].learner.residual)
+    if needs_base and st.basis is None:
+        raise ValueError(f"{arm.name}: the selected row {chosen} needs its teacher in the model file, and the numpy "
+                         f"predictor runs only the MTM's basis; this arm's teacher cannot be exported")
     if chosen == "PTM":
         c = next(c for c in cells if c.spec[0].net == "dual")
         params, stats, _ = load_members(members_path(out, c.key), c.spec[0])
         one = lambda t: jax.tree.map(lambda x: np.zeros_like(np.asarray(x)[:1]), t)  # noqa: E731
         zero_stats = Stats(*(np.asarray(x)[:1] * 0 + (1.0 if i % 2 else 0.0) for i, x in enumerate(stats)))
-        export_ensemble(path, one(params), zero_stats, REVOLUTE, arm.limits, settings,
+        export_ensemble(path, one(params), zero_stats, st.revolute, arm.limits, settings,
                         {**meta, "method": "PTM", "note": "zero nets on the PTM base: the file is the teacher"},
                         base=st.theta)
     else:
@@ -336,12 +364,43 @@ def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, cho
             v = np.asarray(done[c.key]["valid_rrmse_runs"]).reshape(-1)
             runs = runs[[int(np.argmin(v[runs]))]]
         sel = lambda t: jax.tree.map(lambda x: np.asarray(x)[runs], t)  # noqa: E731
-        export_ensemble(path, sel(params), sel(stats), REVOLUTE, arm.limits, settings,
+        export_ensemble(path, sel(params), sel(stats), st.revolute, arm.limits, settings,
                         {**meta, "method": chosen, "learner": c.key, "members": len(runs),
                          "runs": runs.tolist(), "hyper": c.spec[1], "grid": c.spec[2]},
                         base=st.theta if c.learner.residual else None)
     progress(f"exported the selected row {chosen} to {path} (controller settings defaulted: {defaulted or 'none'})")
     return path
+
+
+def export_dvrk(st: RealStudy, model_path: Path, n_poses: int = 20000) -> dict:
+    """The selected model as the dVRK console's gc json: its MLSE4POL fit on ``n_poses`` poses
+    inside the limits (:func:`pkd_jax.deploy.dvrk_json.fit_mlse4pol`) written into a copy of the
+    arm's own json (``<export>/gc-<ARM>-<SN>.json``), read back with the project's reader, and
+    scored on every test split beside the model it came from and the dVRK tool's json."""
+    if st.arm.gc_json is None:
+        raise ValueError(f"{st.arm.name}: --export-dvrk-json needs the arm's gc-*.json as the template (none found)")
+    m = load_model(model_path)
+    both = lambda q: tuple(np.stack(x) for x in zip(*(m.predict_both(qi) for qi in np.asarray(q, np.float64))))  # noqa: E731
+    degrees = template_degrees(st.arm.gc_json)
+    theta = fit_mlse4pol(both, st.arm.limits, n_poses=n_poses, seed=0, degrees=degrees)
+    fit = fit_error(theta, both, st.arm.limits)
+    path = Path(st.rc.export) / dvrk_json_name(st.arm.name)
+    write_dvrk_json(theta, st.arm.gc_json, path, {"model": Path(model_path).name, "row": m.meta.get("row"),
+                                                   "fitted_on_poses": n_poses, "fit_rrmse_vs_model": fit})
+    back = from_dvrk_json(path)
+    scores = {}
+    for k, s in st.tests.items():
+        if float(np.asarray(s.mask).sum()) < 1:
+            continue
+        q, u, tau = (np.asarray(x, np.float64) for x in (s.q, s.u, s.tau))
+        pm = np.stack([np.where(ui > 0.5, *m.predict_both(qi)) for qi, ui in zip(q, u)])
+        row = lambda pred: round(float(100 * np.mean(np.asarray(rrmse(pred, s.tau, s.mask)))), 3)  # noqa: E731
+        scores[k] = {"exported_json": row(ptm_predict(back, s.q, s.u)), "dvrk_tool_json": row(ptm_predict(st.theta, s.q, s.u)),
+                     "selected_model": row(jnp.asarray(pm, jnp.float32))}
+    progress(f"exported the selected model as {path}: " + "; ".join(
+        f"{k} exported json {v['exported_json']:.1f} %, dVRK json {v['dvrk_tool_json']:.1f} %, model {v['selected_model']:.1f} %"
+        for k, v in scores.items()))
+    return {"path": str(path), "fit_rrmse_vs_model": fit, "test_avg_rrmse": scores}
 
 
 def assemble(st: RealStudy, cells: list[Cell], done: dict, prof: Profile = REAL, out: Path | None = None) -> dict:
@@ -372,7 +431,7 @@ def assemble(st: RealStudy, cells: list[Cell], done: dict, prof: Profile = REAL,
                "test_informed": {m: {"test_informed": True, "reason": why} for m, why in fenced.items()},
                "config": {**st.base, **{o: {"cfg": prof.cfg[o]._asdict(), "hyper": prof.hp[o]} for o in prof.cfg},
                           "grids": prof.grid, "valid_split": st.valid_name,
-                          "test_splits": [f"random/{k}" for k in st.tests],
+                          "test_splits": list(st.tests),
                           "limits_source": st.arm.limits_source, "PTM": st.ptm_info,
                           "device": str(jax.devices()[0]), "beyond_grid": grid if st.rc.beyond else None}}
     results["data_quality"] = {**st.quality.to_json(), "excluded_from_training": not st.rc.keep_outliers}
@@ -385,7 +444,31 @@ def assemble(st: RealStudy, cells: list[Cell], done: dict, prof: Profile = REAL,
     return results
 
 
-def run(arm: ArmData | str | Path, rc: RealConfig, out: str | Path, argv=None, recompute: bool = False) -> dict:
+def recordings_arm(path: str | Path, mjcf: str | Path | None = None, limits_json: str | Path | None = None):
+    """(ArmData, teacher basis or None, record) of recordings in the table format
+    (:func:`pkd_jax.recordings.table.read_recordings`): limits from ``limits_json`` (a dVRK
+    collection config), else the MJCF's joint ranges, else read off the data; the teacher's
+    basis derived from the MJCF (:func:`pkd_jax.teacher.mjcf_basis.mjcf_potential_basis`), or
+    None (the MTM's, for 6 joints)."""
+    limits, sim_arm = None, None
+    if mjcf is not None:
+        sim_arm = load_mjcf_arm(mjcf, disturbance="file")
+        limits = sim_arm.limits
+    if limits_json is not None:
+        limits = read_limits_config(limits_json)
+    arm = read_recordings(path, limits=limits, arm_name=Path(path).stem)
+    if sim_arm is not None and sim_arm.n != int(next(iter(arm.splits.values())).q.shape[-1]):
+        raise ValueError(f"{mjcf}: {sim_arm.n} hinge joints, the recordings {path} have "
+                         f"{int(next(iter(arm.splits.values())).q.shape[-1])}")
+    psi = None if sim_arm is None else mjcf_potential_basis(sim_arm)
+    record = {"recordings": str(path), "mjcf": None if mjcf is None else str(mjcf),
+              "limits": arm.limits_source if limits_json is None else str(limits_json),
+              "basis": "mtm" if psi is None else list(psi.names)}
+    return arm, psi, record
+
+
+def run(arm: ArmData | str | Path, rc: RealConfig, out: str | Path, argv=None, recompute: bool = False,
+        psi=None, arm_record: dict | None = None) -> dict:
     """The whole study on one arm (an :class:`ArmData` or its ``<ARM>_<SN>`` folder): prepare ->
     cells (resumable, ``out/cells``; a cell of other data files is recomputed, ``recompute``
     recomputes all) -> assemble -> report; with ``rc.export`` also the selected row's model.
@@ -396,7 +479,7 @@ def run(arm: ArmData | str | Path, rc: RealConfig, out: str | Path, argv=None, r
         arm = load_arm_dir(arm)
     inputs = {"data": splits_digest(arm.split_files)} if arm.split_files else {}
     store = CellStore(out, inputs)
-    st = prepare(arm, rc)
+    st = prepare(arm, rc, psi)
     cells = study_cells(st)
     by_key = {c.key: c for c in cells}
     for c in cells:   # a cell whose members file is missing is recomputed (export and intervals need it)
@@ -408,9 +491,13 @@ def run(arm: ArmData | str | Path, rc: RealConfig, out: str | Path, argv=None, r
                      recompute=recompute)
     results = assemble(st, cells, done, out=out)
     results["cell_commits"] = cell_commits(done)
+    if arm_record:
+        results["arm_record"] = arm_record
     if rc.export is not None:
         results["exported"] = str(export_selected(st, cells, done, out, results["selection"]["chosen"],
                                                   results["selection"]))
+        if rc.export_dvrk_json:
+            results["exported_dvrk_json"] = export_dvrk(st, Path(results["exported"]))
     results["wall_s"] = round(time.time() - t0, 1)
     results["provenance"] = provenance(argv, inputs)
     report(results, out)
@@ -423,7 +510,9 @@ def report(results: dict, out: Path) -> str:
     atomic_write_json(out / "results.json", results)
     seeds, name = results["config"]["seeds"], results["arm"]
     ablation = results.get("normalisation_ablation", {})
-    head = ["split", "method", "avg_mean", "avg_std"] + [f"J{j + 1}_mean" for j in range(6)] + [f"J{j + 1}_std" for j in range(6)]
+    n_j = len(next(iter(next(iter(results["rrmse"].values())).values()))["per_joint_mean"])
+    head = (["split", "method", "avg_mean", "avg_std"] + [f"J{j + 1}_mean" for j in range(n_j)]
+            + [f"J{j + 1}_std" for j in range(n_j)])
     rows, lines = [head], [f"{name}: avg RRMSE % (mean +- std over {seeds} seeds); per joint J1..J6"]
     for k, tab in results["rrmse"].items():
         both = list(tab.items()) + [(f"PKD_norm_{n}", v) for n, v in ablation.get(k, {}).items()]
@@ -439,6 +528,11 @@ def report(results: dict, out: Path) -> str:
                  f"{sel['rule']})")
     lines.append("  selection-split scores: " + ", ".join(f"{m} {v:.1f}" for m, v in sorted(sel["scores"].items(),
                                                                                           key=lambda kv: kv[1])))
+    if "exported_dvrk_json" in results:
+        ex = results["exported_dvrk_json"]
+        for k, v in ex["test_avg_rrmse"].items():
+            lines.append(f"  {k}: exported gc json {v['exported_json']:.1f} %, the dVRK tool's json {v['dvrk_tool_json']:.1f} %, "
+                         f"the selected model {v['selected_model']:.1f} % ({ex['path']})")
     for m, why in sel["fenced"].items():
         lines.append(f"  test-informed, not a candidate: {m} ({why})")
     for k, iv in results.get("intervals", {}).items():

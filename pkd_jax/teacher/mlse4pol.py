@@ -114,8 +114,9 @@ RIDGES = (1e-6, 1e-4, 1e-2, 1e-1)
 """Ridge weights tried by :func:`identify_on_valid`."""
 
 
-def identify_on_valid(train, valid):
-    """Least-squares PTM with polynomial order and ridge chosen on the validation set.
+def identify_on_valid(train, valid, psi=psi_mtm):
+    """Least-squares PTM (potential basis ``psi``) with polynomial order and ridge chosen on the
+    validation set.
 
     (A 4-point-per-joint grid cannot determine 4th-order polynomials; an unregularised fit
     extrapolates wildly between the grid points.)
@@ -123,8 +124,9 @@ def identify_on_valid(train, valid):
     best = None
     for deg in ORDERS:
         for ridge in RIDGES:
-            th = identify(train.q, train.u, train.tau, train.mask, degrees=[deg] * train.q.shape[-1], ridge=ridge)
-            err = float(np.mean(rrmse(ptm_predict(th, valid.q, valid.u), valid.tau, valid.mask)))
+            th = identify(train.q, train.u, train.tau, train.mask, degrees=[deg] * train.q.shape[-1], ridge=ridge,
+                          psi=psi)
+            err = float(np.mean(rrmse(ptm_predict(th, valid.q, valid.u, psi), valid.tau, valid.mask)))
             if best is None or err < best[0]:
                 best = (err, th, {"degree": deg, "ridge": ridge, "valid_avg_rrmse": 100 * err})
     return best[1], best[2]
