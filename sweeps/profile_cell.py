@@ -1,4 +1,4 @@
-"""Where the time of one full-study PKD cell goes (docs/performance.md, issue 16).
+"""Where the time of one full-study PKD cell goes (docs/performance.md).
 
     python sweeps/profile_cell.py --out results/profile [--epochs 20 --members 60]
 

@@ -1,7 +1,8 @@
-"""Tests of the calibration of the simulated arms (pkd_jax.studies.twin.calibration, pkd_jax.studies.twin.replay,
+"""Tests of the twin MTM's calibration (pkd_jax.studies.twin.calibration, pkd_jax.studies.twin.replay,
 pkd_jax.arms.twin / registry, sweeps/calibrate_sim.py)."""
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -13,7 +14,8 @@ import pytest
 import scipy.io as sio
 
 from pkd_jax.studies.twin import calibration as cal
-from pkd_jax.recordings.dfnn4gcc import ArmData
+from pkd_jax.studies.twin import replay as rpl
+from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
 from pkd_jax.arms.mtm import ARMS, MTM_LIMITS
 from pkd_jax.arms import twin
 from pkd_jax.arms.registry import load_named
@@ -48,6 +50,22 @@ def test_paired_d_recovers_the_direction_part():
     assert np.all(np.isnan(got[:, 3:]))
     with pytest.raises(ValueError, match="visited twice"):
         cal.paired_d(q, u, tau[:50])
+
+
+def test_pair_visits_finds_the_out_and_back_pairs():
+    """Rows visited out and back (shuffled, 1e-3 rad apart, one pair exactly equal) pair up;
+    a lone row and two rows further apart than PAIR_TOL_DEG do not."""
+    rng = np.random.default_rng(4)
+    base = rng.uniform(-1.5, 1.5, (30, 6))
+    rows = np.concatenate([base, base + rng.normal(0, 1e-3, base.shape)])
+    rows[30] = rows[0]                                   # an exact duplicate
+    far = np.concatenate([base[:1] + 2.0, base[:1] + 2.0 + np.radians(cal.PAIR_TOL_DEG + 1)])
+    rows = np.concatenate([rows, far, base[:1] - 2.0])   # rows 60, 61 too far apart; 62 alone
+    perm = rng.permutation(len(rows))
+    a, b = cal.pair_visits(rows[perm])
+    got = sorted(tuple(sorted((perm[i], perm[j]))) for i, j in zip(a, b))
+    assert got == [(k, k + 30) for k in range(30)]
+    assert np.all(a < b)
 
 
 def test_fast_least_squares_equals_identify():
@@ -105,8 +123,6 @@ def test_named_arms():
     np.testing.assert_array_equal(g_i, g_t)                           # same kinematics and gravity
     extra = np.asarray(twin.coupled_torque(np.asarray(q, np.float64), twin.coupling(c), xp=np))
     np.testing.assert_allclose(e_t - e_i, extra, atol=1e-5)           # springs + cables + the coupled term
-    assert all(f >= 1 for f in tw.static_factor)
-    assert np.all(np.asarray(tw.noise.tau_std) > np.asarray(load_named("ideal").noise.tau_std))
     bad = dict(c, visit_std=[-1.0] * 6)
     p = Path(pytest.importorskip("tempfile").mkdtemp()) / "t.json"
     p.write_text(json.dumps(bad))
@@ -135,6 +151,107 @@ def test_beyond_basis_target_rules():
         cal.targets(real, "json")
 
 
+def _script():
+    spec = importlib.util.spec_from_file_location("calibrate_sim", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+needs_data = pytest.mark.skipif(not (DATA / "MTML_34863").is_dir(), reason="shared real data absent")
+
+
+@needs_data
+def test_packaged_twin_measures_as_its_derivation_expects():
+    """The packaged twin, simulated by MJX (pkd_jax.arms.registry -> sim) and measured like a real
+    arm, has the rms_d / rms_tau that its twin.json's derivation computed in numpy from the ideal
+    arm's terms (expected_d_ratio), within 3 % per joint, and the real arms' per-visit std /
+    rms_tau (the target) within 15 %: this fails if the simulator and the derivation disagree on
+    the friction scale, the coupled term or the per-visit noise. The ideal arm, measured the same
+    way, is off the d ratio by > 1.5x on J1-J3."""
+    c = twin.constants()
+    idx, u = cal.grid_pattern(load_arm_dir(DATA / c["pattern_arm"]))
+    got = {}
+    for name in ("twin", "ideal"):
+        named = load_named(name)
+        got[name] = cal.measure_sim(cal.sim_sets(named.arm, named.noise, jax.random.PRNGKey(1), idx, u))
+    d_twin = np.asarray(got["twin"]["d_ratio"]) / np.asarray(c["expected_d_ratio"])
+    np.testing.assert_allclose(d_twin, 1.0, atol=0.03)
+    np.testing.assert_allclose(np.asarray(got["twin"]["visit_ratio"]) / np.asarray(c["targets"]["visit_ratio"]), 1.0,
+                               atol=0.15)
+    d_ideal = np.asarray(got["ideal"]["d_ratio"]) / np.asarray(c["targets"]["d_ratio"])
+    assert np.all(np.abs(np.log(d_ideal[:3])) > np.log(1.5)), d_ideal
+
+
+def _scrambled(arm: ArmData, names, seed: int = 0) -> ArmData:
+    """The arm with the torques of the splits ``names`` replaced by noise of the same scale."""
+    rng = np.random.default_rng(seed)
+    splits = dict(arm.splits)
+    for k in names:
+        s = splits[k]
+        tau = np.asarray(s.tau)
+        splits[k] = s._replace(tau=jnp.asarray(rng.permutation(tau) * rng.normal(1.0, 0.5, tau.shape), jnp.float32))
+    return arm._replace(splits=splits)
+
+
+@needs_data
+@pytest.mark.filterwarnings("ignore:MTMR_28002. no dataCollection")
+def test_derivation_never_reads_a_test_split():
+    """Every test-split torque of every real arm scrambled: the measurement's test-split numbers
+    change, the derived twin (twin.json's dict) stays identical. The validation split scrambled
+    instead: the twin's targets change (the derivation does read it). --quick sizes."""
+    quick = _script().QUICK
+    arms = [load_arm_dir(p) for p in cal.real_arm_dirs(DATA)]
+    idx, u = cal.grid_pattern(arms[0])
+    ideal = load_named("ideal").arm
+
+    def derive(arm_list):
+        real = {a.name: cal.measure_real(a) for a in arm_list}
+        tw = cal.derive_twin(ideal, real, idx, u, jax.random.PRNGKey(0), quick["derive_valid"], quick["derive_points"])
+        return real, tw
+
+    real0, tw0 = derive(arms)
+    tests = {a.name: real0[a.name]["test_splits"] for a in arms}
+    real1, tw1 = derive([_scrambled(a, tests[a.name]) for a in arms])
+    for a in arms:
+        for k in tests[a.name]:
+            assert real1[a.name]["beyond_basis"][k] != real0[a.name]["beyond_basis"][k]
+            if real0[a.name]["json_ptm"] is not None:
+                assert real1[a.name]["json_ptm"][k] != real0[a.name]["json_ptm"][k]
+    assert json.dumps(tw1) == json.dumps(tw0)
+    valid = {a.name: cal.measure_real(_scrambled(a, [real0[a.name]["valid_split"]])) for a in arms[:1]}
+    mixed = {**{k: v for k, v in real0.items()}, **valid}
+    assert cal.targets(mixed)["beyond_basis_valid"] != tw0["targets"]["beyond_basis_valid"]
+
+
+def test_comparison_with_a_real_study():
+    """The real arm's LfS / PKD come from a real-arm results.json (rrmse[split][method]); the
+    ratio is replay / real, within +-25 % or not, PKD < LfS on each side; a results.json of
+    another arm or without the split is refused."""
+    res = {"arm": "MTML_1", "config": {"seeds": 10},
+           "rrmse": {"N400": {m: {"avg_mean": v, "avg_std": 1.0, "per_joint_mean": [v] * 6}
+                              for m, v in (("PTM", 30.0), ("LfS", 40.0), ("PKD", 20.0))}}}
+    study = rpl.study_rows(res, "MTML_1", "random/N400")
+    assert study["LfS"] == {"mean": 40.0, "std": 1.0, "per_joint": [40.0] * 6, "seeds": 10}
+    meas = {"beyond_basis": {"random/N400": [0.5] * 6}, "json_ptm": {"random/N400": [0.3] * 6}}
+    fig = rpl.real_figures(meas, "random/N400", study, {"file": "r.json"})
+    rp = {"PTM": {"avg": 36.0, "per_joint": [36.0] * 6},
+          "LfS": {"avg_mean": 31.0, "avg_std": 2.0, "per_joint_mean": [31.0] * 6},
+          "PKD": {"avg_mean": 26.0, "avg_std": 0.5, "per_joint_mean": [26.0] * 6}}
+    c = rpl.compare(rp, fig)
+    assert c["PTM"]["ratio"] == pytest.approx(1.2) and c["PTM"]["within"]
+    assert c["PTM_lsq"]["ratio"] == pytest.approx(0.72) and not c["PTM_lsq"]["within"]
+    assert c["LfS"]["ratio"] == pytest.approx(0.775) and c["LfS"]["within"]
+    assert c["PKD"]["ratio"] == pytest.approx(1.3) and not c["PKD"]["within"]
+    assert c["PKD_below_LfS"] == {"replay": True, "real": True}
+    absent = rpl.compare(rp, rpl.real_figures(meas, "random/N400"))
+    assert absent["LfS"]["real"] is None and absent["LfS"]["within"] is None and absent["PKD_below_LfS"]["real"] is None
+    with pytest.raises(ValueError, match="arm 'MTML_1', not 'MTML_2'"):
+        rpl.study_rows(res, "MTML_2", "random/N400")
+    with pytest.raises(ValueError, match="no test split 'N40'"):
+        rpl.study_rows(res, "MTML_1", "random/N40")
+
+
 def _cli(*args, timeout=600):
     return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout,
                           cwd=REPO)
@@ -152,18 +269,45 @@ def test_cli_bad_input(tmp_path):
     assert r.returncode == 2 and "'MTMX_9'" in r.stderr and "MTML_1" in r.stderr
     r = _cli("--data", str(tmp_path), "--out", str(tmp_path / "o"), "--sim", "robot")
     assert r.returncode == 2 and "'robot'" in r.stderr
+    main = _script().main          # the same errors in-process (run_cli makes each one line, exit 2)
+    for args, msg in ((("--leave-out", "MTMX_9"), "--leave-out 'MTMX_9' is not among"),
+                      (("--leave-out", "MTML_1"), "leaves no real arm"),
+                      (("--real-results", "MTML_1"), "expected ARM=FILE"),
+                      (("--real-results", "MTMX_9=r.json"), "--real-results 'MTMX_9' is not among"),
+                      (("--real-results", f"MTML_1={tmp_path / 'none.json'}"), "no such file")):
+        with pytest.raises((ValueError, FileNotFoundError), match=msg):
+            main(["--data", str(tmp_path), "--out", str(tmp_path / "o"), *args])
 
 
-@pytest.mark.skipif(not (DATA / "MTML_34863").is_dir(), reason="shared real data absent")
-def test_quick_run(tmp_path):
-    r = _cli("--data", str(DATA), "--out", str(tmp_path), "--quick", "--arm", "MTML_34863", "--sim", "ideal")
+@needs_data
+def test_quick_leave_out_run(tmp_path):
+    """--quick --leave-out MTML_34863 on the two MTMLs: the twin is derived from MTML_41878 alone
+    (its grid pattern too), the replay is compared with MTML_34863's own test splits: its json
+    PTM measured from its recordings (README: 30.2 % on N400, 30.9 % on N40), LfS / PKD from the
+    given results.json, marked as predicted."""
+    fake = {"arm": "MTML_34863", "config": {"seeds": 3}, "provenance": {"command": "real_mtm.py", "commit": "abc"},
+            "rrmse": {k: {m: {"avg_mean": v, "avg_std": 0.5, "per_joint_mean": [v] * 6}
+                          for m, v in (("PTM", 30.0), ("LfS", 40.0), ("PKD", 20.0))} for k in ("N40", "N400")}}
+    ref = tmp_path / "results.json"
+    ref.write_text(json.dumps(fake))
+    out = tmp_path / "o"
+    r = _cli("--data", str(DATA), "--out", str(out), "--quick", "--arm", "MTML_34863", "MTML_41878",
+             "--leave-out", "MTML_34863", "--real-results", f"MTML_34863={ref}")
     assert r.returncode == 0, r.stderr[-2000:]
-    res = json.loads((tmp_path / "calibration.json").read_text())
-    real = res["real"]["MTML_34863"]
-    assert len(real["rms_tau"]) == 6 and 0.05 < real["d_ratio"][1] < 0.15      # the issue's J2 0.08-0.09
-    rp = res["sim"]["ideal"]["replay"]
-    assert set(rp) == {"PTM", "LfS", "PKD"} and len(rp["LfS"]["per_joint_mean"]) == 6
-    assert rp["PTM"]["avg"] < 20                                                  # the ideal arm is easy
-    assert (tmp_path / "calibration.csv").read_text().startswith("#")
-    assert (tmp_path / "calibration_d_ratio.png").stat().st_size > 1000
-    assert json.loads((tmp_path / "twin.json").read_text())["friction_scale"]
+    res = json.loads((out / "calibration.json").read_text())
+    tw = json.loads((out / "twin.json").read_text())
+    assert tw["left_out"] == "MTML_34863" and tw["pattern_arm"] == "MTML_41878"
+    assert tw["targets"]["arms"] == ["MTML_41878"] and tw["targets"]["beyond_basis_arms"] == ["MTML_41878"]
+    assert list(res["real"]) == ["MTML_41878"] and res["left_out"]["arm"] == "MTML_34863"
+    assert 0.05 < res["real"]["MTML_41878"]["d_ratio"][1] < 0.15
+    assert set(res["sim"]) == {"twin"} and set(res["sim"]["twin"]["replay"]) == {"PTM", "LfS", "PKD"}
+    c = res["comparison"]["MTML_34863"]
+    assert c["role"] == "predicted" and "MTML_34863" in res["roles"]["predicted"]
+    n400, n40 = c["splits"]["random/N400"], c["splits"]["random/N40"]
+    assert n400["rows"] == 400 and n400["PTM"]["real"]["mean"] == pytest.approx(30.2, abs=0.05)
+    assert n40["PTM"]["real"]["mean"] == pytest.approx(30.9, abs=0.05)
+    lfs = res["sim"]["twin"]["replay"]["LfS"]["avg_mean"]
+    assert n400["LfS"]["real"]["mean"] == 40.0 and n400["LfS"]["ratio"] == pytest.approx(lfs / 40.0)
+    assert (out / "calibration.csv").read_text().startswith("#")
+    assert (out / "calibration_d_ratio.png").stat().st_size > 1000
+    assert "predicted" in (out / "table.txt").read_text()

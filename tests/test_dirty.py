@@ -1,4 +1,4 @@
-"""Dirty recordings end to end (issue 13): on a synthetic arm whose training split carries a
+"""Dirty recordings end to end: on a synthetic arm whose training split carries a
 spike, the default exclusion keeps PKD within 1 point of the clean run, keeping the rows
 (--keep-outliers) does not, and the validation-chosen row then falls back to the teacher.
 (The same on corrupted copies of a real arm, 3 seeds: sweeps/dirty_data.py, docs/real-arms.md.)"""

@@ -113,8 +113,8 @@ MTML_TO_SIM = np.array([-1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
 
 ARMS = ("ideal", "twin")
 """The simulated MTMs selectable by name (``pkd_jax.arms.registry.load_named``): ``ideal``, the MTM
-of these tables with ``MTM_FRICTION`` and the sensor noise ``MTM_Q_STD`` / ``MTM_TAU_STD`` (every
-result before issue 15), and ``twin``, calibrated to the real arms (``pkd_jax.arms.twin``)."""
+of these tables with ``MTM_FRICTION`` and the sensor noise ``MTM_Q_STD`` / ``MTM_TAU_STD``
+(the arm as modelled), and ``twin``, calibrated to the real arms (``pkd_jax.arms.twin``)."""
 
 
 def mtm_xml_path() -> Path:

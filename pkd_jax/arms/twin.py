@@ -1,5 +1,5 @@
 """The "twin" MTM: the simulated MTM (same kinematics, gravity, joint springs and cable tendons
-of ``mtm.xml``) calibrated to the real arms (issue 15). Its holding torque (paper eq. 4-6):
+of ``mtm.xml``) calibrated to the real arms. Its holding torque (paper eq. 4-6):
 
     tau_j(q, u) = g_j(q) + eps_c,j(q) + b_j h_j(q) + (2u_j - 1) c_j d_j(q) + e_j,   e_j ~ N(0, s_j^2) per visit,
 

@@ -1,4 +1,4 @@
-"""Plausibility checks of measured holding torques, per split and joint (project issue 13).
+"""Plausibility checks of measured holding torques, per split and joint.
 
 Four checks, each a pure numpy function judging one split's rows with mask 1 (row indices are
 indices into that split's arrays, i.e. the row order of its file(s)):

@@ -65,6 +65,28 @@ def ptm_predict(theta: PTMParams, q: jnp.ndarray, u: jnp.ndarray, psi=psi_mtm) -
     return select(u, *ptm_both(theta, q, psi))
 
 
+def design_matrix(q, u, degrees=None, psi=psi_mtm) -> np.ndarray:
+    """(N * n, K + 2 n (DEGREE + 1)) float64 regressor rows of eq. 20 for samples (q, u) (N, n):
+    per joint the row [g dpsi/dq, u V(q), (1 - u) V(q)] (V the per-joint Vandermonde block),
+    joint j's polynomial columns above ``degrees[j]`` (default DEGREE) zero; A x = tau.reshape(-1)
+    with x = (theta_g, theta_pos.ravel(), theta_neg.ravel())."""
+    q = np.asarray(q, np.float64)
+    u = np.asarray(u, np.float64)
+    n_s, n = q.shape
+    deg = np.full(n, DEGREE) if degrees is None else np.asarray(degrees, int)
+    with jax.enable_x64(True):
+        yg = np.asarray(gravity_regressor(jnp.asarray(q), psi))             # (N, n, K)
+    k, p1 = yg.shape[-1], DEGREE + 1
+    v = q[..., None] ** np.arange(p1)                                       # (N, n, 5)
+    cols = np.arange(p1)[None, :] <= deg[:, None]                           # (n, 5)
+    a = np.zeros((n_s, n, k + 2 * n * p1))
+    a[..., :k] = yg
+    for j in range(n):
+        a[:, j, k + j * p1:k + (j + 1) * p1] = u[:, j:j + 1] * v[:, j] * cols[j]
+        a[:, j, k + (n + j) * p1:k + (n + j + 1) * p1] = (1 - u[:, j:j + 1]) * v[:, j] * cols[j]
+    return a.reshape(n_s * n, -1)
+
+
 def identify(q, u, tau, mask=None, degrees=None, ridge: float = 1e-9, psi=psi_mtm) -> PTMParams:
     """Least-squares fit of (theta_g, theta_pos, theta_neg) from measured (q, u, tau).
 
@@ -82,21 +104,11 @@ def identify(q, u, tau, mask=None, degrees=None, ridge: float = 1e-9, psi=psi_mt
     q, u, tau = q[keep], u[keep], tau[keep]
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(tau))):
         raise ValueError("identify: q or tau contains NaN or inf")
-    n_s, n = q.shape
+    n = q.shape[1]
     deg = np.full(n, DEGREE) if degrees is None else np.asarray(degrees, int)
-    with jax.enable_x64(True):
-        yg = np.asarray(gravity_regressor(jnp.asarray(q), psi))             # (N, n, K)
-    k = yg.shape[-1]
-    v = q[..., None] ** np.arange(DEGREE + 1)                               # (N, n, 5)
+    a = design_matrix(q, u, deg, psi)
+    k = a.shape[1] - 2 * n * (DEGREE + 1)
     cols = (np.arange(DEGREE + 1)[None, :] <= deg[:, None])                # (n, 5)
-    a = np.zeros((n_s, n, k + 2 * n * (DEGREE + 1)))
-    a[..., :k] = yg
-    for j in range(n):
-        sl_p = slice(k + j * (DEGREE + 1), k + (j + 1) * (DEGREE + 1))
-        sl_n = slice(k + (n + j) * (DEGREE + 1), k + (n + j + 1) * (DEGREE + 1))
-        a[:, j, sl_p] = u[:, j:j + 1] * v[:, j] * cols[j]
-        a[:, j, sl_n] = (1 - u[:, j:j + 1]) * v[:, j] * cols[j]
-    a = a.reshape(n_s * n, -1)
     b = tau.reshape(-1)
     scale = np.maximum(np.linalg.norm(a, axis=0), 1e-12)
     an = a / scale

@@ -54,7 +54,7 @@ REVOLUTE = (True,) * 6
 LEARNERS = ("LfS", "PKD")
 """The trained learners of the drift test (registry names); ``beyond`` adds :data:`BEYOND`."""
 BEYOND = ("residual", "potential", "potential-PKD", "potential+free", "potential+free-PKD")
-"""The learners ``beyond`` adds: the residual student and the physics-structured nets (issue 14)."""
+"""The learners ``beyond`` adds: the residual student and the physics-structured nets."""
 
 
 class TrainSetup(NamedTuple):

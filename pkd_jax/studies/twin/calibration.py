@@ -1,5 +1,5 @@
-"""Calibration of the simulated arms against the real ones (issue 15): the same measurements on
-both and the "twin" MTM's constants derived from them.
+"""One set of measurements for real and simulated MTMs, and the twin MTM's constants derived
+from the real arms' measurements.
 
 Torque model (paper eq. 4-6): tau(q, u) = g(q) + eps_c(q) + (2u - 1) d(q) + e, with e the part of
 a measurement that does not repeat from one visit of a configuration to the next. Per joint:
@@ -7,16 +7,25 @@ a measurement that does not repeat from one visit of a configuration to the next
 - ``rms_tau``: RMS of the measured tau on the training grid ``uniform/N4``;
 - ``rms_d``: RMS of d = (tau(u_j = 1) - tau(u_j = 0)) / 2 over the configuration pairs of the
   grid (every configuration is recorded twice, once on the way out and once on the way back;
-  a pair is a mutual nearest neighbour in q within ``PAIR_TOL_DEG``) whose u_j differ. Two
-  visits: the measured RMS is sqrt(rms(d_true)^2 + std(e)^2 / 2);
-- ``beyond_basis``: RRMSE per joint on each random split of the MLSE4POL model (eq. 20) fitted
-  by least squares on the grid (order 1-4 and ridge chosen on validation, as
-  ``pkd_jax.teacher.mlse4pol.identify_on_valid``): the part the basis does not fit plus the non-repeatable
-  part, sqrt(R^2 + std(e)^2) / RMS(tau) (on a real arm also the error of identifying the basis
-  from the grid); ``json_ptm``: the same for a dVRK ``gc-*.json``.
+  a pair is a mutual nearest neighbour in q within ``PAIR_TOL_DEG``, :func:`pair_visits`) whose
+  u_j differ. Two visits: the measured RMS is sqrt(rms(d_true)^2 + std(e)^2 / 2);
+- ``visit_std``: sqrt(2) x RMS of the paired d beyond a quartic of the joint's own angle, the
+  per-visit std of e (:func:`visit_std`);
+- ``beyond_basis_valid``: RRMSE per joint on the validation split of the MLSE4POL model (eq. 20)
+  fitted by least squares on the grid (order and ridge chosen on validation from
+  :data:`pkd_jax.teacher.mlse4pol.ORDERS` x :data:`~pkd_jax.teacher.mlse4pol.RIDGES`, as
+  :func:`pkd_jax.teacher.mlse4pol.identify_on_valid`): the part the basis does not fit plus the
+  non-repeatable part, sqrt(R^2 + std(e)^2) / RMS(tau) (on a real arm also the error of
+  identifying the basis from the grid); ``json_ptm_valid``: the same for a dVRK ``gc-*.json``.
+
+What the twin's derivation reads of a real arm (:data:`DERIVATION_KEYS`) is computed from the
+training grid and the validation split alone; :func:`measure_real` also scores the fitted and the
+json PTM on the arm's test splits (``beyond_basis``, ``json_ptm``), for reporting only:
+:func:`derive_twin` keeps :data:`DERIVATION_KEYS` of every arm and nothing else.
 
 :func:`derive_twin` solves, per joint, for the twin's friction scale c_j, coupling amplitude b_j
-and per-visit std s_j (mean real ratios, :data:`BEYOND_RULES`); the replay is :mod:`pkd_jax.studies.twin.replay`.
+and per-visit std s_j (targets: the real arms' mean ratios, :func:`targets`); the replay of the
+real-arm protocol is :mod:`pkd_jax.studies.twin.replay`.
 """
 from __future__ import annotations
 
@@ -28,64 +37,74 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pkd_jax.arms import sim
-from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
-from pkd_jax.recordings.splits import pick_splits
+from pkd_jax.arms import sim, twin
 from pkd_jax.arms.friction import magnitude
 from pkd_jax.arms.mtm import MTM_FRICTION, MTML_TO_SIM
-from pkd_jax.arms import twin
+from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.sampling import grid_configurations, sample_q, sample_u
-from pkd_jax.teacher.mlse4pol import DEGREE, PTMParams, from_dvrk_json, gravity_regressor, ptm_predict
 from pkd_jax.core.types import Samples
+from pkd_jax.recordings.dfnn4gcc import ArmData
+from pkd_jax.recordings.splits import pick_splits
+from pkd_jax.teacher.mlse4pol import (DEGREE, ORDERS, RIDGES, PTMParams, design_matrix, from_dvrk_json,
+                                      ptm_predict)
 
 PAIR_TOL_DEG = 3.0
 """Two grid rows are one configuration visited twice if they are mutual nearest neighbours in q
 and no joint differs by more than this (the recorded pairs differ by <= 2.2 deg on the shared arms)."""
-ORDERS = (1, 2, 3, 4)
-RIDGES = (1e-6, 1e-4, 1e-2, 1e-1)
-"""The least-squares PTM's polynomial orders and ridges, chosen on validation (as realstudy)."""
 VALID_MIN_ROWS = 100
 """A real arm's validation split sets the beyond-basis target only with at least this many rows
 (MTMR_28002's random/N10 does not)."""
 BEYOND_RULES = ("best", "grid")
 """A real arm's per-joint beyond-basis target on validation. "best" (default): the lower RRMSE of
 the grid's least-squares fit and the arm's dVRK json PTM, an upper bound on what the basis cannot
-fit (the real grid fits are 9-18 points worse than the json PTM, docs/twin.md). "grid": the
-least-squares fit alone (the first twin, up to commit af134ef)."""
+fit (the real grid fits are 9-18 points worse than the json PTM on validation, docs/twin.md).
+"grid": the least-squares fit alone."""
 C_RANGE = (0.05, 20.0)
 """Search range of the twin's per-joint friction scale."""
+DERIVATION_KEYS = ("d_ratio", "visit_ratio", "valid_rows", "beyond_basis_valid", "json_ptm_valid")
+"""The quantities of a real arm's measurement that :func:`derive_twin` reads: the first two from
+the training grid, the others from the validation split. No test-split number is among them."""
 
 
 # ------------------------------------------------------------------------------ measurements
-def paired_d(q, u, tau, tol_deg: float = PAIR_TOL_DEG) -> np.ndarray:
-    """(P, n) d = (tau(u_j=1) - tau(u_j=0)) / 2 of every pair of visits of one configuration,
-    NaN where joint j has the same direction in both visits. ValueError if no pair is found."""
-    q, u, tau = (np.asarray(x, np.float64) for x in (q, u, tau))
-    a = _pair_rows(q, tol_deg)
-    qd = np.degrees(q)
-    _, idx = cKDTree(qd).query(qd[a], k=2)
-    b = np.where(idx[:, 1] == a, idx[:, 0], idx[:, 1])   # exact duplicates come in either order
+def pair_visits(q, tol_deg: float = PAIR_TOL_DEG) -> tuple[np.ndarray, np.ndarray]:
+    """(a, b): the rows a < b of ``q`` that are one configuration visited twice, i.e. mutual
+    nearest neighbours in q (degrees) with no joint further apart than ``tol_deg``. ValueError
+    if no pair is found."""
+    qd = np.degrees(np.asarray(q, np.float64))
+    _, idx = cKDTree(qd).query(qd, k=2)
+    i = np.arange(len(qd))
+    nn = np.where(idx[:, 1] == i, idx[:, 0], idx[:, 1])   # exact duplicates come in either order
+    a = i[(nn[nn] == i) & (i < nn) & (np.abs(qd - qd[nn]).max(1) <= tol_deg)]
     if a.size == 0:
         raise ValueError(f"no configuration of the grid is visited twice (within {tol_deg} deg)")
+    return a, nn[a]
+
+
+def _paired_d(u, tau, a, b) -> np.ndarray:
+    u, tau = np.asarray(u, np.float64), np.asarray(tau, np.float64)
     diff = u[a] != u[b]
     sign = np.where(u[a] > u[b], 1.0, -1.0)
     return np.where(diff, sign * (tau[a] - tau[b]) / 2, np.nan)
 
 
+def paired_d(q, u, tau, tol_deg: float = PAIR_TOL_DEG) -> np.ndarray:
+    """(P, n) d = (tau(u_j=1) - tau(u_j=0)) / 2 of every pair of visits of one configuration
+    (:func:`pair_visits`), NaN where joint j has the same direction in both visits."""
+    return _paired_d(u, tau, *pair_visits(q, tol_deg))
+
+
 def _design(q, u, degree: int) -> np.ndarray:
-    """(N * n, K + 2 n (DEGREE + 1)) regressor rows of :func:`pkd_jax.teacher.mlse4pol.identify`."""
-    q, u = np.asarray(q, np.float64), np.asarray(u, np.float64)
-    n_s, n = q.shape
+    """The teacher's regressor rows (:func:`pkd_jax.teacher.mlse4pol.design_matrix`) with every
+    joint's polynomials of order ``degree``."""
+    return design_matrix(q, u, [degree] * np.shape(q)[1])
+
+
+def _rrmse(pred, tau) -> np.ndarray:
+    """:func:`pkd_jax.core.metrics.rrmse` in float64: the derivation's scans compare the RRMSE of
+    fits that differ in the 4th digit, below float32's resolution of a sum over 10^4 rows."""
     with jax.enable_x64(True):
-        yg = np.asarray(gravity_regressor(jnp.asarray(q)))
-    k, p1 = yg.shape[-1], DEGREE + 1
-    v = q[..., None] ** np.arange(p1) * (np.arange(p1) <= degree)
-    a = np.zeros((n_s, n, k + 2 * n * p1))
-    a[..., :k] = yg
-    for j in range(n):
-        a[:, j, k + j * p1:k + (j + 1) * p1] = u[:, j:j + 1] * v[:, j]
-        a[:, j, k + (n + j) * p1:k + (n + j + 1) * p1] = (1 - u[:, j:j + 1]) * v[:, j]
-    return a.reshape(n_s * n, -1)
+        return np.asarray(rrmse(jnp.asarray(pred, jnp.float64), jnp.asarray(tau, jnp.float64)))
 
 
 class LsqPTM(NamedTuple):
@@ -97,7 +116,10 @@ class LsqPTM(NamedTuple):
 
 
 def lsq_ptm(train: Samples, valid: Samples) -> LsqPTM:
-    """Factor the normal equations of every (order, ridge) once (rows with mask 0 dropped)."""
+    """The normal equations of every (order, ridge) of ``ORDERS`` x ``RIDGES`` factored once
+    (rows with mask 0 dropped). :func:`pkd_jax.teacher.mlse4pol.identify_on_valid` makes the
+    same choice for one target; the twin's derivation solves for hundreds of targets on the same
+    configurations, so the design and its factors are built once here."""
     import scipy.linalg as sl
 
     tk, vk = np.asarray(train.mask) > 0, np.asarray(valid.mask) > 0
@@ -111,10 +133,6 @@ def lsq_ptm(train: Samples, valid: Samples) -> LsqPTM:
         for ridge in RIDGES:
             solvers.append((deg, ridge, scale, sl.cho_factor(gram + ridge * np.eye(len(scale))), an.T))
     return LsqPTM(solvers, a_valid, int(np.asarray(train.q).shape[1]))
-
-
-def _rrmse(pred, tau) -> np.ndarray:
-    return np.sqrt(((pred - tau) ** 2).mean(0) / (tau ** 2).mean(0))
 
 
 def fit_on_valid(fits: LsqPTM, tau_train, tau_valid) -> tuple[np.ndarray, dict]:
@@ -158,24 +176,19 @@ def visit_std(q, d) -> np.ndarray:
     return out
 
 
-def _pair_rows(q, tol_deg: float = PAIR_TOL_DEG) -> np.ndarray:
-    qd = np.degrees(np.asarray(q, np.float64))
-    _, idx = cKDTree(qd).query(qd, k=2)
-    i = np.arange(len(qd))
-    nn = np.where(idx[:, 1] == i, idx[:, 0], idx[:, 1])
-    return i[(nn[nn] == i) & (i < nn) & (np.abs(qd - qd[nn]).max(1) <= tol_deg)]
-
-
-def measure(train: Samples, valid: Samples, tests: dict) -> dict:
-    """The per-joint quantities of the module docstring (ratios are fractions, torques N*m)."""
-    d = paired_d(train.q, train.u, train.tau)
+def measure(train: Samples, valid: Samples, report: dict | None = None) -> dict:
+    """The per-joint quantities of the module docstring (ratios are fractions, torques N*m) from
+    the grid ``train`` and the validation split ``valid``; ``report`` (name -> Samples): splits
+    on which the grid's least-squares PTM is also scored (``beyond_basis``), for reporting."""
+    a, b = pair_visits(train.q)
+    d = _paired_d(train.u, train.tau, a, b)
     tau = np.asarray(train.tau, np.float64)[np.asarray(train.mask) > 0]
     rms_tau = np.sqrt((tau ** 2).mean(0))
     rms_d = np.sqrt(np.nanmean(d ** 2, 0))
     x, info = fit_on_valid(lsq_ptm(train, valid), tau, np.asarray(valid.tau)[np.asarray(valid.mask) > 0])
     beyond = {k: _rrmse(predict(x, s.q, s.u, info["degree"]), np.asarray(s.tau, np.float64)).tolist()
-              for k, s in tests.items()}
-    vs = visit_std(np.asarray(train.q)[_pair_rows(train.q)], d)
+              for k, s in (report or {}).items()}
+    vs = visit_std(np.asarray(train.q)[a], d)
     return {"rms_tau": rms_tau.tolist(), "rms_d": rms_d.tolist(), "d_ratio": (rms_d / rms_tau).tolist(),
             "visit_std": vs.tolist(), "visit_ratio": (vs / rms_tau).tolist(),
             "pairs_per_joint": np.isfinite(d).sum(0).tolist(), "valid_rows": int(np.asarray(valid.mask).sum()),
@@ -201,11 +214,6 @@ def real_arm_dirs(data_dir, names=None) -> list[Path]:
     return found
 
 
-def valid_and_tests(arm: ArmData) -> tuple[str, list[str]]:
-
-    return pick_splits(arm.splits)
-
-
 def json_ptm_rrmse(arm: ArmData, names) -> dict | None:
     """Per split of ``names``: the per-joint RRMSE of the arm's dVRK json PTM (None without a json)."""
     if arm.gc_json is None:
@@ -221,12 +229,24 @@ def json_ptm_rrmse(arm: ArmData, names) -> dict | None:
 
 
 def measure_real(arm: ArmData) -> dict:
-    """:func:`measure` of one real arm (grid ``uniform/N4``, validation, random splits) + its json PTM's."""
-    valid, tests = valid_and_tests(arm)
+    """:func:`measure` of one real arm: grid ``uniform/N4`` and the validation split of
+    :func:`pkd_jax.recordings.splits.pick_splits` (an arm in the older layout, MTMR_28002:
+    its smallest random split, N10; no json). Also, for reporting, the least-squares and the
+    json PTM's RRMSE on the validation and every test split (``beyond_basis``, ``json_ptm``)."""
+    valid, tests = pick_splits(arm.splits)
     res = measure(arm.splits["uniform/N4"], arm.splits[valid], {k: arm.splits[k] for k in [valid] + tests})
     js = json_ptm_rrmse(arm, [valid] + tests)
-    res.update(valid_split=valid, json_ptm=js, json_ptm_valid=None if js is None else js[valid])
+    res.update(valid_split=valid, test_splits=tests, json_ptm=js, json_ptm_valid=None if js is None else js[valid])
     return res
+
+
+def derivation_inputs(real: dict) -> dict:
+    """Per arm the :data:`DERIVATION_KEYS` of its measurement (:func:`measure_real`): what the
+    twin's derivation may read (training grid and validation split)."""
+    missing = [(a, k) for a, r in real.items() for k in DERIVATION_KEYS if k not in r]
+    if missing:
+        raise ValueError(f"real arm {missing[0][0]!r}: its measurement lacks {missing[0][1]!r}")
+    return {a: {k: r[k] for k in DERIVATION_KEYS} for a, r in real.items()}
 
 
 def beyond_target(r: dict, rule: str = "best") -> list:
@@ -243,7 +263,7 @@ def grid_pattern(arm: ArmData, per_joint: int = 4, coupling: tuple[int, int] = (
     """(row index into :func:`pkd_jax.core.sampling.grid_configurations`, u) of every row of the arm's
     ``uniform/N4``, in the simulated (right-hand) arm's convention: the grid level of a joint is
     its rank among the rows (joint 3 among the rows of the same joint-2 level); an MTML's joints
-    1, 4, 6 are mirrored (level reversed, u -> 1 - u)."""
+    1, 4, 6 are mirrored (level reversed, u -> 1 - u). Reads q and u of the grid, no torque."""
     s = arm.splits["uniform/N4"]
     q, u = np.asarray(s.q, np.float64), np.asarray(s.u, np.float64)
     n = q.shape[1]
@@ -306,8 +326,10 @@ def measure_sim(sets: SimSets) -> dict:
 
 def targets(real: dict, rule: str = "best") -> dict:
     """The twin's targets, per joint: the mean over the real arms of rms_d / rms_tau and of the
-    per-visit std / rms_tau, and of the beyond-basis target (:func:`beyond_target`, ``rule``) on
-    the validation split (arms with >= VALID_MIN_ROWS validation rows)."""
+    per-visit std / rms_tau (training grid), and of the beyond-basis target (:func:`beyond_target`,
+    ``rule``) on the validation split (arms with >= VALID_MIN_ROWS validation rows). Reads only
+    :data:`DERIVATION_KEYS` of each arm."""
+    real = derivation_inputs(real)
     arms = list(real)
     big = [a for a in arms if real[a]["valid_rows"] >= VALID_MIN_ROWS]
     if not big:
@@ -358,9 +380,7 @@ def _truth(ideal: sim.SimArm, idx, u, key, n_valid: int) -> _Truth:
     u = np.asarray(u, np.float64)
     m = len(q_tr)
     fits = lsq_ptm(Samples(q_tr, jnp.asarray(u), q_tr, _ones(m)), Samples(q_v, u_v, q_v, _ones(n_valid)))
-    a = _pair_rows(q_tr)
-    _, nb = cKDTree(np.asarray(q_tr)).query(np.asarray(q_tr)[a], k=2)
-    b = np.where(nb[:, 1] == a, nb[:, 0], nb[:, 1])
+    a, b = pair_visits(q_tr)
     sgn = 2 * np.concatenate([u, np.asarray(u_v)]) - 1
     q64 = np.asarray(q_all, np.float64)
     h = twin.coupled_torque(q64, twin.Coupling(np.ones(ideal.n), *twin.coupling_shape(ideal.n)), xp=np)
@@ -380,10 +400,13 @@ def derive_twin(ideal: sim.SimArm, real: dict, idx, u, key: jax.Array, n_valid: 
     """Per joint the friction scale c_j, the amplitude b_j (N*m) of the multi-joint cable term
     and the per-visit std s_j (N*m) of the twin (:mod:`pkd_jax.arms.twin`) such that, measured
     like a real arm, it has the real arms' mean per-visit std / rms_tau, rms_d / rms_tau and
-    beyond-basis RRMSE: s from the first; then alternately b (all joints at once on a log grid
-    relative to each joint's RMS torque, then around each pick) and c (the same). ``rule``: how
-    the real arms' beyond-basis target is measured (:data:`BEYOND_RULES`)."""
-    tg = targets(real, rule)
+    beyond-basis RRMSE on validation (:func:`targets`): s from the first; then alternately b
+    (all joints at once on a log grid relative to each joint's RMS torque, then around each
+    pick) and c (the same). ``real``: arm -> its measurement, of which only
+    :data:`DERIVATION_KEYS` are read (grid and validation split; never a test split); ``idx, u``:
+    the grid pattern (:func:`grid_pattern`) of the simulated grid; ``rule``: how a real arm's
+    beyond-basis target is measured (:data:`BEYOND_RULES`)."""
+    tg = targets(derivation_inputs(real), rule)
     tr = _truth(ideal, idx, u, key, n_valid)
     n = ideal.n
     vr, rho_d, rho_r = (np.asarray(tg[x]) for x in ("visit_ratio", "d_ratio", "beyond_basis_valid"))

@@ -1,11 +1,20 @@
-"""The real-arm protocol (``sweeps/real_mtm.py``, ``pkd_jax.experiment.protocols.REAL``) replayed on a simulated arm
-(issue 15): train on the 4-per-joint grid x 2 directions (8192 measured samples), early-stop on
-160 random measured samples, test on 400 random configurations measured the way the real test
+"""The real-arm protocol (``sweeps/real_mtm.py``, ``pkd_jax.experiment.protocols.REAL``) replayed on
+a simulated arm, and its comparison with a real arm's own figures.
+
+Replay: train on the 4-per-joint grid x 2 directions (8192 measured samples), early-stop on 160
+random measured samples, test on 400 random configurations measured the way the real test
 splits are (noise and the non-repeatable part) and noiseless. The PTM is the MLSE4POL model
-fitted by least squares on the grid (:func:`pkd_jax.studies.twin.calibration.fit_on_valid`); LfS and PKD are
-the registry's learners (:mod:`pkd_jax.experiment.learners`) with the real-arm settings, every seed of a
-learner in one vmapped call (a seed drives initialisation and teacher samples, as on a real arm:
-the data are one measurement of the arm).
+fitted by least squares on the grid (:func:`pkd_jax.studies.twin.calibration.fit_on_valid`); LfS
+and PKD are the registry's learners (:mod:`pkd_jax.experiment.learners`) with the real-arm
+settings, every seed of a learner in one vmapped call (a seed drives initialisation and teacher
+samples, as on a real arm: the data are one measurement of the arm).
+
+Comparison (:func:`compare`): per method the ratio replay / real of the avg-over-joints RRMSE
+(the paper's metric, RRMSE_j = sqrt(mean(err_j^2) / mean(tau_j^2))) on one of the real arm's test
+splits, and whether it lies within 1 +- :data:`TOLERANCE`. The real arm's figures
+(:func:`real_figures`): its dVRK json PTM and the least-squares PTM of its grid, both measured
+from its recordings (:func:`pkd_jax.studies.twin.calibration.measure_real`), and LfS / PKD from
+a ``results.json`` of the real-arm study (:func:`study_rows`), absent where none is given.
 """
 from __future__ import annotations
 
@@ -13,17 +22,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax.studies.twin import calibration as cal
-from pkd_jax.recordings.dfnn4gcc import REVOLUTE
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid, uses_teacher
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.experiment.store import progress
+from pkd_jax.recordings.dfnn4gcc import REVOLUTE
+from pkd_jax.studies.twin import calibration as cal
 from pkd_jax.teacher.mlse4pol import ptm_predict, sample_ptm
 
 TESTS = {"test": "test", "test_noiseless": "test_clean"}
 """The replay's test sets (name -> SimSets field): measured (what a real test split is) and the
 ground truth."""
+TOLERANCE = 0.25
+"""A replay figure agrees with the real arm's if replay / real is within 1 +- this."""
+METHODS = ("PTM", "PTM_lsq", "LfS", "PKD")
+"""Rows of a comparison: the real arm's json PTM (PTM; where it has no json, its least-squares
+PTM), the least-squares PTM of its grid (PTM_lsq; the replay's PTM is fitted that way on the
+twin's grid), LfS and PKD. The replay's PTM row is its least-squares PTM for both PTM rows."""
 
 
 def _per_seed(s, seeds: int):
@@ -68,4 +83,82 @@ def replay(sets: cal.SimSets, limits, seeds: int = 10, max_epochs: int = 2000, T
     return out
 
 
-__all__ = ["TESTS", "replay"]
+# ------------------------------------------------------------------------------ comparison
+def study_rows(results: dict, arm: str, split: str, where: str = "results.json") -> dict:
+    """{"LfS", "PKD", "PTM"} -> {"mean", "std", "per_joint", "seeds"} (RRMSE %) of the real-arm
+    study's ``results`` (``sweeps/real_mtm.py``'s results.json: ``rrmse[<short split>][method]``)
+    on test split ``split`` (e.g. "random/N400"), which must be the results of ``arm``.
+    ValueError naming ``where`` and the problem otherwise."""
+    if not isinstance(results, dict) or not isinstance(results.get("rrmse"), dict):
+        raise ValueError(f"{where}: not a results.json of sweeps/real_mtm.py (no 'rrmse' table)")
+    if results.get("arm") != arm:
+        raise ValueError(f"{where}: holds the results of arm {results.get('arm')!r}, not {arm!r}")
+    short = split.split("/")[-1]
+    tab = results["rrmse"].get(short)
+    if tab is None:
+        raise ValueError(f"{where}: no test split {short!r} in its 'rrmse' table (it has {sorted(results['rrmse'])})")
+    seeds = results.get("config", {}).get("seeds")
+    out = {}
+    for m in ("PTM", "LfS", "PKD"):
+        r = tab.get(m)
+        if r is None:
+            if m != "PTM":
+                raise ValueError(f"{where}: no {m} row for test split {short!r}")
+            continue
+        out[m] = {"mean": float(r["avg_mean"]), "std": float(r["avg_std"]), "per_joint": list(r["per_joint_mean"]),
+                  "seeds": 1 if m == "PTM" else seeds}
+    return out
+
+
+def real_figures(measurement: dict, split: str, study: dict | None = None, source: dict | None = None) -> dict:
+    """The real arm's own figures on its test split ``split`` (RRMSE %, avg over joints):
+    PTM = its dVRK json PTM (``measurement``: :func:`pkd_jax.studies.twin.calibration.measure_real`
+    of its recordings; where it has no json, the study's PTM row, else its least-squares PTM),
+    PTM_lsq = the least-squares PTM of its grid (order and ridge chosen on its validation
+    split), LfS / PKD = :func:`study_rows` ``study`` (None: absent). ``source`` names where
+    ``study`` came from (file, command, commit)."""
+    lsq = 100 * np.asarray(measurement["beyond_basis"][split], np.float64)
+    fig = {"PTM_lsq": {"mean": float(lsq.mean()), "std": 0.0, "per_joint": lsq.tolist(),
+                       "source": "least-squares MLSE4POL of its uniform/N4, measured in this run"}}
+    js = measurement.get("json_ptm")
+    if js is not None:
+        v = 100 * np.asarray(js[split], np.float64)
+        fig["PTM"] = {"mean": float(v.mean()), "std": 0.0, "per_joint": v.tolist(),
+                      "source": "its dVRK gc-*.json (from_dvrk_json), measured in this run"}
+    elif study is not None and "PTM" in study:
+        fig["PTM"] = {**study["PTM"], "source": "the real-arm study's PTM row (least squares; no gc-*.json)"}
+    else:
+        fig["PTM"] = {**fig["PTM_lsq"], "source": fig["PTM_lsq"]["source"] + " (no gc-*.json)"}
+    for m in ("LfS", "PKD"):
+        fig[m] = None if study is None else {**study[m], "source": source}
+    if study is not None and js is not None and "PTM" in study:
+        fig["PTM_study_check"] = {"study": study["PTM"]["mean"], "this_run": fig["PTM"]["mean"]}
+    return fig
+
+
+def _replay_row(rp: dict, m: str) -> dict:
+    r = rp["PTM"] if m.startswith("PTM") else rp[m]
+    if m.startswith("PTM"):
+        return {"mean": float(r["avg"]), "std": 0.0, "per_joint": list(r["per_joint"])}
+    return {"mean": float(r["avg_mean"]), "std": float(r["avg_std"]), "per_joint": list(r["per_joint_mean"])}
+
+
+def compare(rp: dict | None, fig: dict, tolerance: float = TOLERANCE) -> dict:
+    """Per method of :data:`METHODS`: the replay's and the real arm's figures, ratio replay / real
+    and ``within`` (|ratio - 1| <= ``tolerance``; None where either figure is absent); and
+    whether PKD < LfS on the replay and on the real arm (None where absent)."""
+    out = {}
+    for m in METHODS:
+        r = None if rp is None or (not m.startswith("PTM") and m not in rp) else _replay_row(rp, m)
+        f = fig.get(m)
+        ratio = None if r is None or f is None else r["mean"] / f["mean"]
+        out[m] = {"replay": r, "real": f, "ratio": ratio,
+                  "within": None if ratio is None else bool(abs(ratio - 1) <= tolerance)}
+    below = lambda a, b: None if a is None or b is None else bool(a["mean"] < b["mean"])  # noqa: E731
+    out["PKD_below_LfS"] = {"replay": below(out["PKD"]["replay"], out["LfS"]["replay"]),
+                            "real": below(out["PKD"]["real"], out["LfS"]["real"])}
+    out["tolerance"] = tolerance
+    return out
+
+
+__all__ = ["METHODS", "TESTS", "TOLERANCE", "compare", "real_figures", "replay", "study_rows"]
