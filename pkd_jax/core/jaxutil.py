@@ -1,7 +1,9 @@
 """Small JAX helpers used across the package: tracer test, host-side dtype casts, a per-member
-map that suits the backend, a bounded compile cache under content keys."""
+map that suits the backend, one timed compile-and-run, a bounded compile cache under content
+keys."""
 from __future__ import annotations
 
+import time
 from collections import OrderedDict
 from collections.abc import Callable
 
@@ -36,6 +38,16 @@ def map_members(f: Callable, *trees):
     if jax.default_backend() == "cpu":
         return jax.lax.map(lambda t: f(*t), trees)
     return jax.vmap(f)(*trees)
+
+
+def compile_and_run(jitted, *args) -> tuple:
+    """(outputs, compile seconds, run seconds) of one call of a jitted function: lowered and
+    compiled ahead of time, then run to completion, so the two times are apart."""
+    t0 = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    return out, t1 - t0, time.perf_counter() - t1
 
 
 class CompileCache:

@@ -11,6 +11,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from pkd_jax.experiment.store import progress
+from pkd_jax.core.jaxutil import compile_and_run
 from pkd_jax.core.train import (OBJECTIVES, Hyper, TrainConfig, check_samples, make_stepper, make_train, validate_config,
                            validate_hyper)
 from pkd_jax.core.types import Samples
@@ -260,17 +261,13 @@ def _train_grouped(cfg: TrainConfig, args, axes, group: int, auto: bool = False)
         order = np.argsort(np.concatenate(buckets))
         return jax.tree.map(lambda *o: jnp.concatenate(o)[order], *outs)
 
-    t0 = time.perf_counter()
-    compiled = jax.jit(run).lower(*args).compile()
-    t1 = time.perf_counter()
-    res = jax.block_until_ready(compiled(*args))
-    t2 = time.perf_counter()
+    res, t_comp, t_run = compile_and_run(jax.jit(run), *args)
     stops = np.asarray(res.stop_epoch)
     at_most = 0
     for b, idx, g, _ in plan:
         sb = stops[idx]
         at_most += sum(g * sb[i:i + g].max() for i in range(0, len(sb), g))
-    return res, {"compile_s": t1 - t0, "run_s": t2 - t1, "runs": n_runs, "devices": 1,
+    return res, {"compile_s": t_comp, "run_s": t_run, "runs": n_runs, "devices": 1,
                  "group": max(g for _, _, g, _ in plan),
                  "row_buckets": [{"members": int(len(b)), "group": int(g),
                                   **{("sys_rows" if i == 2 else "valid_rows"): n for i, n in c.items()}}
@@ -346,12 +343,8 @@ def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | N
     if mesh is not None:
         args = _shard_args(mesh, args, axes, n_runs)
     f = jax.jit(jax.vmap(make_train(cfg), in_axes=axes))
-    t0 = time.perf_counter()
-    compiled = f.lower(*args).compile()
-    t1 = time.perf_counter()
-    res = jax.block_until_ready(compiled(*args))
-    t2 = time.perf_counter()
+    res, t_comp, t_run = compile_and_run(f, *args)
     if mesh is not None:
         res = _gather(res, n_runs)
-    return res, {"compile_s": t1 - t0, "run_s": t2 - t1, "runs": n_runs,
+    return res, {"compile_s": t_comp, "run_s": t_run, "runs": n_runs,
                  "devices": 1 if mesh is None else int(mesh.devices.size)}

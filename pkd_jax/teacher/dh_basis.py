@@ -97,8 +97,17 @@ def basis_columns(dh, drop_constant: bool = True, independent: bool = False,
     dh = _check_dh(dh)
     n = dh.shape[0]
     jac = _probe_jacobians(np.ascontiguousarray(dh).tobytes(), n, int(n_probe), int(seed))  # (m n, 4n)
+    return select_columns(jac, drop_constant, independent, tol)
+
+
+def select_columns(jac: np.ndarray, drop_constant: bool = True, independent: bool = False,
+                   tol: float = 1e-9) -> np.ndarray:
+    """Kept column indices of a stacked basis jacobian (rows: probe configurations x joints):
+    a column is constant if its gradient norm is below ``tol`` (relative); ``independent``
+    keeps the pivot columns of a rank-revealing (pivoted) QR of the column-normalised matrix.
+    The one rule of both the DH and the MJCF bases."""
     norms = np.linalg.norm(jac, axis=0)
-    keep = np.arange(4 * n)
+    keep = np.arange(jac.shape[1])
     if drop_constant or independent:
         keep = keep[norms > tol * max(1.0, float(norms.max()))]
     if independent and keep.size:
@@ -173,4 +182,5 @@ def lumped_parameters(masses, coms, columns=None) -> np.ndarray:
     return theta if columns is None else theta[np.asarray(columns)]
 
 
-__all__ = ["PER_LINK", "PotentialBasis", "basis_columns", "dh_potential_basis", "full_basis", "lumped_parameters"]
+__all__ = ["PER_LINK", "PotentialBasis", "basis_columns", "dh_potential_basis", "full_basis", "lumped_parameters",
+           "select_columns"]

@@ -38,10 +38,10 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-import scipy.linalg
 
 from pkd_jax.arms import sim
 from pkd_jax.teacher import mlse4pol as teacher
+from pkd_jax.teacher.dh_basis import select_columns
 
 
 @functools.cache
@@ -183,20 +183,6 @@ class _FullBasis:
             return np.asarray(jac).reshape(-1, 4 * self.bodies.size)
 
 
-def _select(jac: np.ndarray, drop_constant: bool, independent: bool, tol: float) -> np.ndarray:
-    """Kept column indices: the logic of :func:`pkd_jax.teacher.dh_basis.basis_columns` on any
-    stacked jacobian (that function takes only a DH table)."""
-    norms = np.linalg.norm(jac, axis=0)
-    keep = np.arange(jac.shape[1])
-    if drop_constant or independent:
-        keep = keep[norms > tol * max(1.0, float(norms.max()))]
-    if independent and keep.size:
-        _, r, piv = scipy.linalg.qr(jac[:, keep] / norms[keep], mode="economic", pivoting=True)
-        diag = np.abs(np.diag(r))
-        keep = np.sort(keep[piv[:int(np.sum(diag > 1e-8 * diag[0]))]])
-    return keep
-
-
 class MjcfPotentialBasis:
     """A jitted potential basis psi(q) of an MJCF arm, callable like ``teacher.psi_mtm``:
     q indexed on its first axis (q[j] = joint j, any trailing shape) -> (K, *trailing).
@@ -253,7 +239,7 @@ def mjcf_potential_basis(model_or_arm, independent: bool = True, drop_constant: 
     """
     full = _FullBasis(model_or_arm)
     jac = full.probe_jacobians(n_probe, seed)
-    cols = _select(jac, drop_constant, independent, tol)
+    cols = select_columns(jac, drop_constant, independent, tol)
     return MjcfPotentialBasis(full, cols, _map_parameters(jac, full.true_parameters(), cols))
 
 

@@ -23,7 +23,6 @@ controller does not drift.
 """
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -31,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pkd_jax.core.jaxutil import compile_and_run
 from pkd_jax.deploy import controller
 from pkd_jax.arms import mjxutil
 from pkd_jax.studies.drift.controllers import Controller, controller_torques, stack_payloads
@@ -252,14 +252,10 @@ def _check_inputs(arm: SimArm, q_ready, q_test, controllers: Sequence[Controller
 
 def _compile_and_run(run, args, cfg: DriftConfig, env_batch) -> tuple:
     """(outputs of the rollout as numpy, timing)."""
-    t0 = time.perf_counter()
-    compiled = run.lower(*args).compile()
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(compiled(*args))
-    t2 = time.perf_counter()
+    out, t_comp, t_run = compile_and_run(run, *args)
     envs, n_steps = int(args[1].shape[0]), _phases(cfg).n_steps
-    timing = {"compile_s": t1 - t0, "run_s": t2 - t1, "envs": envs, "physics_steps": n_steps,
-              "us_per_env_step": 1e6 * (t2 - t1) / (envs * n_steps), "env_batch": env_batch,
+    timing = {"compile_s": t_comp, "run_s": t_run, "envs": envs, "physics_steps": n_steps,
+              "us_per_env_step": 1e6 * t_run / (envs * n_steps), "env_batch": env_batch,
               "backend": jax.default_backend()}
     return tuple(np.asarray(x) for x in out), timing
 
