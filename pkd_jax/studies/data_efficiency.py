@@ -188,9 +188,19 @@ def prepare_study(arm: sim.SimArm, sc: StudyConfig, psi=psi_mtm, label: str = "s
                  fresh)
 
 
-def study_cells(st: Study, prof: Profile = SIM) -> list[tuple[str, Learner, str | None, tuple, dict]]:
-    """(key, learner, teacher name, (cfg, hp, grid), stored configuration) of every cell: LfS
-    once, every learner that uses a teacher once per teacher."""
+class Cell(NamedTuple):
+    """One cell of the study: its store key, learner, teacher name (None: no teacher), (cfg,
+    hyper, grid) and stored configuration."""
+
+    key: str
+    learner: Learner
+    teacher: str | None
+    spec: tuple
+    config: dict
+
+
+def study_cells(st: Study, prof: Profile = SIM) -> list[Cell]:
+    """Every cell: LfS once, every learner that uses a teacher once per teacher."""
     out = []
     for ln in learners(st.sc.beyond, st.sc.learners):
         spec = cell_spec(ln, prof, revolute=(True,) * st.arm.n, max_epochs=st.sc.max_epochs, beyond=st.sc.beyond,
@@ -200,7 +210,7 @@ def study_cells(st: Study, prof: Profile = SIM) -> list[tuple[str, Learner, str 
             conf = {**st.base, "cfg": config_record(cfg), "hyper": hp, "grid": grid, "residual": ln.residual,
                     "teacher": None if t is None else {"target": st.teachers[t]["target"],
                                                        "scale": st.teachers[t]["scale"]}}
-            out.append((ln.name if t is None else f"{ln.name}_{t}", ln, t, spec, conf))
+            out.append(Cell(ln.name if t is None else f"{ln.name}_{t}", ln, t, spec, conf))
     return out
 
 
@@ -369,11 +379,11 @@ def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm,
     out = Path(out)
     st = prepare_study(arm, sc, psi, label, config_extra)
     cells = study_cells(st, prof)
-    by_key = {c[0]: c for c in cells}
-    g = lambda k: len(by_key[k][3][2])  # noqa: E731
+    by_key = {c.key: c for c in cells}
+    g = lambda k: len(by_key[k].spec[2])  # noqa: E731
     inputs = arm_inputs(arm)
-    done = run_cells(CellStore(out, inputs), [(c[0], c[4]) for c in cells],
-                     lambda k: train_cell(st, by_key[k][1], by_key[k][2], by_key[k][3], out, k),
+    done = run_cells(CellStore(out, inputs), [(c.key, c.config) for c in cells],
+                     lambda k: train_cell(st, by_key[k].learner, by_key[k].teacher, by_key[k].spec, out, k),
                      lambda k: f"{sc.seeds} seeds x {len(sc.sizes)} sizes x {g(k)} settings = "
                                f"{sc.seeds * len(sc.sizes) * g(k)} trainings in one jitted call",
                      recompute=recompute)
