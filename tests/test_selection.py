@@ -56,6 +56,9 @@ def test_real_arm_selection_ignores_the_test_splits(tmp_path):
     for k in st.tests:
         assert a["rrmse"][k]["selected"] == a["rrmse"][k][a["selection"]["chosen"]]
     assert a["rrmse"]["N40"]["PKD"] != b["rrmse"]["N40"]["PKD"]   # the scramble did reach the test rows
+    # the uncertainty band is scaled on the selection rows alone: the same scale, other test coverage
+    ua, ub = a["uncertainty"]["splits"]["N400"], b["uncertainty"]["splits"]["N400"]
+    assert ua["scale"] == ub["scale"] and ua["selection"] == ub["selection"] and ua["test"] != ub["test"]
 
 
 def test_the_two_validation_roles_partition_the_recording():

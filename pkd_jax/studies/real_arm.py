@@ -38,6 +38,7 @@ from pkd_jax.experiment.plots import bars_per_joint, curves
 from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
 from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
 from pkd_jax.experiment.runner import describe_timing
+from pkd_jax.experiment.uncertainty import calibration_report, min_rows
 from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
 from pkd_jax.experiment.store import (CellStore, atomic_write_bytes, atomic_write_csv, atomic_write_json, cell_commits,
                                      commit_comment, progress, provenance, run_cells, splits_digest, write_table)
@@ -333,6 +334,33 @@ def _intervals(st: RealStudy, cells: list[Cell], done: dict, out: Path, chosen: 
     return res
 
 
+UNCERTAINTY_ROW = "PKD-val"
+"""The members whose spread is the per-pose uncertainty: every seed's validation-chosen PKD
+(the ``ensemble`` row is their mean)."""
+
+
+def uncertainty(st: RealStudy, cells: list[Cell], done: dict, out: Path, level: float = 0.9) -> dict | None:
+    """Per-pose uncertainty of the ``ensemble`` row (:mod:`pkd_jax.experiment.uncertainty`): the
+    members' spread and their gap to the teacher, scaled on the selection rows so that the
+    nominal band covers ``level`` there; coverage and sharpness on every test split."""
+    if _row_source(st, cells, UNCERTAINTY_ROW) is None:
+        return None
+    pr = lambda k: row_predictions(st, cells, done, out, UNCERTAINTY_ROW, k)  # noqa: E731
+    ptm = lambda s: np.asarray(ptm_predict(st.theta, s.q, s.u, st.psi))  # noqa: E731
+    res = {}
+    for k, s in st.tests.items():
+        if float(np.asarray(s.mask).sum()) < 1:
+            continue
+        n_sel = int(np.asarray(st.select.mask).sum())
+        if n_sel < min_rows(level):
+            return {"members": UNCERTAINTY_ROW, "level": level, "splits": {},
+                    "note": f"{n_sel} selection rows: too few to scale a {100 * level:.0f} % band"}
+        res[k] = calibration_report(pr(SELECT), np.asarray(st.select.tau), pr(k), np.asarray(s.tau), ptm(st.select),
+                                    ptm(s), level=level, mask_sel=np.asarray(st.select.mask),
+                                    mask_test=np.asarray(s.mask))
+    return {"members": UNCERTAINTY_ROW, "level": level, "splits": res}
+
+
 def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, chosen: str, selection: dict) -> Path:
     """Write the ``selected`` row's model as ``<export>/<arm>_selected.npz``: a per-seed row as
     its seed best on the early-stopping rows, an ensemble row as all its members, a residual
@@ -441,6 +469,9 @@ def assemble(st: RealStudy, cells: list[Cell], done: dict, prof: Profile = REAL,
         results["normalisation_ablation"] = ablation
     if out is not None and all(members_path(out, c.key).exists() for c in cells):
         results["intervals"] = _intervals(st, cells, done, out, chosen)
+        u = uncertainty(st, cells, done, out)
+        if u is not None:
+            results["uncertainty"] = u
     return results
 
 
@@ -535,6 +566,11 @@ def report(results: dict, out: Path) -> str:
                          f"the selected model {v['selected_model']:.1f} % ({ex['path']})")
     for m, why in sel["fenced"].items():
         lines.append(f"  test-informed, not a candidate: {m} ({why})")
+    u = results.get("uncertainty")
+    for k, r in (u or {}).get("splits", {}).items():
+        lines.append(f"  {k}: the {u['members']} members' {100 * u['level']:.0f} % band (scaled on the selection rows): "
+                     f"coverage {100 * r['test']['coverage_avg']:.1f} % (selection rows "
+                     f"{100 * r['selection']['coverage_avg']:.1f} %), width / RMS torque {r['test']['sharpness_avg']:.2f}")
     for k, iv in results.get("intervals", {}).items():
         lines.append(f"  {k}: 95 % bootstrap intervals over test poses and seeds:")
         for m, r in iv["rows"].items():
