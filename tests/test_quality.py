@@ -1,6 +1,5 @@
 """Data-quality checks (pkd_jax.recordings.quality): synthetic detection / error paths, then the shared arms."""
 import itertools
-import sys
 import json
 import warnings
 
@@ -11,11 +10,9 @@ import scipy.io as sio
 from pkd_jax.recordings import quality as Q
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir, read_mat
 from pkd_jax.core.types import Samples
-from conftest import REPO
 
-sys.path.insert(0, str(REPO / "sweeps"))
-import dirty_data  # noqa: E402
-from dirty_data import BLOCK, SPIKE_ROWS, TRAIN  # noqa: E402
+from pkd_jax.studies import dirty_data
+from pkd_jax.studies.dirty_data import BLOCK, SPIKE_ROWS, TRAIN
 
 
 

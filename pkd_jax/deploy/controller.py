@@ -45,7 +45,7 @@ from pkd_jax.core.model import predict_both
 from pkd_jax.core.nets import DualNet
 from pkd_jax.core.normalisation import Stats, denormalise_out
 from pkd_jax.teacher.mlse4pol import PTMParams, ptm_both
-from pkd_jax.deploy.settings import (CONTROL_PERIOD, DVRK_DEFAULTS, GCSettings, check_settings, default_settings,
+from pkd_jax.deploy.settings import (CONTROL_PERIOD, DVRK_DEFAULTS, FIELDS, GCSettings, check_settings, default_settings,
                                      make_settings, settings_from_dvrk, with_limits)
 
 
@@ -132,7 +132,7 @@ def ptm_command(theta: PTMParams, q: jnp.ndarray, dq: jnp.ndarray, s: GCSettings
 
 
 __all__ = [
-    "CONTROL_PERIOD", "DVRK_DEFAULTS", "GCSettings", "check_settings", "clamp", "command", "default_settings",
+    "CONTROL_PERIOD", "DVRK_DEFAULTS", "FIELDS", "GCSettings", "check_settings", "clamp", "command", "default_settings",
     "command_normalised", "make_settings", "model_command", "ptm_command", "settings_from_dvrk",
     "split", "with_limits", "xi",
 ]
