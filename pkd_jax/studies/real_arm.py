@@ -508,6 +508,8 @@ def run(arm: ArmData | str | Path, rc: RealConfig, out: str | Path, argv=None, r
     out = Path(out)
     if not isinstance(arm, ArmData):
         arm = load_arm_dir(arm)
+    if rc.export_dvrk_json and arm.gc_json is None:
+        raise ValueError(f"{arm.name}: --export-dvrk-json needs the arm's gc-*.json as the template (none found)")
     inputs = {"data": splits_digest(arm.split_files)} if arm.split_files else {}
     store = CellStore(out, inputs)
     st = prepare(arm, rc, psi)
