@@ -14,12 +14,9 @@ weights the direction part by the motion of each joint since the last control ti
 
 and commands (eq. 23) u = f_n^-1(tau_c + xi * tau_d), clamped to the safe torque limits.
 
-Units. ``dq`` is the paper's: the change of joint position since the last control tick
-(rad per tick), NOT a velocity. The dVRK json names its settings as velocities
-(``db_vel_vec``, ``sat_vec_vec`` in rad/s, used by the dVRK C++ controller on the measured
-joint velocity); :func:`settings_from_dvrk` converts them to rad per tick with the control
-period (dq_db = db_vel * period), so that xi(q_k - q_{k-1}) equals the dVRK ramp evaluated at
-the finite-difference velocity (q_k - q_{k-1}) / period.
+Units. ``dq`` is the change of joint position since the last control tick (rad per tick), not
+a velocity; the settings and their conversion from the dVRK json's velocities live in
+:mod:`pkd_jax.deploy.settings`.
 
 Normalised vs N*m form. f_n^-1(a) = a * sigma_out + mu_out is affine with the same map for
 both nets, so f_n^-1((a+ + a-)/2 + xi (a+ - a-)/2) = (tau+ + tau-)/2 + xi (tau+ - tau-)/2:
