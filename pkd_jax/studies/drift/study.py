@@ -217,7 +217,7 @@ def train_cell(name: str, spec, theta: PTMParams, data, key, ts: TrainSetup, arm
 
 
 def train_all(store: CellStore, arm, key, ts: TrainSetup, out: Path, timing: dict,
-              psi=psi_mtm) -> tuple[dict, dict]:
+              psi=psi_mtm, recompute: bool = False) -> tuple[dict, dict]:
     """The teacher (gravity basis ``psi``) and the trained members (cells ``teacher``,
     ``train_<learner>``), computed only where missing (the data are simulated only then).
     Returns (teacher cell, member cells)."""
@@ -245,9 +245,9 @@ def train_all(store: CellStore, arm, key, ts: TrainSetup, out: Path, timing: dic
         return train_cell(n, specs[n], theta, data(), key, ts, arm, out, psi)
 
     cells = [("teacher", t_conf)] + [(f"train_{n}", confs[n]) for n in specs]
-    done = run_cells(store, cells, compute,
-                     lambda k: "teacher" if k == "teacher" else
-                     f"{ts.seeds} seeds on the {2 * ts.grid_per_joint ** int(arm.n)}-point grid, one call")
+    what = lambda k: ("teacher" if k == "teacher" else  # noqa: E731
+                      f"{ts.seeds} seeds on the {2 * ts.grid_per_joint ** int(arm.n)}-point grid, one call")
+    done = run_cells(store, cells, compute, what, recompute=recompute)
     return done["teacher"], {n: done[f"train_{n}"] for n in specs}
 
 
@@ -406,14 +406,11 @@ def run(a: DriftStudyConfig, out: str | Path, argv=None, recompute: bool = False
             noise = named.noise
         inputs = arm_inputs(arm)
     store = CellStore(out, inputs)
-    if recompute:
-        for p in store.dir.glob("*.json"):
-            p.unlink()
     (out / "models").mkdir(parents=True, exist_ok=True)
     ts = train_setup(a, arm_name, noise, arm_id)
     key = jax.random.PRNGKey(a.seed)
     timing = {}
-    teacher, trained = train_all(store, arm, key, ts, out, timing, psi)
+    teacher, trained = train_all(store, arm, key, ts, out, timing, psi, recompute)
     timing.update({f"train_{n}": c["timing"] for n, c in trained.items()})
     members = {n: [load_model(f) for f in c["files"]] for n, c in trained.items()}
     sets, set_info = pose_sets(arm, key, a, choice.mjcf is not None)
@@ -429,9 +426,9 @@ def run(a: DriftStudyConfig, out: str | Path, argv=None, recompute: bool = False
               "settings": {k: np.asarray(v).tolist() for k, v in settings._asdict().items()}}
     if arm_id is not None:
         r_conf["arm_id"] = arm_id
-    cell = run_cells(store, [("rollout", r_conf)],
-                     lambda _: rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a, psi, tip,
-                                                 choice.mjcf is not None))["rollout"]
+    roll = lambda _: rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a, psi, tip,  # noqa: E731
+                                  choice.mjcf is not None)
+    cell = run_cells(store, [("rollout", r_conf)], roll, recompute=recompute)["rollout"]
     timing["rollout"] = cell["timing"]
     res = result_of(cell)
     per_set = {}
