@@ -15,6 +15,7 @@ Rows whose design saw test numbers are reported, marked, and are no ``selected``
 """
 from __future__ import annotations
 
+import functools
 import io
 import time
 from pathlib import Path
@@ -200,19 +201,29 @@ def save_members(path: Path, res, pred: dict) -> None:
 
 
 def load_members(path: Path, cfg) -> tuple:
-    """(params, stats, {split: (seeds, G, N, n) predictions}) of a cell written by :func:`save_members`;
-    ``cfg`` (its TrainConfig) gives the pytree structure."""
+    """(params, stats) of a cell written by :func:`save_members`; ``cfg`` (its TrainConfig) gives
+    the pytree structure."""
+    treedef = jax.tree.structure((init_params(jax.random.PRNGKey(0), cfg), fit_stats_template(cfg)))
     with np.load(path) as z:
-        template = (init_params(jax.random.PRNGKey(0), cfg), fit_stats_template(cfg))
-        treedef = jax.tree.structure(template)
         leaves = [z[f"leaf{i}"] for i in range(treedef.num_leaves)]
-        pred = {k[5:]: z[k] for k in z.files if k.startswith("pred_")}
-    params, stats = jax.tree.unflatten(treedef, leaves)
-    return params, stats, pred
+    return jax.tree.unflatten(treedef, leaves)
+
+
+@functools.lru_cache(maxsize=16)
+def _member_predictions(path: str, mtime_ns: int) -> dict:
+    with np.load(path) as z:
+        return {k[5:]: z[k] for k in z.files if k.startswith("pred_")}
+
+
+def member_predictions(path: Path) -> dict:
+    """{split: (seeds, G, N, n) predictions} of a cell written by :func:`save_members`, read once
+    per version of the file (the intervals and the uncertainty ask for them many times)."""
+    return _member_predictions(str(path), Path(path).stat().st_mtime_ns)
 
 
 def fit_stats_template(cfg):
-    """A :class:`~pkd_jax.core.types.Stats` of the right structure for ``cfg`` (values unused)."""
+    """The unit :class:`~pkd_jax.core.types.Stats` of ``cfg`` (mu 0, sigma 1): the structure of
+    its statistics, and the statistics of a net that passes its output through."""
     e, n = encoded_dim(cfg.revolute), len(cfg.revolute)
     return Stats(np.zeros(e), np.ones(e), np.zeros(n), np.ones(n))
 
@@ -307,7 +318,7 @@ def row_predictions(st: RealStudy, cells: list[Cell], done: dict, out: Path, row
     if row == COMBINED:
         return np.stack([np.asarray(done[n]["ens_pred"][split]) for n in ("PKD", "residual")]).mean(0)[None]
     c, rk = _row_source(st, cells, row)
-    pred = load_members(members_path(out, c.key), c.spec[0])[2][split]
+    pred = member_predictions(members_path(out, c.key))[split]
     flat = pred.reshape(-1, *pred.shape[2:])
     runs, ens = _runs_of(rk, done[c.key]["valid_rrmse_runs"])
     p = flat[runs]
@@ -345,19 +356,16 @@ def uncertainty(st: RealStudy, cells: list[Cell], done: dict, out: Path, level: 
     nominal band covers ``level`` there; coverage and sharpness on every test split."""
     if _row_source(st, cells, UNCERTAINTY_ROW) is None:
         return None
+    n_sel = int(np.asarray(st.select.mask).sum())
+    if n_sel < min_rows(level):
+        return {"members": UNCERTAINTY_ROW, "level": level, "splits": {},
+                "note": f"{n_sel} selection rows: too few to scale a {100 * level:.0f} % band"}
     pr = lambda k: row_predictions(st, cells, done, out, UNCERTAINTY_ROW, k)  # noqa: E731
     ptm = lambda s: np.asarray(ptm_predict(st.theta, s.q, s.u, st.psi))  # noqa: E731
-    res = {}
-    for k, s in st.tests.items():
-        if float(np.asarray(s.mask).sum()) < 1:
-            continue
-        n_sel = int(np.asarray(st.select.mask).sum())
-        if n_sel < min_rows(level):
-            return {"members": UNCERTAINTY_ROW, "level": level, "splits": {},
-                    "note": f"{n_sel} selection rows: too few to scale a {100 * level:.0f} % band"}
-        res[k] = calibration_report(pr(SELECT), np.asarray(st.select.tau), pr(k), np.asarray(s.tau), ptm(st.select),
-                                    ptm(s), level=level, mask_sel=np.asarray(st.select.mask),
-                                    mask_test=np.asarray(s.mask))
+    sel_pred, sel_ptm = pr(SELECT), ptm(st.select)
+    res = {k: calibration_report(sel_pred, np.asarray(st.select.tau), pr(k), np.asarray(s.tau), sel_ptm, ptm(s),
+                                 level=level, mask_sel=np.asarray(st.select.mask), mask_test=np.asarray(s.mask))
+           for k, s in st.tests.items() if float(np.asarray(s.mask).sum()) >= 1}
     return {"members": UNCERTAINTY_ROW, "level": level, "splits": res}
 
 
@@ -376,17 +384,16 @@ def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, cho
     if needs_base and st.basis is None:
         raise ValueError(f"{arm.name}: the selected row {chosen} needs its teacher in the model file, and the numpy "
                          f"predictor runs only the MTM's basis; this arm's teacher cannot be exported")
-    if chosen == "PTM":
-        c = next(c for c in cells if c.spec[0].net == "dual")
-        params, stats, _ = load_members(members_path(out, c.key), c.spec[0])
-        one = lambda t: jax.tree.map(lambda x: np.zeros_like(np.asarray(x)[:1]), t)  # noqa: E731
-        zero_stats = Stats(*(np.asarray(x)[:1] * 0 + (1.0 if i % 2 else 0.0) for i, x in enumerate(stats)))
-        export_ensemble(path, one(params), zero_stats, st.revolute, arm.limits, settings,
+    if chosen == "PTM":   # one member whose nets are zero (its output 0 N m) on the PTM base
+        cfg = next(c.spec[0] for c in cells if c.spec[0].net == "dual")
+        zero = jax.tree.map(lambda x: np.zeros((1, *np.shape(x))), init_params(jax.random.PRNGKey(0), cfg))
+        unit = jax.tree.map(lambda x: x[None], fit_stats_template(cfg))   # mu 0, sigma 1
+        export_ensemble(path, zero, unit, st.revolute, arm.limits, settings,
                         {**meta, "method": "PTM", "note": "zero nets on the PTM base: the file is the teacher"},
                         base=st.theta)
     else:
-        c, rk = _row_source(st, cells, chosen)
-        params, stats, _ = load_members(members_path(out, c.key), c.spec[0])
+        c, rk = src
+        params, stats = load_members(members_path(out, c.key), c.spec[0])
         runs, ens = _runs_of(rk, done[c.key]["valid_rrmse_runs"])
         if not ens:   # a per-seed row: its seed best on the early-stopping rows
             v = np.asarray(done[c.key]["valid_rrmse_runs"]).reshape(-1)
