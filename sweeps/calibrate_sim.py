@@ -43,7 +43,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from pkd_jax.arms import twin
+from pkd_jax.arms import recorded_grid, twin
 from pkd_jax.arms.mtm import ARMS
 from pkd_jax.arms.registry import load_named, twin_from
 from pkd_jax.experiment.cli import run_cli
@@ -170,7 +170,7 @@ def sim_arm(name: str, derived: dict, leave_out: str | None):
 
 def run_sim(named, idx, u, a) -> dict:
     t0 = time.time()
-    sets = cal.sim_sets(named.arm, named.noise, jax.random.PRNGKey(a.seed + 1), idx, u)
+    sets = recorded_grid.sim_sets(named.arm, named.noise, jax.random.PRNGKey(a.seed + 1), idx, u)
     res = cal.measure_sim(sets)
     res.pop("theta")
     if not a.no_replay:
@@ -212,7 +212,7 @@ def compute(a, argv=None) -> dict:
         res, src = refs.get(arm, (None, None))
         figures[arm] = ({k: rpl.real_figures(real[arm], k, None if res is None else rpl.study_rows(res, arm, k, src["file"]),
                                              src) for k in real[arm]["test_splits"]}, src)
-    idx, u = cal.grid_pattern(arms[pattern])
+    idx, u = recorded_grid.grid_pattern(arms[pattern])
     ideal = load_named("ideal")
     derived = cal.derive_twin(ideal.arm, {n: real[n] for n in derive_from}, idx, u, jax.random.PRNGKey(a.seed),
                               a.derive_valid, a.derive_points, a.beyond_target)

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import scipy.io as sio
 
+from pkd_jax.arms import recorded_grid
 from pkd_jax.studies.twin import calibration as cal
 from pkd_jax.studies.twin import replay as rpl
 from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
@@ -99,14 +100,14 @@ def test_grid_pattern_maps_rows_to_the_sim_grid():
     perm = rng.permutation(len(g))
     rows = np.concatenate([g[perm], g[perm][::-1]]) + rng.normal(0, 1e-3, (2 * len(g), 6))
     u = rng.integers(0, 2, rows.shape).astype(float)
-    idx, u2 = cal.grid_pattern(_fake_arm("MTMR_1", rows, u))
+    idx, u2 = recorded_grid.grid_pattern(_fake_arm("MTMR_1", rows, u))
     np.testing.assert_array_equal(idx[:len(g)], perm)
     np.testing.assert_array_equal(u2, u)
-    idx_l, u_l = cal.grid_pattern(_fake_arm("MTML_1", rows * np.array([-1, 1, 1, -1, 1, -1]), u))
+    idx_l, u_l = recorded_grid.grid_pattern(_fake_arm("MTML_1", rows * np.array([-1, 1, 1, -1, 1, -1]), u))
     np.testing.assert_array_equal(idx_l, idx)                       # mirrored back into the sim arm
     np.testing.assert_array_equal(u_l[:, 0], 1 - u[:, 0])
     with pytest.raises(ValueError, match="grid"):
-        cal.grid_pattern(_fake_arm("MTMR_1", rng.uniform(-1, 1, (4 * len(g), 6)), np.ones((4 * len(g), 6))))
+        recorded_grid.grid_pattern(_fake_arm("MTMR_1", rng.uniform(-1, 1, (4 * len(g), 6)), np.ones((4 * len(g), 6))))
 
 
 def test_named_arms():
@@ -170,11 +171,11 @@ def test_packaged_twin_measures_as_its_derivation_expects():
     the friction scale, the coupled term or the per-visit noise. The ideal arm, measured the same
     way, is off the d ratio by > 1.5x on J1-J3."""
     c = twin.constants()
-    idx, u = cal.grid_pattern(load_arm_dir(DATA / c["pattern_arm"]))
+    idx, u = recorded_grid.grid_pattern(load_arm_dir(DATA / c["pattern_arm"]))
     got = {}
     for name in ("twin", "ideal"):
         named = load_named(name)
-        got[name] = cal.measure_sim(cal.sim_sets(named.arm, named.noise, jax.random.PRNGKey(1), idx, u))
+        got[name] = cal.measure_sim(recorded_grid.sim_sets(named.arm, named.noise, jax.random.PRNGKey(1), idx, u))
     d_twin = np.asarray(got["twin"]["d_ratio"]) / np.asarray(c["expected_d_ratio"])
     np.testing.assert_allclose(d_twin, 1.0, atol=0.03)
     np.testing.assert_allclose(np.asarray(got["twin"]["visit_ratio"]) / np.asarray(c["targets"]["visit_ratio"]), 1.0,
@@ -202,7 +203,7 @@ def test_derivation_never_reads_a_test_split():
     instead: the twin's targets change (the derivation does read it). --quick sizes."""
     quick = _script().QUICK
     arms = [load_arm_dir(p) for p in cal.real_arm_dirs(DATA)]
-    idx, u = cal.grid_pattern(arms[0])
+    idx, u = recorded_grid.grid_pattern(arms[0])
     ideal = load_named("ideal").arm
 
     def derive(arm_list):

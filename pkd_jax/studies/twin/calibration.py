@@ -39,7 +39,8 @@ from scipy.spatial import cKDTree
 
 from pkd_jax.arms import sim, twin
 from pkd_jax.arms.friction import magnitude
-from pkd_jax.arms.mtm import MTM_FRICTION, MTML_TO_SIM
+from pkd_jax.arms.mtm import MTM_FRICTION
+from pkd_jax.arms.recorded_grid import SimSets
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.sampling import grid_configurations, sample_q, sample_u
 from pkd_jax.core.types import Samples
@@ -259,64 +260,6 @@ def beyond_target(r: dict, rule: str = "best") -> list:
     return grid.tolist()
 
 
-def grid_pattern(arm: ArmData, per_joint: int = 4, coupling: tuple[int, int] = (1, 2)) -> tuple[np.ndarray, np.ndarray]:
-    """(row index into :func:`pkd_jax.core.sampling.grid_configurations`, u) of every row of the arm's
-    ``uniform/N4``, in the simulated (right-hand) arm's convention: the grid level of a joint is
-    its rank among the rows (joint 3 among the rows of the same joint-2 level); an MTML's joints
-    1, 4, 6 are mirrored (level reversed, u -> 1 - u). Reads q and u of the grid, no torque."""
-    s = arm.splits["uniform/N4"]
-    q, u = np.asarray(s.q, np.float64), np.asarray(s.u, np.float64)
-    n = q.shape[1]
-    lev = np.zeros(q.shape, np.int64)
-    for j in range(n):
-        group = lev[:, coupling[0]] if j == coupling[1] else np.zeros(len(q), np.int64)
-        for gv in np.unique(group):
-            m = group == gv
-            rank = np.argsort(np.argsort(q[m, j], kind="stable"), kind="stable")
-            lev[m, j] = rank * per_joint // m.sum()
-    if arm.name.upper().startswith("MTML"):
-        flip = MTML_TO_SIM < 0
-        lev[:, flip] = per_joint - 1 - lev[:, flip]
-        u = np.where(flip, 1 - u, u)
-    idx = (lev * per_joint ** np.arange(n - 1, -1, -1)).sum(1)
-    if np.bincount(idx, minlength=per_joint ** n).max() > 2:
-        raise ValueError(f"{arm.name}: uniform/N4 is not a {per_joint}-per-joint grid visited twice")
-    return idx, u
-
-
-# ------------------------------------------------------------------------------ simulated arms
-class SimSets(NamedTuple):
-    """The real-arm protocol's data of a simulated arm: the grid (both directions as a real
-    file records them), a validation and a test set, all measured (noise and the non-repeatable
-    part), and the test set noiseless."""
-
-    train: Samples
-    valid: Samples
-    test: Samples
-    test_clean: Samples
-
-
-def _ones(m: int):
-    return jnp.ones((m,), jnp.float32)
-
-
-def sim_sets(arm: sim.SimArm, noise: sim.NoiseLevels, key: jax.Array, idx, u, n_valid: int = 160,
-             n_test: int = 400, per_joint: int = 4) -> SimSets:
-    """Ground truth of the grid rows ``idx`` (directions ``u``, :func:`grid_pattern`), ``n_valid``
-    and ``n_test`` random configurations (one MJX call), then the measurement ``noise``."""
-    q_tr = jnp.asarray(grid_configurations(arm.limits, per_joint)[np.asarray(idx)], jnp.float32)
-    kv, kt, kn = jax.random.split(key, 3)
-    q_rest = sample_q(kv, n_valid + n_test, arm.limits)
-    u_rest = sample_u(kt, n_valid + n_test, arm.n)
-    q_all = jnp.concatenate([q_tr, q_rest])
-    u_all = jnp.concatenate([jnp.asarray(u, jnp.float32), u_rest])
-    tau = jnp.asarray(np.asarray(sim.holding_torque(arm, q_all, u_all), np.float32))
-    qn, tn = sim.add_noise(kn, q_all, tau, noise.q_std, noise.tau_std)
-    m, v = len(q_tr), len(q_tr) + n_valid
-    part = lambda a, b, q=qn, t=tn: Samples(q[a:b], u_all[a:b], t[a:b], _ones(b - a))  # noqa: E731
-    return SimSets(part(0, m), part(m, v), part(v, len(q_all)), part(v, len(q_all), q_all, tau))
-
-
 def measure_sim(sets: SimSets) -> dict:
     """:func:`measure` of a simulated arm, on the same splits as a real one (grid, valid, test)."""
     res = measure(sets.train, sets.valid, {"valid": sets.valid, "test": sets.test, "test_noiseless": sets.test_clean})
@@ -369,6 +312,10 @@ def _measured(tr: _Truth, c, b, vis_ratio):
     dd = np.sqrt(np.nanmean(dp ** 2, 0))
     rr = info["valid_rrmse"] * tv0
     return np.sqrt(s2), np.sqrt(dd ** 2 + s2 / 2) / np.sqrt(t0 ** 2 + s2), np.sqrt(rr ** 2 + s2) / np.sqrt(tv0 ** 2 + s2), dd
+
+
+def _ones(m: int):
+    return jnp.ones((m,), jnp.float32)
 
 
 def _truth(ideal: sim.SimArm, idx, u, key, n_valid: int) -> _Truth:

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pkd_jax.arms import recorded_grid
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid, uses_teacher
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.experiment.protocols import REAL
@@ -52,7 +53,7 @@ def _row(err: np.ndarray) -> dict:
             "per_joint_mean": e.mean(0).tolist(), "per_joint_std": e.std(0).tolist()}
 
 
-def replay(sets: cal.SimSets, limits, seeds: int = 10, max_epochs: int = 2000, T_p: int = 30000,
+def replay(sets: recorded_grid.SimSets, limits, seeds: int = 10, max_epochs: int = 2000, T_p: int = 30000,
            chunk: int | None = None, learners=("LfS", "PKD")) -> dict:
     """{"PTM": {"avg", "per_joint", "noiseless": {...}, "lsq"}, learner: {"avg_mean", "avg_std",
     "per_joint_mean", ..., "noiseless": {...}, "timing", "stop_epoch"}} on the measured test set
