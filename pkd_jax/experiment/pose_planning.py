@@ -305,11 +305,12 @@ class Design(NamedTuple):
 
 
 def d_optimal(cand, k: int, recorded=None, recorded_u=None, ridge: float = RIDGE, psi=psi_mtm,
-              degree: int = DEGREE) -> Design:
+              degree: int = DEGREE, cand_u=None) -> Design:
     """Greedy D-optimal choice of k distinct candidates (Nc, n) on the teacher's regressor.
 
     Step: per candidate and joint take the direction whose row has the larger leverage
-    a M^-1 a^T, then the candidate of largest gain log det(I + A M^-1 A^T) (its n rows A);
+    a M^-1 a^T (or the candidate's own direction ``cand_u`` (Nc, n), for a pool of recorded
+    rows whose direction is fixed), then the candidate of largest gain log det(I + A M^-1 A^T) (its n rows A);
     M and every candidate's Gram matrix are updated by the Woodbury identity (no p x p
     solve per candidate). Each gain is > 0, so log det rises at every step.
     """
@@ -320,6 +321,7 @@ def d_optimal(cand, k: int, recorded=None, recorded_u=None, ridge: float = RIDGE
     if not ridge > 0:
         raise ValueError(f"d_optimal: ridge must be > 0, got {ridge}")
     r = None if recorded is None else _q2(recorded, "recorded", n)
+    fixed = None if cand_u is None else _u2(cand_u, c.shape, "cand_u") > 0.5
     yg, v = _features(c if r is None else np.concatenate([c, r]), psi, degree)   # one compiled shape
     yg_c, v_c = yg[:nc], v[:nc]
     rows = np.concatenate([_assemble(yg_c, v_c, np.zeros((nc, n))), _assemble(yg_c, v_c, np.ones((nc, n)))], axis=1)
@@ -347,7 +349,7 @@ def d_optimal(cand, k: int, recorded=None, recorded_u=None, ridge: float = RIDGE
     cands = np.arange(nc)[:, None, None]
     for i in range(k):
         lev = np.diagonal(gram, axis1=1, axis2=2)                     # (Nc, 2n)
-        pos = lev[:, n:] >= lev[:, :n]                                # (Nc, n)
+        pos = lev[:, n:] >= lev[:, :n] if fixed is None else fixed    # (Nc, n)
         sel = joints + n * pos                                        # row of each joint's chosen direction
         g = gram[cands, sel[:, :, None], sel[:, None, :]]             # (Nc, n, n)
         gain = np.linalg.slogdet(np.eye(n) + g)[1]
