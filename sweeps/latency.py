@@ -6,8 +6,12 @@ One sample per call (q of shape (6,)), the paper's dual net (12-30-30-30-6, twic
 ``NumpyModel.predict_both`` and ``NumpyModel.command`` (eq. 21-23, clamped) against
 ``jax.jit`` of :func:`pkd_jax.core.model.predict_both` and of the same plus the controller, each
 call ending in ``block_until_ready`` (and, for JAX, the transfer back to numpy that a control
-loop needs). Reports the median, 10th and 99th percentile in microseconds over ``--calls``
-timed calls after a warm-up; writes ``OUT/latency.json`` and prints a table. Without
+loop needs). Beside them, 10-member ensembles (random members): the residual ensemble's
+``command``, and for the deployed PKD ensemble with its teacher (the file
+``real_arm.export_selected`` writes for the ``ensemble`` row) its mean ``predict_both`` and
+``NumpyModel.predict_with_spread`` (torque and spread at one (q, u)), also for the residual
+ensemble whose teacher is its own base. Reports the median, 10th and 99th percentile in
+microseconds over ``--calls`` timed calls after a warm-up; writes ``OUT/latency.json`` and prints a table. Without
 ``--model`` a randomly initialised net is exported first (latency does not depend on the
 weights).
 """
@@ -114,6 +118,15 @@ def main(argv=None) -> dict:
                       0.02 * jax.random.normal(ks[2], (6, 5)))
     me = load_model(export_ensemble(Path(tempfile.mkdtemp()) / "ens.npz", ens_params, ens_stats, REV, MTM_LIMITS,
                                     settings, {"note": "random residual-ensemble, latency only"}, base=theta))
+    # the spread: the PKD ensemble with its teacher (the exported ``ensemble`` row), and the
+    # residual ensemble whose teacher is its base
+    mt = load_model(export_ensemble(Path(tempfile.mkdtemp()) / "ens_t.npz", ens_params, ens_stats, REV, MTM_LIMITS,
+                                    settings, {"note": "random PKD ensemble with its teacher, latency only"},
+                                    teacher=theta))
+    mr = load_model(export_ensemble(Path(tempfile.mkdtemp()) / "res_t.npz", ens_params, ens_stats, REV, MTM_LIMITS,
+                                    settings, {"note": "random residual-ensemble, teacher = base, latency only"},
+                                    base=theta, teacher=theta))
+    us = rng.integers(0, 2, qs.shape).astype(np.float64)
 
     progress(f"timing {a.calls} single-sample calls per predictor on {platform.processor() or platform.machine()}, "
              f"JAX {jax.default_backend()}")
@@ -124,6 +137,11 @@ def main(argv=None) -> dict:
         _row("jax.jit predict_both (device)", _time_calls(jax_pred_device, [(q,) for q in qs], a.warmup)),
         _row("jax.jit command -> numpy", _time_calls(jax_cmd, list(zip(qs, dqs)), a.warmup)),
         _row("numpy residual-ensemble (10) command", _time_calls(me.command, list(zip(qs, dqs)), a.warmup)),
+        _row("numpy ensemble (10) + teacher predict_both", _time_calls(mt.predict_both, [(q,) for q in qs], a.warmup)),
+        _row("numpy ensemble (10) + teacher predict_with_spread",
+             _time_calls(mt.predict_with_spread, list(zip(qs, us)), a.warmup)),
+        _row("numpy residual-ensemble (10) predict_with_spread",
+             _time_calls(mr.predict_with_spread, list(zip(qs, us)), a.warmup)),
     ]
     # agreement of the two on the timed inputs (sanity)
     diff = max(float(np.max(np.abs(m.command(q, dq) - jax_cmd(q, dq)))) for q, dq in zip(qs[:200], dqs[:200]))
@@ -133,9 +151,9 @@ def main(argv=None) -> dict:
                        "numpy": np.__version__, "jax": jax.__version__},
            "controller_defaulted": defaulted, "target_us": 50.0, "period_us": 1e6 * m.period}
     atomic_write_json(out / "latency.json", res)
-    print(f"{'predictor (one sample)':<32} {'median us':>10} {'p10 us':>8} {'p99 us':>8}")
+    print(f"{'predictor (one sample)':<50} {'median us':>10} {'p10 us':>8} {'p99 us':>8}")
     for r in rows:
-        print(f"{r['name']:<32} {r['median_us']:10.1f} {r['p10_us']:8.1f} {r['p99_us']:8.1f}")
+        print(f"{r['name']:<50} {r['median_us']:10.1f} {r['p10_us']:8.1f} {r['p99_us']:8.1f}")
     print(f"max |numpy - jax| command: {diff:.2e} N*m; target <= 50 us, control period {1e6 * m.period:.0f} us")
     return res
 

@@ -15,6 +15,7 @@ from pkd_jax.core.encoding import encoded_dim
 from pkd_jax.core.model import predict_both
 from pkd_jax.core.nets import dual_init
 from pkd_jax.core.normalisation import Stats
+from pkd_jax.core.types import DualNet
 from pkd_jax.arms.mtm import MTM_LIMITS
 from pkd_jax.core.sampling import sample_q
 from model_files import rewrite_npz
@@ -240,3 +241,197 @@ def test_dual_net_layouts_unchanged(saved, tmp_path):
         ptm = ["ptm_basis", "ptm_theta_g", "ptm_theta_pos", "ptm_theta_neg"]
         assert z.files == ["members"] + nets + norm + ptm + common and int(z["format_version"]) == 2
     assert FORMAT_VERSION == 3
+
+
+# ------------------------------------------------------------------ the spread and the calibrated band
+# numpy-made members, poses and teachers (no eager JAX op to compile), one row count for every case
+# so the float64 JAX references compile once
+N_ROWS = 16
+
+
+def _mlp(rng, sizes, k):
+    return [(rng.uniform(-1, 1, (k, a, b)) / np.sqrt(a), rng.uniform(-1, 1, (k, b)) / np.sqrt(a))
+            for a, b in zip(sizes[:-1], sizes[1:])]
+
+
+def _ensemble(k, seed=40, arch="dual"):
+    """(params, stats) of k random members with a member axis, float64 numpy."""
+    from pkd_jax.core.potential import PotentialNet
+    rng = np.random.default_rng(seed)
+    e, n = encoded_dim(REV), len(REV)
+    if arch == "dual":
+        params = DualNet(_mlp(rng, (e, 16, 16, n), k), _mlp(rng, (e, 16, 16, n), k))
+    else:
+        params = PotentialNet(_mlp(rng, (e, 16, 16, 1), k), _mlp(rng, (e, 16, 16, n), k),
+                              _mlp(rng, (e, 16, 16, n), k) if arch == "potential+free" else [])
+    stats = Stats(0.1 * rng.normal(size=(k, e)), 0.5 + rng.uniform(size=(k, e)), 0.2 * rng.normal(size=(k, n)),
+                  0.05 + 0.1 * rng.uniform(size=(k, n)))
+    return params, stats
+
+
+def _ptm(seed):
+    from pkd_jax.teacher.mlse4pol import PTMParams
+    rng = np.random.default_rng(seed)
+    return PTMParams(0.05 * rng.normal(size=10), 0.02 * rng.normal(size=(6, 5)), 0.02 * rng.normal(size=(6, 5)))
+
+
+def _poses(seed=50):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-1.2, 1.2, (N_ROWS, 6)), rng.integers(0, 2, (N_ROWS, 6)).astype(np.float64)
+
+
+def _f64(tree):
+    return jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), tree)
+
+
+@jax.jit
+def _ptm_predict(theta, q, u):
+    from pkd_jax.teacher.mlse4pol import ptm_predict
+    return ptm_predict(theta, q, u)
+
+
+def _jax_members(params, stats, q, u, base=None):
+    """(K, N, n) every member's tau(q, u), pkd_jax.experiment.results.predict_runs in float64, plus a
+    residual model's PTM base."""
+    from types import SimpleNamespace
+    from pkd_jax.experiment.results import predict_runs
+    with jax.enable_x64(True):
+        offset = None if base is None else _ptm_predict(_f64(base), jnp.asarray(q), jnp.asarray(u))
+        return np.asarray(predict_runs(SimpleNamespace(params=_f64(params), stats=_f64(stats)), jnp.asarray(q),
+                                       jnp.asarray(u), REV, offset))
+
+
+def _teacher_pred(theta, q, u):
+    with jax.enable_x64(True):
+        return np.asarray(_ptm_predict(_f64(theta), jnp.asarray(q), jnp.asarray(u)))
+
+
+def _file_spread(m, q, u):
+    out = [m.predict_with_spread(qi, ui) for qi, ui in zip(q, u)]
+    return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
+
+
+def _export(path, params, stats, **kw):
+    from pkd_jax.deploy.export import export_ensemble
+    settings, _ = gc.settings_from_dvrk(None)
+    return export_ensemble(path, params, stats, REV, MTM_LIMITS, settings, kw.pop("meta", None), **kw)
+
+
+@pytest.mark.parametrize("case", ["members", "members+teacher", "residual, teacher = base", "residual+other teacher",
+                                  "potential+free+teacher"])
+def test_the_files_spread_is_ensemble_spread_of_the_members(tmp_path, case):
+    """NumpyModel.predict_with_spread = uncertainty.ensemble_spread of the JAX members' predictions
+    (and of the teacher's), to 1e-5 relative; its torque is exactly the file's mean prediction."""
+    from pkd_jax.experiment.uncertainty import ensemble_spread
+    params, stats = _ensemble(4, arch="potential+free" if case.startswith("potential") else "dual")
+    base = _ptm(60) if case.startswith("residual") else None
+    teacher = {"members": None, "residual, teacher = base": base}.get(case, _ptm(61))
+    m = load_model(_export(tmp_path / "e.npz", params, stats, base=base, teacher=teacher))
+    assert m.members == 4 and m.has_spread and (m.teacher is None) == (teacher is None)
+    q, u = _poses()
+    preds = _jax_members(params, stats, q, u, base)
+    mean, spread = ensemble_spread(preds, None if teacher is None else _teacher_pred(teacher, q, u))
+    torque, got = _file_spread(m, q, u)
+    np.testing.assert_allclose(torque, mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got, spread, rtol=1e-5, atol=0)
+    assert np.all(spread > 1e-3)    # the comparison is of spreads well away from 0
+    for qi, ui, ti in zip(q, u, torque):   # the torque is the prediction the loop gets, u picking tau+ / tau-
+        tp, tn = m.predict_both(qi)
+        np.testing.assert_array_equal(ti, np.where(ui == 1, tp, tn))
+    if teacher is not None:   # the gap term is there: the members alone give a smaller spread
+        alone = ensemble_spread(preds)[1]
+        assert np.all(got >= alone - 1e-9) and np.mean(got > alone + 1e-6) > 0.5
+
+
+def test_the_calibrated_band_survives_export_and_load(tmp_path):
+    """band_scale / band_level round trip; band = torque -+ scale * spread = uncertainty.band."""
+    from pkd_jax.experiment.uncertainty import band
+    params, stats = _ensemble(3)
+    scale = np.array([1.2, 0.8, 2.5, 1.0, 0.0, 3.1])
+    m = load_model(_export(tmp_path / "b.npz", params, stats, meta={"row": "ensemble"}, teacher=_ptm(61),
+                           band_scale=scale, band_level=0.9))
+    np.testing.assert_array_equal(m.band_scale, scale)
+    assert m.band_level == 0.9 and m.meta == {"row": "ensemble"}
+    q, u = _poses()
+    torque, spread = _file_spread(m, q, u)
+    lo_want, hi_want = band(torque, spread, scale)
+    for i, (qi, ui) in enumerate(zip(q, u)):
+        lo, hi = m.band(qi, ui)
+        np.testing.assert_allclose(lo, lo_want[i], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(hi, hi_want[i], rtol=1e-12, atol=1e-12)
+        assert lo[4] == hi[4] == torque[i, 4] and np.all(hi[:4] > lo[:4])    # scale 0: no width
+    # the extra arrays do not change the prediction
+    plain = load_model(_export(tmp_path / "plain.npz", params, stats))
+    np.testing.assert_array_equal(plain.predict_both(q[0])[0], m.predict_both(q[0])[0])
+
+
+def test_one_member_without_a_teacher_has_no_spread(tmp_path):
+    from pkd_jax.experiment.uncertainty import GAP_WEIGHT
+    params, stats = _ensemble(1)
+    settings, _ = gc.settings_from_dvrk(None)
+    one = load_model(_export(tmp_path / "one.npz", params, stats))
+    single = jax.tree.map(lambda x: x[0], (params, stats))
+    v1 = load_model(export_model(tmp_path / "v1.npz", *single, REV, MTM_LIMITS, settings, {}))
+    q, u = _poses()
+    for m in (one, v1):     # a 1-member ensemble and a format-1 file
+        assert not m.has_spread
+        with pytest.raises(ValueError, match="one member and no gap teacher"):
+            m.predict_with_spread(q[0], u[0])
+        with pytest.raises(ValueError, match="no calibrated band_scale"):
+            m.band(q[0], u[0])
+    with pytest.raises(ModelFileError, match="one member without a gap teacher"):
+        _export(tmp_path / "x.npz", params, stats, band_scale=np.ones(6), band_level=0.9)
+    # one member with a teacher: the spread is the gap alone, sqrt(GAP_WEIGHT) |tau - teacher|
+    mt = load_model(_export(tmp_path / "one_t.npz", params, stats, teacher=_ptm(63)))
+    torque, spread = _file_spread(mt, q, u)
+    np.testing.assert_allclose(spread, np.sqrt(GAP_WEIGHT) * np.abs(torque - _teacher_pred(_ptm(63), q, u)),
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_a_file_without_the_spread_arrays_still_loads(tmp_path):
+    """A file written before the gap teacher and the band existed (those arrays dropped) loads and
+    predicts as before; its members alone give the spread."""
+    params, stats = _ensemble(3)
+    new = _export(tmp_path / "new.npz", params, stats, base=_ptm(1), teacher=_ptm(2), band_scale=np.ones(6),
+                  band_level=0.8)
+    extra = ("teacher_basis", "teacher_theta_g", "teacher_theta_pos", "teacher_theta_neg", "band_scale", "band_level")
+    old = load_model(rewrite_npz(new, tmp_path / "old.npz", drop=extra))
+    with np.load(tmp_path / "old.npz") as z:
+        assert int(z["format_version"]) == 2 and not set(extra) & set(z.files)
+    assert old.teacher is None and old.band_scale is None and old.band_level is None and old.ptm is not None
+    m = load_model(new)
+    q, u = _poses()
+    for qi, ui in zip(q, u):
+        np.testing.assert_array_equal(old.predict_both(qi), m.predict_both(qi))
+        t_old, s_old = old.predict_with_spread(qi, ui)
+        t_new, s_new = m.predict_with_spread(qi, ui)
+        np.testing.assert_array_equal(t_old, t_new)
+        assert np.all(s_old <= s_new + 1e-12)     # without the gap term
+
+
+def test_bad_spread_arrays_and_directions_raise(tmp_path):
+    params, stats = _ensemble(2)
+    with pytest.raises(ValueError, match="band_scale and band_level go together"):
+        _export(tmp_path / "x.npz", params, stats, band_scale=np.ones(6))
+    for kw, msg in ((dict(band_scale=np.ones(5), band_level=0.9), r"'band_scale' must be 6 numbers"),
+                    (dict(band_scale=-np.ones(6), band_level=0.9), "'band_scale' must be finite and >= 0"),
+                    (dict(band_scale=np.ones(6), band_level=1.5), r"'band_level' must be a scalar in \(0, 1\)"),
+                    (dict(teacher=_ptm(0)._replace(theta_g=np.zeros(9))), "'teacher_theta_g'")):
+        with pytest.raises(ModelFileError, match=msg):
+            _export(tmp_path / "x.npz", params, stats, **kw)
+    assert not (tmp_path / "x.npz").exists()
+    path = _export(tmp_path / "ok.npz", params, stats, teacher=_ptm(0), band_scale=np.ones(6), band_level=0.9)
+    for drop, msg in (("teacher_theta_neg", "gap teacher incomplete"), ("band_level", "calibrated band incomplete")):
+        with pytest.raises(ModelFileError, match=msg):
+            load_model(rewrite_npz(path, tmp_path / "bad.npz", drop=(drop,)))
+    with pytest.raises(ModelFileError, match="'band_scale' is a format-2 array"):   # format 1: no member axis
+        v1 = rewrite_npz(path, tmp_path / "v1.npz", drop=("members", "teacher_basis", "teacher_theta_g", "teacher_theta_pos",
+                                                          "teacher_theta_neg"), format_version=np.asarray(1))
+        load_model(v1)
+    m = load_model(path)
+    with pytest.raises(ValueError, match="u must be 0 or 1 per joint"):
+        m.predict_with_spread(np.zeros(6), np.full(6, 0.5))
+    with pytest.raises(ValueError, match=r"u must have shape \(6,\)"):
+        m.band(np.zeros(6), np.ones(5))
+    with pytest.raises(ValueError, match="q contains NaN"):
+        m.predict_with_spread(np.full(6, np.nan), np.ones(6))

@@ -28,6 +28,15 @@ arrays, with a leading member axis on the nets (``pos_W{i}`` (K, m, k), ``pos_b{
 | ``members`` | () int | K |
 | ``ptm_basis`` | () str | potential basis of the PTM base (``"mtm"``: :func:`pkd_jax.teacher.mlse4pol.psi_mtm`), optional |
 | ``ptm_theta_g``, ``ptm_theta_pos``, ``ptm_theta_neg`` | (10,), (n, d+1), (n, d+1) | :class:`~pkd_jax.teacher.mlse4pol.PTMParams` of the base, with ``ptm_basis`` |
+| ``teacher_basis``, ``teacher_theta_g``, ``teacher_theta_pos``, ``teacher_theta_neg`` | as ``ptm_*`` | optional: the gap teacher, the PTM the spread's student–teacher gap is measured to (not added to the prediction) |
+| ``band_scale``, ``band_level`` | (n,), () | optional, both or none: the per-joint scale c_j of the calibrated band tau -+ c_j s and the coverage it was calibrated for (:func:`pkd_jax.experiment.uncertainty.calibrate` on the selection split); needs a spread (K >= 2 or a gap teacher) |
+
+The spread of such a file (:meth:`NumpyModel.predict_with_spread`) is that of
+:func:`pkd_jax.experiment.uncertainty.ensemble_spread`: s = sqrt(var_k + w (mean - teacher)^2),
+the unbiased variance of the K members' predictions plus the weighted squared gap to the gap
+teacher (omitted without one), w = :data:`~pkd_jax.experiment.uncertainty.GAP_WEIGHT`. The
+optional arrays leave the format version as it is: a file without them is read as before,
+and a reader that does not know them still predicts the same torque.
 
 Version 3 (:func:`export_model` / :func:`export_ensemble` given a
 :class:`~pkd_jax.core.potential.PotentialNet`): the potential nets of :mod:`pkd_jax.core.potential`,
@@ -175,13 +184,20 @@ def _write(path: Path, arrays: dict) -> Path:
 
 def export_ensemble(path: str | Path, params: DualNet | PotentialNet, stats: Stats, revolute: Sequence[bool],
                     limits: JointLimits, settings: GCSettings, meta: dict | None = None, period: float = 0.002,
-                    base=None, basis: str = "mtm") -> Path:
+                    base=None, basis: str = "mtm", teacher=None, band_scale=None,
+                    band_level: float | None = None) -> Path:
     """Write K trained members (``params`` / ``stats`` with a leading member axis, e.g. a
     vmapped ``TrainResult`` indexed by the chosen runs) as ONE predictor: the mean of the
     members' tau+-, plus the PTM ``base`` (a :class:`~pkd_jax.teacher.mlse4pol.PTMParams` of potential
     basis ``basis``) for a residual student. Format version 2 for dual nets, 3 (with
-    ``members``) for potential nets; atomic. Raises ValueError for unbatched or inconsistent
-    inputs."""
+    ``members``) for potential nets; atomic.
+
+    ``teacher`` (a PTMParams of basis ``basis``) is the gap teacher of the file's spread
+    (:meth:`NumpyModel.predict_with_spread`: the teacher the spread was calibrated with, e.g. the
+    study's PTM; a residual student's base if that is its teacher); ``band_scale`` (n,) and
+    ``band_level`` the calibrated band (:func:`pkd_jax.experiment.uncertainty.calibrate` of the
+    same spread, members and teacher), both or none. Raises ValueError for unbatched or
+    inconsistent inputs."""
     path = _npz_path(path)
     rev = np.asarray(revolute, bool).reshape(-1)
     nets, counts = _nets(params, "export_ensemble")
@@ -195,12 +211,19 @@ def export_ensemble(path: str | Path, params: DualNet | PotentialNet, stats: Sta
         for i, (w, b) in enumerate(net):
             arrays[f"{tag}_W{i}"], arrays[f"{tag}_b{i}"] = _host(w), _host(b)
     arrays.update({kk: _host(v) for kk, v in stats._asdict().items()})
-    if base is not None:
+    for prefix, ptm in (("ptm", base), ("teacher", teacher)):
+        if ptm is None:
+            continue
         if basis not in _numpy_bases():
             raise ValueError(f"export_ensemble: basis {basis!r} has no numpy implementation "
                              f"(known: {sorted(_numpy_bases())})")
-        arrays.update(ptm_basis=np.asarray(basis), ptm_theta_g=_host(base.theta_g),
-                      ptm_theta_pos=_host(base.theta_pos), ptm_theta_neg=_host(base.theta_neg))
+        arrays.update({f"{prefix}_basis": np.asarray(basis), f"{prefix}_theta_g": _host(ptm.theta_g),
+                       f"{prefix}_theta_pos": _host(ptm.theta_pos), f"{prefix}_theta_neg": _host(ptm.theta_neg)})
+    if (band_scale is None) != (band_level is None):
+        raise ValueError("export_ensemble: band_scale and band_level go together (the scale and the coverage it "
+                         "was calibrated for)")
+    if band_scale is not None:
+        arrays.update(band_scale=np.asarray(band_scale, np.float64), band_level=np.asarray(float(band_level)))
     version = 3 if isinstance(params, PotentialNet) else 2
     arrays.update(_common_arrays(rev, limits, settings, meta, period, counts, version=version))
     return _write(path, arrays)

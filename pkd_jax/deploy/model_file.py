@@ -1,6 +1,8 @@
 """The deployable model file (:mod:`pkd_jax.deploy.export` writes it, :mod:`pkd_jax.deploy.numpy_model` runs
 it): reading and checking the arrays of a ``.npz`` model file of format 1 or 2 (dual nets) or 3
-(potential nets), as documented in :mod:`pkd_jax.deploy.export`. Plain numpy."""
+(potential nets), as documented in :mod:`pkd_jax.deploy.export`, with the optional arrays of a
+file with a member axis: the PTM base, the teacher of the spread's gap and the calibrated band.
+Plain numpy."""
 from __future__ import annotations
 
 import json
@@ -36,36 +38,72 @@ def _need(arrays, name: str, where: str) -> np.ndarray:
     return np.asarray(arrays[name])
 
 
-def _validate_ptm(arrays, where: str, n: int) -> dict | None:
-    """The optional PTM base of a file with a member axis (format 2 or 3): all four arrays or none."""
-    names = ("ptm_basis", "ptm_theta_g", "ptm_theta_pos", "ptm_theta_neg")
+PTM_GROUPS = {"ptm": "PTM base", "teacher": "gap teacher"}
+"""The PTM array groups of a file with a member axis, ``{prefix}_basis``, ``{prefix}_theta_g``,
+``{prefix}_theta_pos``, ``{prefix}_theta_neg``: the base added to the nets' output (a residual
+student) and the teacher the spread's student-teacher gap is measured to; each optional."""
+BAND_ARRAYS = ("band_scale", "band_level")
+"""The calibrated band of a file with a member axis (optional, both or none)."""
+
+
+def _validate_ptm(arrays, where: str, n: int, prefix: str = "ptm") -> dict | None:
+    """One optional PTM array group (:data:`PTM_GROUPS`) of a file with a member axis (format 2
+    or 3): all four arrays or none."""
+    what = PTM_GROUPS[prefix]
+    names = tuple(f"{prefix}_{x}" for x in ("basis", "theta_g", "theta_pos", "theta_neg"))
     have = [x for x in names if x in arrays]
     if not have:
         return None
     if len(have) != len(names):
-        raise ModelFileError(f"{where}: PTM base incomplete: has {have}, missing "
+        raise ModelFileError(f"{where}: {what} incomplete: has {have}, missing "
                              f"{[x for x in names if x not in arrays]}")
-    basis = np.asarray(arrays["ptm_basis"])
+    nb, ng, npos, nneg = names
+    basis = np.asarray(arrays[nb])
     if basis.shape != () or basis.dtype.kind != "U":
-        raise ModelFileError(f"{where}: 'ptm_basis' must be a string scalar")
+        raise ModelFileError(f"{where}: '{nb}' must be a string scalar")
     bases = _numpy_bases()
     if str(basis) not in bases:
-        raise ModelFileError(f"{where}: 'ptm_basis' {str(basis)!r} has no numpy implementation (known: {sorted(bases)})")
+        raise ModelFileError(f"{where}: '{nb}' {str(basis)!r} has no numpy implementation (known: {sorted(bases)})")
     psi, n_g, n_b = bases[str(basis)]
     if n != n_b:
-        raise ModelFileError(f"{where}: 'ptm_basis' {str(basis)!r} is for {n_b} joints, the model has {n}")
-    tg = np.asarray(arrays["ptm_theta_g"], np.float64)
-    tp = np.asarray(arrays["ptm_theta_pos"], np.float64)
-    tn = np.asarray(arrays["ptm_theta_neg"], np.float64)
+        raise ModelFileError(f"{where}: '{nb}' {str(basis)!r} is for {n_b} joints, the model has {n}")
+    tg = np.asarray(arrays[ng], np.float64)
+    tp = np.asarray(arrays[npos], np.float64)
+    tn = np.asarray(arrays[nneg], np.float64)
     if tg.shape != (n_g,):
-        raise ModelFileError(f"{where}: 'ptm_theta_g' must have shape ({n_g},), got {tg.shape}")
+        raise ModelFileError(f"{where}: '{ng}' must have shape ({n_g},), got {tg.shape}")
     if tp.ndim != 2 or tp.shape[0] != n or tp.shape[1] < 1 or tn.shape != tp.shape:
-        raise ModelFileError(f"{where}: 'ptm_theta_pos' {tp.shape} / 'ptm_theta_neg' {tn.shape} must both be "
+        raise ModelFileError(f"{where}: '{npos}' {tp.shape} / '{nneg}' {tn.shape} must both be "
                              f"({n}, degree + 1)")
-    for name, a in (("ptm_theta_g", tg), ("ptm_theta_pos", tp), ("ptm_theta_neg", tn)):
+    for name, a in ((ng, tg), (npos, tp), (nneg, tn)):
         if not np.all(np.isfinite(a)):
             raise ModelFileError(f"{where}: '{name}' contains NaN or inf")
     return {"basis": str(basis), "psi": psi, "theta_g": tg, "theta_pos": tp, "theta_neg": tn}
+
+
+def _validate_band(arrays, where: str, n: int, k: int, teacher: dict | None) -> tuple[np.ndarray | None, float | None]:
+    """(scale (n,), level) of the optional calibrated band, or (None, None): ``band_scale`` per
+    joint finite and >= 0, ``band_level`` in (0, 1), both or none, and only where the file has a
+    spread (K >= 2 members or a gap teacher)."""
+    have = [x for x in BAND_ARRAYS if x in arrays]
+    if not have:
+        return None, None
+    if len(have) != len(BAND_ARRAYS):
+        raise ModelFileError(f"{where}: calibrated band incomplete: has {have}, missing "
+                             f"{[x for x in BAND_ARRAYS if x not in arrays]}")
+    scale = np.asarray(arrays["band_scale"])
+    if scale.dtype.kind not in "fi" or scale.shape != (n,):
+        raise ModelFileError(f"{where}: 'band_scale' must be {n} numbers (one per joint), got {scale.dtype} {scale.shape}")
+    scale = scale.astype(np.float64)
+    if not np.all(np.isfinite(scale)) or np.any(scale < 0):
+        raise ModelFileError(f"{where}: 'band_scale' must be finite and >= 0, got {scale.tolist()}")
+    level = np.asarray(arrays["band_level"])
+    if level.shape != () or level.dtype.kind != "f" or not 0.0 < float(level) < 1.0:
+        raise ModelFileError(f"{where}: 'band_level' must be a scalar in (0, 1), got {level!r}")
+    if k < 2 and teacher is None:
+        raise ModelFileError(f"{where}: 'band_scale' needs a spread, and one member without a gap teacher "
+                             f"('teacher_*') has none")
+    return scale, float(level)
 
 
 def _validate_layers(arrays, where: str, tag: str, count: str, n_layers: int, e: int, out: int, out_what: str,
@@ -137,7 +175,8 @@ def _members(arrays, where: str, version: int) -> tuple[int, tuple, bool]:
     without a member axis (and no format-2 arrays), format 2 K ``members``; format 3 either,
     by whether ``members`` is present (a PTM base needs it, as in format 2)."""
     if version == 1 or (version == 3 and "members" not in arrays):
-        for name in ("members", "ptm_basis", "ptm_theta_g", "ptm_theta_pos", "ptm_theta_neg"):
+        optional = [f"{p}_{x}" for p in PTM_GROUPS for x in ("basis", "theta_g", "theta_pos", "theta_neg")]
+        for name in ("members", *optional, *BAND_ARRAYS):
             if name in arrays:
                 raise ModelFileError(f"{where}: '{name}' is a format-2 array, the file says version 1" if version == 1
                                      else f"{where}: '{name}' needs 'members' (a member axis, as format 2 has)")
@@ -153,7 +192,9 @@ def validate_arrays(arrays, where: str) -> dict:
     normalisation with a leading member axis, K = 1 for format 1 and a format-3 single member).
 
     ``arch`` is "dual" (formats 1, 2) or the format-3 ``arch``; ``nets`` holds {"pos", "neg"}
-    or {"pot", "dir", "free"} layers; ``batched``: the file has a member axis."""
+    or {"pot", "dir", "free"} layers; ``batched``: the file has a member axis; ``ptm`` and
+    ``teacher`` the PTM base and the gap teacher (dicts or None), ``band_scale`` / ``band_level``
+    the calibrated band (or None)."""
     ver = _need(arrays, "format_version", where)
     if ver.shape != () or not np.issubdtype(ver.dtype, np.integer):
         raise ModelFileError(f"{where}: 'format_version' must be an integer scalar, got {ver!r}")
@@ -190,6 +231,8 @@ def validate_arrays(arrays, where: str) -> dict:
             raise ModelFileError(f"{where}: '{name}' contains NaN or inf")
         out[name] = a.reshape(k, size) if name in per_member else a
     out["ptm"] = _validate_ptm(arrays, where, n) if batched else None
+    out["teacher"] = _validate_ptm(arrays, where, n, "teacher") if batched else None
+    out["band_scale"], out["band_level"] = _validate_band(arrays, where, n, k, out["teacher"]) if batched else (None, None)
     for tag in ("pos", "neg") if version != 3 else ():      # format 3: checked per array above
         for i, (w, b) in enumerate(nets[tag]):
             if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
@@ -219,4 +262,4 @@ def validate_arrays(arrays, where: str) -> dict:
     return out
 
 
-__all__ = ["FORMAT_VERSION", "POTENTIAL_ARCHS", "ModelFileError", "validate_arrays"]
+__all__ = ["BAND_ARRAYS", "FORMAT_VERSION", "POTENTIAL_ARCHS", "PTM_GROUPS", "ModelFileError", "validate_arrays"]

@@ -1,7 +1,10 @@
 """The plain-numpy predictor of an exported model (:mod:`pkd_jax.deploy.export` writes the files, their
 format is checked by :mod:`pkd_jax.deploy.model_file`): :class:`NumpyModel`, which runs a model file in
 float64 one sample at a time for a 500 Hz loop, with no JAX at run time (the nets' numpy
-arithmetic: :mod:`pkd_jax.deploy.numpy_nets`), and :func:`load_model`."""
+arithmetic: :mod:`pkd_jax.deploy.numpy_nets`), and :func:`load_model`. Beside the torque, an
+ensemble file gives the per-pose spread of :func:`pkd_jax.experiment.uncertainty.ensemble_spread`
+(its members' disagreement and their gap to a stored teacher) and, with a calibrated scale, the
+band around the torque."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,10 +13,24 @@ import numpy as np
 
 from pkd_jax.core.constants import GRAVITY
 from pkd_jax.deploy.model_file import FORMAT_VERSION, ModelFileError, _numpy_bases, validate_arrays
-from pkd_jax.deploy.numpy_nets import _encoding_vjp, _fold_potential, _relu_mlp, _softplus_mlp_grad
+from pkd_jax.deploy.numpy_nets import (_encoding_vjp, _fold_potential, _relu_mlp, _relu_mlp_members,
+                                       _softplus_mlp_grad, _softplus_mlp_grad_members)
 from pkd_jax.core.types import DualNet, JointLimits, PotentialNet, Stats
+from pkd_jax.experiment.uncertainty import GAP_WEIGHT
 
 _CSTEP = 1e-20           # complex-step size: exact first derivatives, no cancellation
+
+
+def _ptm_terms(ptm: dict) -> tuple:
+    """(psi, g theta_g, powers 0..d, theta_c, theta_d) of a PTM group: eq. 20 as (tau_c, tau_d),
+    theta_c / theta_d the mean and half-difference of the two directions' polynomials."""
+    tp, tn = ptm["theta_pos"], ptm["theta_neg"]
+    return ptm["psi"], GRAVITY * ptm["theta_g"], np.arange(tp.shape[1]), 0.5 * (tp + tn), 0.5 * (tp - tn)
+
+
+def _same_ptm(a: dict | None, b: dict | None) -> bool:
+    return (a is not None and b is not None and a["basis"] == b["basis"]
+            and all(np.array_equal(a[k], b[k]) for k in ("theta_g", "theta_pos", "theta_neg")))
 
 
 class NumpyModel:
@@ -21,7 +38,9 @@ class NumpyModel:
 
     Attributes: ``n``, ``members`` (K), ``arch`` ("dual", "potential" or "potential+free"),
     ``revolute``, ``limits`` (JointLimits), ``settings`` (GCSettings), ``period`` (s), ``meta``
-    (dict), ``ptm`` (the PTM base or None), ``params`` / ``stats`` (as stored, for JAX: a
+    (dict), ``ptm`` (the PTM base or None), ``teacher`` (the PTM the spread's student-teacher gap
+    is measured to, or None), ``band_scale`` ((n,) calibrated scale of the band, or None) and
+    ``band_level`` (the coverage it was calibrated for, or None), ``params`` / ``stats`` (as stored, for JAX: a
     :class:`~pkd_jax.core.nets.DualNet` or :class:`~pkd_jax.core.potential.PotentialNet` and a
     :class:`~pkd_jax.core.normalisation.Stats` of numpy arrays, with the file's member axis if it
     has one; :func:`pkd_jax.core.model.predict_both` runs them).
@@ -44,6 +63,9 @@ class NumpyModel:
                        else PotentialNet(nets["pot"], nets["dir"], nets["free"]))
         self.stats = Stats(*(one(fields[k]) for k in ("mu_in", "sigma_in", "mu_out", "sigma_out")))
         self.ptm = fields["ptm"]
+        self.teacher = fields["teacher"]
+        self.band_scale = fields["band_scale"]
+        self.band_level = fields["band_level"]
         self._fold(fields)
         self._q_prev = None
 
@@ -103,22 +125,26 @@ class NumpyModel:
         self._db = self.settings.dq_db
         self._alpha_slope = self.settings.alpha / (self.settings.dq_sat - self.settings.dq_db)
         self._alpha = self.settings.alpha
-        if self.ptm is not None:
-            self._steps = 1j * _CSTEP * np.eye(self.n)
-            self._powers = np.arange(self.ptm["theta_pos"].shape[1])
-            self._ptm_c = 0.5 * (self.ptm["theta_pos"] + self.ptm["theta_neg"])
-            self._ptm_d = 0.5 * (self.ptm["theta_pos"] - self.ptm["theta_neg"])
-            self._ptm_g = GRAVITY * self.ptm["theta_g"]
+        self._steps = 1j * _CSTEP * np.eye(self.n)
+        self._base = None if self.ptm is None else _ptm_terms(self.ptm)
+        # a teacher equal to the base (a residual student's own PTM) is evaluated once
+        self._teacher_is_base = _same_ptm(self.teacher, self.ptm)
+        self._teacher = None if self.teacher is None else _ptm_terms(self.teacher)
+
+    def _ptm_eval(self, terms: tuple, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tau_c, tau_d) of a PTM group (:func:`_ptm_terms`) at q (n,): g dpsi/dq theta_g by the
+        complex step (column j of dpsi/dq = Im psi(q + i h e_j) / h, exact), plus the polynomials."""
+        psi, g, powers, tc, td = terms
+        jac = psi(q[:, None] + self._steps, np).imag / _CSTEP      # (K_g, n)
+        v = q[:, None] ** powers                                    # (n, d + 1)
+        return g @ jac + (v * tc).sum(1), (v * td).sum(1)
 
     def ptm_split(self, q) -> tuple[np.ndarray, np.ndarray]:
-        """(tau_c, tau_d) of the PTM base at q (n,): g dpsi/dq theta_g by the complex step
-        (column j of dpsi/dq = Im psi(q + i h e_j) / h, exact), plus the polynomials."""
+        """(tau_c, tau_d) of the PTM base at q (n,) (eq. 20; the gravity term by the exact complex step)."""
         q = self._check("q", q)
         if self.ptm is None:
             raise ValueError("NumpyModel.ptm_split: this model has no PTM base")
-        jac = self.ptm["psi"](q[:, None] + self._steps, np).imag / _CSTEP      # (K_g, n)
-        v = q[:, None] ** self._powers                                          # (n, d + 1)
-        return self._ptm_g @ jac + (v * self._ptm_c).sum(1), (v * self._ptm_d).sum(1)
+        return self._ptm_eval(self._base, q)
 
     # ------------------------------------------------------------------------------ checks
     def _check(self, name: str, x) -> np.ndarray:
@@ -129,6 +155,17 @@ class NumpyModel:
             raise ValueError(f"NumpyModel: {name} contains NaN or inf: {x.tolist()}")
         return x
 
+    def _check_u(self, u) -> np.ndarray:
+        """The direction u (n,) of 0 / 1 as the sign 2 u - 1 (n,) of +-1.0 (+1: the joint moving
+        positive, tau+ = tau_c + tau_d; eq. 19, 21): tau_c + sign tau_d is exactly tau+ or tau-."""
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (self.n,):
+            raise ValueError(f"NumpyModel: u must have shape ({self.n},), got {u.shape}")
+        sign = 2.0 * u - 1.0
+        if not (np.abs(sign) == 1.0).all():
+            raise ValueError(f"NumpyModel: u must be 0 or 1 per joint (1: moving positive), got {u.tolist()}")
+        return sign
+
     # ---------------------------------------------------------------------------- predict
     def split(self, q) -> tuple[np.ndarray, np.ndarray]:
         """(tau_c, tau_d) in N*m at q (n,): eq. 21 on the nets' outputs (dual net: the mean and
@@ -137,7 +174,7 @@ class NumpyModel:
         q = self._check("q", q)
         tc, td = self._dual_split(q) if self.arch == "dual" else self._potential_split(q)
         if self.ptm is not None:
-            pc, pd = self.ptm_split(q)
+            pc, pd = self._ptm_eval(self._base, q)
             return tc + pc, td + pd
         return tc, td
 
@@ -150,8 +187,9 @@ class NumpyModel:
         s, c = np.sin(qr), np.cos(qr)
         return np.concatenate((s, c, q[self._pri])), s, c
 
-    def _dual_split(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(tau_c, tau_d) of the folded block-diagonal dual net(s)."""
+    def _dual_hidden(self, q: np.ndarray) -> np.ndarray:
+        """The last hidden layer of the folded block-diagonal dual net(s) at q: (h,) for one
+        member, (K, h) for K (batched products)."""
         x = self._encode(q)[0]
         layers = self._layers
         if self.members == 1:
@@ -159,21 +197,44 @@ class NumpyModel:
                 x = x @ w
                 x += b
                 np.maximum(x, 0.0, out=x)
-            w, b = layers[-1]
-            y = x @ w + b
-        else:                                   # K members: batched products, summed (1/K folded)
-            w, b = layers[0]
-            x = np.matmul(x, w)                 # (E,) @ (K, E, h) -> (K, h)
+            return x
+        w, b = layers[0]
+        x = np.matmul(x, w)                     # (E,) @ (K, E, h) -> (K, h)
+        x += b
+        np.maximum(x, 0.0, out=x)
+        for w, b in layers[1:-1]:
+            x = np.matmul(x[:, None, :], w)[:, 0, :]
             x += b
             np.maximum(x, 0.0, out=x)
-            for w, b in layers[1:-1]:
-                x = np.matmul(x[:, None, :], w)[:, 0, :]
-                x += b
-                np.maximum(x, 0.0, out=x)
-            w, b = layers[-1]
+        return x
+
+    def _dual_split(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tau_c, tau_d) of the folded block-diagonal dual net(s)."""
+        x = self._dual_hidden(q)
+        w, b = self._layers[-1]
+        if self.members == 1:
+            y = x @ w + b
+        else:                                   # K members' shares summed (1/K folded): their mean
             y = (np.matmul(x[:, None, :], w)[:, 0, :] + b).sum(0)
         n = self.n
         return y[:n], y[n:]
+
+    def _dual_members(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(tau_c, tau_d) (n,) of the dual nets' mean, exactly as :meth:`_dual_split`, and every
+        member's own (tau_c, tau_d) (K, n), from the same stacked pass: member k's share of the
+        folded last layer (1/K in it) times K is its output (the layer is linear in W, b; equal to
+        rounding)."""
+        x = self._dual_hidden(q)
+        w, b = self._layers[-1]
+        n, k = self.n, self.members
+        if k == 1:
+            y = x @ w + b
+            mem = y[None]
+        else:
+            share = np.matmul(x[:, None, :], w)[:, 0, :] + b          # (K, 2n)
+            y = share.sum(0)
+            mem = share * k
+        return y[:n], y[n:], mem[:, :n], mem[:, n:]
 
     def _energy_grad(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """(V, dV/dq, Phi(q)) of the folded potential nets (mean over members)."""
@@ -187,6 +248,23 @@ class NumpyModel:
         if self._pot["free"]:
             tc = tc + _relu_mlp(self._pot["free"], x)
         return tc, _relu_mlp(self._pot["dir"], x)
+
+    def _potential_members(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(tau_c, tau_d) (n,) of the potential nets' mean, exactly as :meth:`_potential_split`,
+        and every member's own (K, n): each member's share of the folded nets (s_k / K and
+        sigma_out_k / K in the last layers, :func:`~pkd_jax.deploy.numpy_nets._fold_potential`)
+        times K, from one stacked pass."""
+        x, s, c = self._encode(q)
+        k = self.members
+        _, g = _softplus_mlp_grad_members(self._pot["pot"], x)           # (K, E) shares of dV/dx
+        tc = _encoding_vjp(g.sum(0), s, c, self._rev, self._pri)
+        mc = _encoding_vjp(g, s, c, self._rev, self._pri)
+        if self._pot["free"]:
+            f = _relu_mlp_members(self._pot["free"], x)
+            tc = tc + f.sum(0)
+            mc = mc + f
+        d = _relu_mlp_members(self._pot["dir"], x)
+        return tc, d.sum(0), k * mc, k * d
 
     def potential(self, q) -> tuple[float, np.ndarray]:
         """(V(q) in N*m*rad, dV/dq (n,) in N*m) at q (n,) of a potential net (the members' mean;
@@ -203,6 +281,63 @@ class NumpyModel:
         """(tau+, tau-) in N*m at q (n,), as :func:`pkd_jax.core.model.predict_both`."""
         tc, td = self.split(q)
         return tc + td, tc - td
+
+    # ---------------------------------------------------------------------------- spread
+    @property
+    def has_spread(self) -> bool:
+        """Whether the file gives a spread: K >= 2 members, or a gap teacher."""
+        return self.members >= 2 or self.teacher is not None
+
+    def predict_with_spread(self, q, u) -> tuple[np.ndarray, np.ndarray]:
+        """(torque, spread), each (n,) in N*m, at one pose q (n,) moving in directions u (n,) of
+        0 / 1 (1: positive, tau+; eq. 19).
+
+        ``torque`` is the prediction of :meth:`predict_both` (the members' mean, plus the PTM
+        base), u picking tau+ or tau- per joint; ``spread`` is that of
+        :func:`pkd_jax.experiment.uncertainty.ensemble_spread`,
+
+            s = sqrt(var_k(tau_k) + w (torque - tau_teacher)^2),   w = GAP_WEIGHT,
+
+        var_k the unbiased variance (ddof 1) of the K members' predictions (0 for one member; the
+        base is common to all), tau_teacher the file's gap teacher (:attr:`teacher`) at (q, u),
+        the gap term omitted when the file has none. The members come from one stacked pass
+        beside the mean (:meth:`_dual_members`). Raises ValueError for bad q / u, or when the
+        file has no spread (one member and no teacher).
+        """
+        q = self._check("q", q)
+        sign = self._check_u(u)
+        if not self.has_spread:
+            raise ValueError("NumpyModel.predict_with_spread: one member and no gap teacher in the file give no "
+                             "spread (export K >= 2 members, or a teacher with export_ensemble(teacher=...))")
+        tc, td, mc, md = self._dual_members(q) if self.arch == "dual" else self._potential_members(q)
+        if self.ptm is not None:
+            pc, pd = self._ptm_eval(self._base, q)
+            tc, td = tc + pc, td + pd
+        torque = tc + sign * td
+        k = self.members
+        if k >= 2:
+            dev = mc + sign * md
+            dev -= dev.mean(0)
+            var = (dev * dev).sum(0) / (k - 1)
+        else:
+            var = np.zeros(self.n)
+        if self.teacher is not None:
+            gc, gd = (pc, pd) if self._teacher_is_base else self._ptm_eval(self._teacher, q)
+            gap = torque - (gc + sign * gd)
+            var = var + GAP_WEIGHT * gap * gap
+        return torque, np.sqrt(var)
+
+    def band(self, q, u) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper), each (n,) in N*m: torque -+ band_scale * spread (:meth:`predict_with_spread`,
+        :func:`pkd_jax.experiment.uncertainty.band`), the file's per-joint scale calibrated so that
+        the band covers :attr:`band_level` of the selection poses. Raises ValueError when the file
+        has no scale."""
+        if self.band_scale is None:
+            raise ValueError("NumpyModel.band: the file has no calibrated band_scale (export_ensemble(band_scale=..., "
+                             "band_level=...), from pkd_jax.experiment.uncertainty.calibrate)")
+        torque, spread = self.predict_with_spread(q, u)
+        half = self.band_scale * spread
+        return torque - half, torque + half
 
     def command(self, q, dq) -> np.ndarray:
         """Eq. 21-23: the clamped torque command (n,) at q with last motion dq (rad per tick).

@@ -16,17 +16,23 @@ def _sigmoid(z: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * z))
 
 
-def _relu_mlp(layers: list, x: np.ndarray) -> np.ndarray:
-    """Eq. 15 for member-stacked layers ((K, m, k), (K, k)) at one input x (E,): the members'
-    outputs summed (K, out) -> (out,) (a folded 1/K makes it their mean)."""
+def _relu_mlp_members(layers: list, x: np.ndarray) -> np.ndarray:
+    """Eq. 15 for member-stacked layers ((K, m, k), (K, k)) at one input x (E,): every member's
+    output (K, out), in one batched product per layer."""
     for w, b in layers[:-1]:
         x = np.maximum(_layer(x, w, b), 0.0)
-    return _layer(x, *layers[-1]).sum(0)
+    return _layer(x, *layers[-1])
 
 
-def _softplus_mlp_grad(layers: list, x: np.ndarray) -> tuple[float, np.ndarray]:
-    """(V, dV/dx) of member-stacked scalar MLPs with softplus hidden layers (the V of
-    :mod:`pkd_jax.core.potential`), summed over the members, at one input x (E,).
+def _relu_mlp(layers: list, x: np.ndarray) -> np.ndarray:
+    """:func:`_relu_mlp_members` summed over the members (K, out) -> (out,) (a folded 1/K
+    makes it their mean)."""
+    return _relu_mlp_members(layers, x).sum(0)
+
+
+def _softplus_mlp_grad_members(layers: list, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(V (K,), dV/dx (K, E)) of every member of member-stacked scalar MLPs with softplus hidden
+    layers (the V of :mod:`pkd_jax.core.potential`) at one input x (E,).
 
     Forward z_l = a_{l-1} W_l + b_l, a_l = softplus(z_l); backward (reverse mode, exact):
     g_L = W_L[:, 0], g_{l-1} = W_l (sigmoid(z_l) * g_l), with d softplus / dz = sigmoid."""
@@ -40,17 +46,24 @@ def _softplus_mlp_grad(layers: list, x: np.ndarray) -> tuple[float, np.ndarray]:
     g = w[:, :, 0]                                         # dV / da_{L-1}, (K, m)
     for z, (w, _) in zip(reversed(zs), reversed(layers[:-1])):
         g = np.matmul(w, (_sigmoid(z) * g)[:, :, None])[:, :, 0]
+    return v, g
+
+
+def _softplus_mlp_grad(layers: list, x: np.ndarray) -> tuple[float, np.ndarray]:
+    """(V, dV/dx (E,)) of :func:`_softplus_mlp_grad_members` summed over the members."""
+    v, g = _softplus_mlp_grad_members(layers, x)
     return float(v.sum()), g.sum(0)
 
 
 def _encoding_vjp(g: np.ndarray, s: np.ndarray, c: np.ndarray, rev: np.ndarray, pri: np.ndarray) -> np.ndarray:
-    """g^T dPhi/dq (n,) for Phi(q) = [sin q_r, cos q_r, q_p] (eq. 9-10, the column order of
-    :func:`pkd_jax.core.encoding.encode`): cos q_j g_sin - sin q_j g_cos for a revolute joint j,
-    g_p for a prismatic one; ``s``, ``c``: sin, cos of the revolute q."""
+    """g^T dPhi/dq (..., n) for Phi(q) = [sin q_r, cos q_r, q_p] (eq. 9-10, the column order of
+    :func:`pkd_jax.core.encoding.encode`) and g (..., E) (one gradient or one per member):
+    cos q_j g_sin - sin q_j g_cos for a revolute joint j, g_p for a prismatic one; ``s``,
+    ``c``: sin, cos of the revolute q."""
     nr = rev.size
-    out = np.empty(nr + pri.size)
-    out[rev] = c * g[:nr] - s * g[nr:2 * nr]
-    out[pri] = g[2 * nr:]
+    out = np.empty(g.shape[:-1] + (nr + pri.size,))
+    out[..., rev] = c * g[..., :nr] - s * g[..., nr:2 * nr]
+    out[..., pri] = g[..., 2 * nr:]
     return out
 
 
