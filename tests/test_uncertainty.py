@@ -119,3 +119,28 @@ def test_bad_shapes_and_levels_raise():
         sharpness(s, 1.0, s, mask=np.ones(3))
     with pytest.raises(ValueError, match="NaN"):
         coverage(np.full((2, 2), np.nan), np.ones((2, 2)), 1.0)
+
+
+def test_band_along_writes_a_png_and_reports_the_coverage(tmp_path):
+    from pkd_jax.experiment.plots import band_along
+    rng = np.random.default_rng(3)
+    tau = rng.normal(0, 1, (40, 4))
+    mean = tau + rng.normal(0, 0.3, tau.shape)
+    half = np.full(tau.shape, 0.3)
+    lo, hi = mean - half, mean + half
+    cov = band_along(tmp_path / "band.png", tau, mean, lo, hi, "test band")
+    want = ((lo <= tau) & (tau <= hi)).mean(0)
+    np.testing.assert_array_equal(cov, want)
+    assert 0 < want.min() and want.max() < 1     # rows inside and outside
+    png = (tmp_path / "band.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and 5_000 < len(png) < 400_000
+    cov2 = band_along(tmp_path / "time.png", tau, mean, lo, hi, "in time order", order=np.arange(40)[::-1])
+    np.testing.assert_array_equal(cov2, want)    # the order moves rows, not the coverage
+    assert (tmp_path / "time.png").stat().st_size > 5_000
+    with pytest.raises(ValueError, match="order must be a permutation"):
+        band_along(tmp_path / "x.png", tau, mean, lo, hi, "x", order=np.zeros(40, int))
+    with pytest.raises(ValueError, match="lower has shape"):
+        band_along(tmp_path / "x.png", tau, mean, lo[:, :3], hi, "x")
+    with pytest.raises(ValueError, match="lower > upper"):
+        band_along(tmp_path / "x.png", tau, mean, hi, lo, "x")
+    assert not (tmp_path / "x.png").exists()

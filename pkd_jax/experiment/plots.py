@@ -72,3 +72,61 @@ def curves(train: np.ndarray, valid: np.ndarray, title: str, path: str | Path) -
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+
+
+def band_along(path: str | Path, tau, mean, lower, upper, title: str, order=None) -> np.ndarray:
+    """Per joint one panel of the test rows: the measured torque (dots), the prediction (line) and
+    its band [lower, upper] (shaded, :func:`pkd_jax.experiment.uncertainty.band`), each (N, n) in
+    N*m. Rows in ``order`` (N,) (a permutation, e.g. a trajectory's time order), by default per
+    joint sorted by that joint's measured torque, so a band too narrow where the torque is large
+    shows. Each panel's title gives its coverage, the fraction of rows with lower <= tau <= upper.
+    Returns that coverage per joint (n,). Raises ValueError for mismatched shapes, NaN, a band
+    with lower > upper or an ``order`` that is not a permutation of the rows."""
+    arrs = {}
+    for name, a in (("tau", tau), ("mean", mean), ("lower", lower), ("upper", upper)):
+        a = np.asarray(a, np.float64)
+        if a.ndim != 2 or a.shape[0] < 1:
+            raise ValueError(f"band_along: {name} must have shape (N, n) with N >= 1, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"band_along: {name} contains NaN or inf")
+        arrs[name] = a
+    shape = arrs["tau"].shape
+    for name, a in arrs.items():
+        if a.shape != shape:
+            raise ValueError(f"band_along: {name} has shape {a.shape}, tau {shape}; they must match")
+    tau, mean, lo, hi = arrs["tau"], arrs["mean"], arrs["lower"], arrs["upper"]
+    if np.any(lo > hi):
+        raise ValueError("band_along: lower > upper in some rows")
+    n_rows, n = shape
+    if order is not None:
+        order = np.asarray(order)
+        if (order.shape != (n_rows,) or not np.issubdtype(order.dtype, np.integer)
+                or not np.array_equal(np.sort(order), np.arange(n_rows))):
+            raise ValueError(f"band_along: order must be a permutation of the {n_rows} rows (integers), got "
+                             f"{order.dtype} {order.shape}")
+    covered = (lo <= tau) & (tau <= hi)
+    cov = covered.mean(0)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig = Figure(figsize=(4.2 * cols, 2.9 * rows))
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).reshape(-1)
+    x = np.arange(n_rows)
+    for j in range(n):
+        ax = axes[j]
+        idx = np.argsort(tau[:, j], kind="stable") if order is None else order
+        ax.fill_between(x, lo[idx, j], hi[idx, j], color="C0", alpha=0.25, lw=0, label="band")
+        ax.plot(x, mean[idx, j], c="C0", lw=1, label="prediction")
+        ax.plot(x, tau[idx, j], ".", c="k", ms=3, label="measured")
+        out = ~covered[idx, j]
+        ax.plot(x[out], tau[idx, j][out], ".", c="C3", ms=4, label="outside the band")
+        ax.set_title(f"J{j + 1}: coverage {100 * cov[j]:.1f} %", fontsize=9)
+        ax.set_xlabel("test rows, by measured torque" if order is None else "test rows, in the given order", fontsize=8)
+        ax.set_ylabel("torque (N m)", fontsize=8)
+        ax.grid(alpha=0.3)
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    return cov

@@ -35,11 +35,11 @@ from pkd_jax.deploy.numpy_model import load_model
 from pkd_jax.experiment.learners import Learner, Profile, cell_spec, learner, learners, train_grid, uses_teacher
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.core.metrics import rrmse
-from pkd_jax.experiment.plots import bars_per_joint, curves
+from pkd_jax.experiment.plots import band_along, bars_per_joint, curves
 from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
 from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
 from pkd_jax.experiment.runner import describe_timing
-from pkd_jax.experiment.uncertainty import calibration_report, min_rows
+from pkd_jax.experiment.uncertainty import band, calibration_report, ensemble_spread, min_rows
 from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
 from pkd_jax.experiment.store import (CellStore, atomic_write_bytes, atomic_write_csv, atomic_write_json, cell_commits,
                                      commit_comment, progress, provenance, run_cells, splits_digest, write_table)
@@ -348,12 +348,17 @@ def _intervals(st: RealStudy, cells: list[Cell], done: dict, out: Path, chosen: 
 UNCERTAINTY_ROW = "PKD-val"
 """The members whose spread is the per-pose uncertainty: every seed's validation-chosen PKD
 (the ``ensemble`` row is their mean)."""
+BAND_ROW = "ensemble"
+"""The row whose exported file carries the calibrated band: the mean of the :data:`UNCERTAINTY_ROW`
+members, the same runs."""
 
 
 def uncertainty(st: RealStudy, cells: list[Cell], done: dict, out: Path, level: float = 0.9) -> dict | None:
     """Per-pose uncertainty of the ``ensemble`` row (:mod:`pkd_jax.experiment.uncertainty`): the
     members' spread and their gap to the teacher, scaled on the selection rows so that the
-    nominal band covers ``level`` there; coverage and sharpness on every test split."""
+    nominal band covers ``level`` there (``scale``, per joint); coverage and sharpness on every
+    test split, and per test split the band along its rows (``out/band_<split>.png``,
+    :func:`pkd_jax.experiment.plots.band_along`)."""
     if _row_source(st, cells, UNCERTAINTY_ROW) is None:
         return None
     n_sel = int(np.asarray(st.select.mask).sum())
@@ -363,16 +368,34 @@ def uncertainty(st: RealStudy, cells: list[Cell], done: dict, out: Path, level: 
     pr = lambda k: row_predictions(st, cells, done, out, UNCERTAINTY_ROW, k)  # noqa: E731
     ptm = lambda s: np.asarray(ptm_predict(st.theta, s.q, s.u, st.psi))  # noqa: E731
     sel_pred, sel_ptm = pr(SELECT), ptm(st.select)
-    res = {k: calibration_report(sel_pred, np.asarray(st.select.tau), pr(k), np.asarray(s.tau), sel_ptm, ptm(s),
-                                 level=level, mask_sel=np.asarray(st.select.mask), mask_test=np.asarray(s.mask))
-           for k, s in st.tests.items() if float(np.asarray(s.mask).sum()) >= 1}
-    return {"members": UNCERTAINTY_ROW, "level": level, "splits": res}
+    res = {}
+    for k, s in st.tests.items():
+        keep = np.asarray(s.mask) > 0
+        if not keep.any():
+            continue
+        pred, teacher, tau = pr(k), ptm(s), np.asarray(s.tau)
+        res[k] = calibration_report(sel_pred, np.asarray(st.select.tau), pred, tau, sel_ptm, teacher, level=level,
+                                    mask_sel=np.asarray(st.select.mask), mask_test=np.asarray(s.mask))
+        mean, spread = ensemble_spread(pred[:, keep], teacher[keep])
+        band_along(out / f"band_{k}.png", tau[keep], mean, *band(mean, spread, res[k]["scale"]),
+                   f"{st.arm.name}, test {k}: the {UNCERTAINTY_ROW} members' {100 * level:.0f} % band "
+                   f"(scaled on the selection rows)")
+    u = {"members": UNCERTAINTY_ROW, "level": level, "splits": res}
+    if res:   # the scale sees the selection rows only: the same for every test split
+        u["scale"] = next(iter(res.values()))["scale"]
+    return u
 
 
-def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, chosen: str, selection: dict) -> Path:
+def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, chosen: str, selection: dict,
+                    uncertainty: dict | None = None) -> Path:
     """Write the ``selected`` row's model as ``<export>/<arm>_selected.npz``: a per-seed row as
     its seed best on the early-stopping rows, an ensemble row as all its members, a residual
-    row with the PTM as its base, the PTM itself as a file whose nets are zero on the PTM."""
+    row with the PTM as its base, the PTM itself as a file whose nets are zero on the PTM.
+
+    The :data:`BAND_ROW` row also carries the study's PTM as the gap teacher of its spread and,
+    given the study's ``uncertainty`` (:func:`uncertainty`), the calibrated band's scale and
+    level, so that :meth:`pkd_jax.deploy.numpy_model.NumpyModel.band` gives the band the study
+    reports (where the teacher cannot go into the file, neither does the scale)."""
     arm = st.arm
     n = len(st.revolute)
     settings, defaulted = settings_from_dvrk(arm.gc_controller) if n == 6 else default_settings(n)
@@ -399,10 +422,17 @@ def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, cho
             v = np.asarray(done[c.key]["valid_rrmse_runs"]).reshape(-1)
             runs = runs[[int(np.argmin(v[runs]))]]
         sel = lambda t: jax.tree.map(lambda x: np.asarray(x)[runs], t)  # noqa: E731
+        spread = {}
+        if chosen == BAND_ROW and st.basis is not None:
+            spread["teacher"] = st.theta
+            meta["spread"] = {"members": UNCERTAINTY_ROW, "gap_teacher": "the study's PTM"}
+            if uncertainty is not None and "scale" in uncertainty:
+                spread.update(band_scale=uncertainty["scale"], band_level=uncertainty["level"])
+                meta["spread"]["band"] = "scaled on the selection rows (calibration_report)"
         export_ensemble(path, sel(params), sel(stats), st.revolute, arm.limits, settings,
                         {**meta, "method": chosen, "learner": c.key, "members": len(runs),
                          "runs": runs.tolist(), "hyper": c.spec[1], "grid": c.spec[2]},
-                        base=st.theta if c.learner.residual else None)
+                        base=st.theta if c.learner.residual else None, **spread)
     progress(f"exported the selected row {chosen} to {path} (controller settings defaulted: {defaulted or 'none'})")
     return path
 
@@ -535,7 +565,7 @@ def run(arm: ArmData | str | Path, rc: RealConfig, out: str | Path, argv=None, r
         results["arm_record"] = arm_record
     if rc.export is not None:
         results["exported"] = str(export_selected(st, cells, done, out, results["selection"]["chosen"],
-                                                  results["selection"]))
+                                                  results["selection"], results.get("uncertainty")))
         if rc.export_dvrk_json:
             results["exported_dvrk_json"] = export_dvrk(st, Path(results["exported"]))
     results["wall_s"] = round(time.time() - t0, 1)
