@@ -21,6 +21,7 @@ def _run(*args):
     ("sweeps/real_mtm.py", ["--arm-dir", "no/such/arm", "--out", "{out}"], "no 'real/' folder"),
     ("sweeps/real_mtm.py", ["--arm-dir", "{bad}", "--out", "{out}"], "split 'uniform/N4' is missing"),
     ("sweeps/data_efficiency.py", ["--out", "{out}", "--seeds", "0"], "--seeds must be >= 1"),
+    ("sweeps/pose_efficiency.py", ["--out", "{out}", "--arms", "MTML_1", "--data-dir", "{bad}"], "--arms MTML_1: no folder"),
 ])
 def test_a_user_error_is_one_line_and_exit_2(tmp_path, script, args, needle):
     (tmp_path / "bad" / "real").mkdir(parents=True)
