@@ -209,6 +209,11 @@ def row_buckets(n_sys: np.ndarray, other_rows: int, max_buckets: int = 3, tol: f
     return [np.flatnonzero(np.isin(n_sys, b)) for b in buckets]
 
 
+KEY, HYPER, SYS, PTM, VALID = range(5)
+"""Positions of the arguments of ``train(key, hyper, sys, ptm, valid)`` in :func:`train_many`'s
+``args`` and ``axes``."""
+
+
 def _rows_used(s: Samples) -> np.ndarray:
     """Per member of a stacked set: 1 + the index of its last row with mask 1."""
     m = np.asarray(s.mask) > 0
@@ -227,16 +232,16 @@ def _train_grouped(cfg: TrainConfig, args, axes, group: int, auto: bool = False)
     bucket compiles one training loop. Same trainings as the vmapped call, up to float32
     summation order."""
     train = make_train(cfg)
-    n_runs = int(args[0].shape[0])
+    n_runs = int(args[KEY].shape[0])
     mapped = [i for i, (a, ax) in enumerate(zip(args, axes)) if a is not None and ax == 0]
-    other = int(args[3].q.shape[-2]) if args[3] is not None else 0
+    other = int(args[PTM].q.shape[-2]) if args[PTM] is not None else 0
     buckets = [np.arange(n_runs)]
-    if axes[2] == 0:
-        buckets = row_buckets(_rows_used(args[2]), other)
+    if axes[SYS] == 0:
+        buckets = row_buckets(_rows_used(args[SYS]), other)
     plan = []                                  # per bucket: member indices (padded), group, rows kept
     for b in buckets:
-        cut = {i: int(_rows_used(args[i])[b].max()) for i in (2, 4) if args[i] is not None and axes[i] == 0}
-        rows = cut.get(2, int(args[2].q.shape[-2])) + other
+        cut = {i: int(_rows_used(args[i])[b].max()) for i in (SYS, VALID) if args[i] is not None and axes[i] == 0}
+        rows = cut.get(SYS, int(args[SYS].q.shape[-2])) + other
         g = auto_group(rows) if auto else int(group)
         g = min(g, len(b))
         if auto:                                         # as many groups, as even as possible
@@ -270,7 +275,7 @@ def _train_grouped(cfg: TrainConfig, args, axes, group: int, auto: bool = False)
     return res, {"compile_s": t_comp, "run_s": t_run, "runs": n_runs, "devices": 1,
                  "group": max(g for _, _, g, _ in plan),
                  "row_buckets": [{"members": int(len(b)), "group": int(g),
-                                  **{("sys_rows" if i == 2 else "valid_rows"): n for i, n in c.items()}}
+                                  **{("sys_rows" if i == SYS else "valid_rows"): n for i, n in c.items()}}
                                  for b, _, g, c in plan],
                  "member_epochs_at_most": int(at_most),
                  "member_epochs_one_call": int(n_runs * stops.max()), "member_epochs_useful": int(stops.sum())}
