@@ -105,6 +105,9 @@ def test_intervals_and_targets_read_the_cells(source, study):
     assert res["curves"]["planned"]["16"]["ensemble"]["value"] == pytest.approx(ens, abs=2e-3)
     lo, hi = res["curves"]["planned"]["16"]["ensemble"]["ci95"]
     assert lo <= ens <= hi
+    full = res["differences"]["random - full grid"]["16"]["PKD"]["value"]
+    assert full == pytest.approx(res["curves"]["random"]["16"]["PKD"]["value"] - res["lines"]["full-grid PKD"]["value"],
+                                 abs=2e-3)
     d = res["differences"]["planned - random"]["8"]["ensemble"]
     assert d["value"] == pytest.approx(res["curves"]["planned"]["8"]["ensemble"]["value"]
                                        - res["curves"]["random"]["8"]["ensemble"]["value"], abs=2e-3)
@@ -114,7 +117,8 @@ def test_targets_state_what_the_numbers_show():
     cur = lambda v: {"PKD": {"value": v + 1, "ci95": [v, v + 2]}, "ensemble": {"value": v, "ci95": [v - 1, v + 1]}}  # noqa: E731
     diff = lambda v, lo, hi: {"PKD": {}, "ensemble": {"value": v, "ci95": [lo, hi]}}  # noqa: E731
     res = {"lines": {"PTM": {"value": 30.0}, "full-grid PKD ensemble": {"value": 27.0}},
-           "curves": {"planned": {"32": cur(28.0), "128": cur(27.4), "512": cur(26.0)}},
+           "curves": {"planned": {"32": cur(28.0), "128": cur(27.4), "512": cur(26.0)},
+                      "random": {"32": cur(29.0), "128": cur(27.6), "512": cur(27.2)}},
            "differences": {"planned - random": {"32": diff(-0.5, -1.0, -0.1), "128": diff(0.2, -0.3, 0.7),
                                                 "512": diff(-2.0, -3.0, -1.0)}}}
     t = pe.targets(res)
@@ -122,5 +126,6 @@ def test_targets_state_what_the_numbers_show():
     assert t["planned_within"] == {"budget": 128, "value": 27.4, "minus_reference": 0.4, "met": True}
     assert t["planned_vs_random"]["no_worse_everywhere"] is False          # +0.2 at 128 rows
     assert t["planned_vs_random"]["better_with_interval_at"] == [32]       # 512 is beyond 256
+    assert t["smallest_budget_within"] == {"planned": 128, "random": 512}
     res["lines"]["full-grid selected"] = {"value": 26.5}
     assert pe.targets(res)["planned_within"]["met"] is False               # 27.4 - 26.5 > 0.5

@@ -503,7 +503,9 @@ def assemble(pp: Prepared, done: dict, out: Path, reference: dict | None = None)
             lines["full-grid selected"] = {**reference[k], "ci95": None}
         curves = {pol: {str(b): {row: bootstrap_row(errs[key][row], pc.draws, seed=1) for row in ("PKD", "ensemble")}
                         for b, key in sorted(keys.items())} for pol, keys in by.items()}
-        diffs = {}
+        diffs = {f"{pol} - full grid": {str(b): {row: bootstrap_difference(errs[key][row], errs["full"][row], pc.draws,
+                                                                          seed=2) for row in ("PKD", "ensemble")}
+                                        for b, key in sorted(keys.items())} for pol, keys in by.items()}
         for other in ("random", "grid"):
             if "planned" in by and other in by:
                 diffs[f"planned - {other}"] = {
@@ -519,7 +521,8 @@ def targets(split_res: dict, within: float = 0.5, small: int = 128, compare_up_t
     ``within`` points of the full-grid reference (the ``selected`` row where given, else the
     full-grid PKD ensemble) with <= ``small`` rows; (2) planned no worse than random at every
     budget <= ``compare_up_to`` (the difference <= 0), (3) with the interval of the difference
-    below 0 at one budget at least."""
+    below 0 at one budget at least. Also, per policy, the smallest budget whose seed ensemble is
+    within ``within`` points of the full grid's (``smallest_budget_within``, None if none is)."""
     lines, curves = split_res["lines"], split_res["curves"]
     ref_name = "full-grid selected" if "full-grid selected" in lines else "full-grid PKD ensemble"
     ref = lines[ref_name]["value"]
@@ -531,6 +534,10 @@ def targets(split_res: dict, within: float = 0.5, small: int = 128, compare_up_t
             gap = curves["planned"][best]["ensemble"]["value"] - ref
             out["planned_within"] = {"budget": int(best), "value": curves["planned"][best]["ensemble"]["value"],
                                      "minus_reference": round(gap, 3), "met": bool(gap <= within)}
+    full = lines["full-grid PKD ensemble"]["value"]
+    out["smallest_budget_within"] = {
+        pol: next((int(b) for b in sorted(cur, key=int) if cur[b]["ensemble"]["value"] - full <= within), None)
+        for pol, cur in curves.items()}
     d = split_res["differences"].get("planned - random", {})
     ds = {b: v["ensemble"] for b, v in d.items() if int(b) <= compare_up_to}
     if ds:
@@ -601,6 +608,9 @@ def report(results: dict, out: Path) -> str:
             lines.append(f"    target: planned within 0.5 of {t['reference']} ({t['reference_value']:.1f}) with <= 128 rows: "
                          f"{'met' if w['met'] else 'missed'} (best {w['value']:.1f} at {w['budget']} rows, "
                          f"{w['minus_reference']:+.1f})")
+        if t.get("smallest_budget_within"):
+            lines.append("    smallest budget within 0.5 of the full-grid PKD ensemble: " + ", ".join(
+                f"{p} {b if b is not None else 'none'}" for p, b in t["smallest_budget_within"].items()))
         if "planned_vs_random" in t:
             v = t["planned_vs_random"]
             lines.append(f"    target: planned no worse than random at every budget <= 256: "
