@@ -274,3 +274,20 @@ def test_provenance_env_inputs_and_untracked_files(tmp_path, monkeypatch):
     monkeypatch.setenv("PKD_JAX_COMMIT", "f" * 40)
     s = st.git_state()
     assert s["commit"] == "f" * 40 and s["dirty"] is None
+
+
+def test_run_cells_records_the_provenance_it_is_given_or_one_taken_before_computing(tmp_path, monkeypatch):
+    from pkd_jax.experiment import store as st
+    taken = []
+    monkeypatch.setattr(st, "provenance", lambda *a, **k: taken.append(len(calls)) or {"commit": f"c{len(taken)}"})
+    calls = []
+
+    def compute(key):
+        calls.append(key)
+        return {"v": key}
+
+    got = st.run_cells(st.CellStore(tmp_path / "a"), [("x", {}), ("y", {})], compute)
+    assert taken == [0]                                   # once, before the first cell was computed
+    assert got["x"]["provenance"] == got["y"]["provenance"] == {"commit": "c1"}
+    got = st.run_cells(st.CellStore(tmp_path / "b"), [("x", {})], compute, prov={"commit": "start"})
+    assert got["x"]["provenance"] == {"commit": "start"} and taken == [0]

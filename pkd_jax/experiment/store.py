@@ -187,7 +187,8 @@ def _reuse_notes(cell: dict, now: Callable[[], tuple[str | None, dict]]) -> list
 
 
 def run_cells(store: CellStore, cells: Iterable[tuple[str, dict]], compute: Callable[[str], dict],
-              describe: Callable[[str], str] | None = None, *, recompute: bool = False) -> dict:
+              describe: Callable[[str], str] | None = None, *, recompute: bool = False,
+              prov: dict | None = None) -> dict:
     """The resumable loop of every sweep: for each ``(key, config)``, the stored cell if it was
     finished with that configuration and the store's inputs (:meth:`CellStore.lookup`), else
     ``compute(key)`` stored under ``config``. ``recompute=True`` computes every cell afresh.
@@ -198,9 +199,13 @@ def run_cells(store: CellStore, cells: Iterable[tuple[str, dict]], compute: Call
     Each cell's progress line says why it is computed (no cell yet, its file unreadable, the
     configuration or which inputs changed, ``recompute``) or, when reused, what differs without
     forcing a recompute (another commit, other ``XLA_FLAGS``); :func:`cell_commits` summarises
-    the commits for ``results.json``."""
+    the commits for ``results.json``.
+
+    ``prov``: the provenance every computed cell records; by default taken once, before the
+    first cell is computed (a process runs the code it loaded, whatever is committed while it
+    runs; a caller that loops over ``run_cells`` passes the provenance of its start)."""
     cells = list(cells)
-    out, prov, here = {}, None, None
+    out, here = {}, None
 
     def now():
         nonlocal here
@@ -214,8 +219,8 @@ def run_cells(store: CellStore, cells: Iterable[tuple[str, dict]], compute: Call
         if cell is None:
             what = describe(key) if describe else "computing"
             progress(f"{tag}: {why}; {what}" if why else f"{tag}: {what}")
-            value = compute(key)
             prov = prov or provenance()
+            value = compute(key)
             store.put(key, {**value, "provenance": prov}, config)
             cell = store.get(key, config)
             if cell is None:

@@ -396,6 +396,7 @@ class _Runner:
     def __init__(self, pp: Prepared, out: Path, recompute: bool, pad_to: int = 0):
         self.pp, self.out, self.recompute, self.pad_to = pp, Path(out), recompute, pad_to
         self.store = CellStore(out, pp.src.inputs)
+        self.prov = provenance()       # the code this process loaded, for every cell it computes
         self.done: dict = {}
         self.order: list = []
 
@@ -414,7 +415,7 @@ class _Runner:
 
         got = run_cells(self.store, [(key, conf)], compute,
                         lambda _k: f"{self.pp.pc.seeds} seeds on {rows.sys.q.shape[1]} {policy} rows in one jitted call",
-                        recompute=self.recompute)
+                        recompute=self.recompute, prov=self.prov)
         self.done.update(got)
         self.order.append(key)
         return got[key]
@@ -628,6 +629,7 @@ def run(src: Source, pc: PoseConfig, out: str | Path, argv=None, recompute: bool
     """The whole study on one source: cells (resumable, ``out/cells``) -> intervals -> report,
     plus the planned rows of the smallest budgets as a CSV (degrees) and a PNG."""
     t0 = time.time()
+    prov = provenance(argv, src.inputs)   # taken at the start: the code this run loaded
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     pp = prepare(src, pc)
@@ -651,7 +653,7 @@ def run(src: Source, pc: PoseConfig, out: str | Path, argv=None, recompute: bool
         plot_plan(out / f"planned_{b}.png", np.asarray(src.grid.q, np.float64), q, src.limits,
                   f"{src.name}: the planned {b} rows (grey: the grid)")
     results["wall_s"] = round(time.time() - t0, 1)
-    results["provenance"] = provenance(argv, src.inputs)
+    results["provenance"] = prov
     report(results, out)
     progress(f"{src.name}: done in {time.time() - t0:.0f} s")
     return results
