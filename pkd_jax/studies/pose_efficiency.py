@@ -483,7 +483,8 @@ def assemble(pp: Prepared, done: dict, out: Path, reference: dict | None = None)
     """Per test split: the lines (the PTM, the full grid's PKD and seed ensemble, the reference
     ``selected`` row where given), every policy's curve (PKD: mean over seeds; ensemble: the
     seeds' mean prediction) with bootstrap intervals over test poses (and seeds), and the
-    paired differences planned - random and planned - grid at every budget."""
+    paired differences planned - random, planned - grid, random - grid and every policy minus
+    the full grid at every budget."""
     src, pc = pp.src, pp.pc
     by = {}
     for key, c in done.items():
@@ -507,12 +508,12 @@ def assemble(pp: Prepared, done: dict, out: Path, reference: dict | None = None)
         diffs = {f"{pol} - full grid": {str(b): {row: bootstrap_difference(errs[key][row], errs["full"][row], pc.draws,
                                                                           seed=2) for row in ("PKD", "ensemble")}
                                         for b, key in sorted(keys.items())} for pol, keys in by.items()}
-        for other in ("random", "grid"):
-            if "planned" in by and other in by:
-                diffs[f"planned - {other}"] = {
-                    str(b): {row: bootstrap_difference(errs[by["planned"][b]][row], errs[by[other][b]][row], pc.draws,
+        for a, other in (("planned", "random"), ("planned", "grid"), ("random", "grid")):
+            if a in by and other in by:
+                diffs[f"{a} - {other}"] = {
+                    str(b): {row: bootstrap_difference(errs[by[a][b]][row], errs[by[other][b]][row], pc.draws,
                                                        seed=2) for row in ("PKD", "ensemble")}
-                    for b in sorted(set(by["planned"]) & set(by[other]))}
+                    for b in sorted(set(by[a]) & set(by[other]))}
         res[k] = {"lines": lines, "curves": curves, "differences": diffs}
     return res
 
@@ -617,7 +618,7 @@ def report(results: dict, out: Path) -> str:
             lines.append(f"    target: planned no worse than random at every budget <= 256: "
                          f"{'met' if v['no_worse_everywhere'] else 'missed'}; interval below 0 at "
                          f"{v['better_with_interval_at'] or 'no budget'}")
-        plot_budgets(out / f"pose_efficiency_{k}.png", r, f"{results['arm']}: test {k}, PKD by recording policy", sec)
+        plot_budgets(out / f"pose_efficiency_{k}.png", r, f"{results['arm']}: test split {k}, PKD by recording policy", sec)
     for key, t in results["timing"].items():
         lines.append(f"  time {key:>12}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s")
     atomic_write_csv(out / "results.csv", rows, commit_comment(results.get("provenance", {})))
