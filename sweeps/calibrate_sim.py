@@ -35,7 +35,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -43,6 +42,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from pkd_jax.core.files import read_json
 from pkd_jax.arms import recorded_grid, twin
 from pkd_jax.arms.mtm import ARMS
 from pkd_jax.arms.registry import load_named, twin_from
@@ -115,12 +115,7 @@ def load_real_results(paths: dict) -> dict:
     unreadable file (its content is checked by :func:`pkd_jax.studies.twin.replay.study_rows`)."""
     out = {}
     for arm, p in paths.items():
-        if not p.is_file():
-            raise FileNotFoundError(f"--real-results {arm}={p}: no such file")
-        try:
-            res = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"--real-results {arm}={p}: not valid JSON ({e})") from None
+        res = read_json(p, f"--real-results {arm}=")
         prov = res.get("provenance", {}) if isinstance(res, dict) else {}
         out[arm] = (res, {"file": str(p), "command": prov.get("command"), "commit": prov.get("commit"),
                           "dirty": prov.get("dirty")})

@@ -15,18 +15,13 @@ import json
 import sys
 from pathlib import Path
 
+from pkd_jax.core.files import read_json
 from pkd_jax.experiment.cli import UserError, run_cli
 
 
 def _load(p: str) -> dict:
-    path = Path(p)
-    if not path.is_file():
-        raise FileNotFoundError(f"{p}: no such results.json")
-    try:
-        r = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise UserError(f"{p}: not JSON ({e.msg}, line {e.lineno})") from None
-    if "teachers" not in r:
+    r = read_json(p, "results.json")
+    if not isinstance(r, dict) or "teachers" not in r:
         raise UserError(f"{p}: no 'teachers' key: not a data_efficiency.py results.json")
     return r
 

@@ -129,3 +129,24 @@ def test_targets_state_what_the_numbers_show():
     assert t["smallest_budget_within"] == {"planned": 128, "random": 512}
     res["lines"]["full-grid selected"] = {"value": 26.5}
     assert pe.targets(res)["planned_within"]["met"] is False               # 27.4 - 26.5 > 0.5
+
+
+def test_a_reference_file_is_read_or_refused_by_name(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="bad.json: not valid JSON"):
+        pe.reference_from_results(bad, "MTML_1")
+    with pytest.raises(FileNotFoundError, match="none.json: no such file"):
+        pe.reference_from_results(tmp_path / "none.json", "MTML_1")
+    other = tmp_path / "other.json"
+    other.write_text('{"arm": "MTML_2"}')
+    with pytest.raises(ValueError, match="results of 'MTML_2', not of 'MTML_1'"):
+        pe.reference_from_results(other, "MTML_1")
+    good = tmp_path / "good.json"
+    good.write_text('{"arm": "MTML_1", "selection": {"chosen": "ensemble"}, "provenance": {"commit": "abc"},'
+                    ' "rrmse": {"N400": {"selected": {"avg_mean": 26.9}}, "N40": {"PTM": {"avg_mean": 30.0}}}}')
+    assert pe.reference_from_results(good, "MTML_1") == {
+        "N400": {"value": 26.9, "row": "ensemble", "source": str(good), "commit": "abc"}}
+    good.write_text('{"arm": "MTML_1", "rrmse": {}}')
+    with pytest.raises(ValueError, match="not a real-arm study's results.json"):
+        pe.reference_from_results(good, "MTML_1")

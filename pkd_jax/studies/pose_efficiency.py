@@ -35,7 +35,6 @@ predictions on the test splits are kept beside the cell for the bootstrap interv
 from __future__ import annotations
 
 import io
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -48,6 +47,8 @@ from matplotlib.figure import Figure
 
 from pkd_jax.arms.recorded_grid import grid_pattern, measure_poses, sim_sets
 from pkd_jax.arms.registry import load_named
+from pkd_jax.core.files import read_json
+from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.sampling import sample_q, sample_u
 from pkd_jax.core.train import config_record
 from pkd_jax.core.types import JointLimits, Samples
@@ -329,13 +330,6 @@ def _rows_digest(rows: Rows) -> str:
     return array_digest(*(np.asarray(x) for x in rows.sys))
 
 
-def _rrmse(pred: np.ndarray, s: Samples) -> np.ndarray:
-    """(..., n) RRMSE in % of predictions (..., N, n) on the split ``s`` (rows of mask 0 left out)."""
-    tau, m = np.asarray(s.tau, np.float64), np.asarray(s.mask, np.float64)[:, None]
-    e2 = ((np.asarray(pred, np.float64) - tau) ** 2 * m).sum(-2)
-    return 100.0 * np.sqrt(e2 / np.maximum((tau ** 2 * m).sum(0), 1e-300))
-
-
 def _padded(s: Samples, n: int) -> Samples:
     """(seeds, B, n) rows padded to ``n`` rows with mask 0 (copies of row 0): every budget's cell
     then has one shape, so one compiled training program serves them all (a change of
@@ -354,7 +348,7 @@ def train_cell(pp: Prepared, rows: Rows, out: Path, key: str, pad_to: int = 0):
     :func:`members_path` (its digest into the cell)."""
     src, pc = pp.src, pp.pc
     cfg, hp, grid = pp.spec
-    _, _, pred, res, t = train_grid(cfg, hp, grid, pp.init_keys, _padded(rows.sys, pad_to), _per_seed(src.valid, pc.seeds),
+    err, _, pred, res, t = train_grid(cfg, hp, grid, pp.init_keys, _padded(rows.sys, pad_to), _per_seed(src.valid, pc.seeds),
                                     src.tests, REVOLUTE, pp.ptm_sets, group=pc.group)
     preds = {k: np.asarray(pred[k][:, 0], np.float32) for k in src.tests}
     buf = io.BytesIO()
@@ -362,8 +356,10 @@ def train_cell(pp: Prepared, rows: Rows, out: Path, key: str, pad_to: int = 0):
     atomic_write_bytes(members_path(out, key), buf.getvalue())
     cell = {"rows": int(rows.sys.q.shape[1]), "rows_digest": _rows_digest(rows),
             "members_digest": array_digest(*preds.values()),
-            "rrmse": {k: {"per_seed": _rrmse(p, src.tests[k]).round(4).tolist(),
-                          "ensemble": _rrmse(p.mean(0), src.tests[k]).round(4).tolist()} for k, p in preds.items()},
+            "rrmse": {k: {"per_seed": (100 * err[k][:, 0]).round(4).tolist(),
+                          "ensemble": (100 * np.asarray(rrmse(jnp.asarray(p.mean(0)), src.tests[k].tau,
+                                                              src.tests[k].mask))).round(4).tolist()}
+                      for k, p in preds.items()},
             "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist()}
     if rows.index is not None:
         cell["index_first_seed"] = np.asarray(rows.index[0]).tolist()
@@ -466,13 +462,18 @@ def cells(pp: Prepared, out: Path, recompute: bool = False) -> tuple[dict, list,
 def reference_from_results(path: str | Path, arm: str) -> dict:
     """{split: {"value", "row", "source", "commit"}}: the full-grid ``selected`` row of a real-arm
     study's results.json (``sweeps/real_mtm.py``) of the same arm, per test split."""
-    r = json.loads(Path(path).read_text())
+    r = read_json(path, "--real-results")
+    if not isinstance(r, dict):
+        raise ValueError(f"{path}: not a real-arm study's results.json (not a JSON object)")
     if r.get("arm") != arm:
         raise ValueError(f"{path} holds the results of {r.get('arm')!r}, not of {arm!r}")
-    chosen = r["selection"]["chosen"]
-    commit = (r.get("provenance") or {}).get("commit")
-    return {k: {"value": float(t["selected"]["avg_mean"]), "row": chosen, "source": str(path), "commit": commit}
-            for k, t in r["rrmse"].items() if "selected" in t}
+    try:
+        chosen = r["selection"]["chosen"]
+        commit = (r.get("provenance") or {}).get("commit")
+        return {k: {"value": float(t["selected"]["avg_mean"]), "row": chosen, "source": str(path), "commit": commit}
+                for k, t in r["rrmse"].items() if "selected" in t}
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a real-arm study's results.json (no {e})") from None
 
 
 def _errors(pred, s: Samples):
@@ -492,10 +493,11 @@ def assemble(pp: Prepared, done: dict, out: Path, reference: dict | None = None)
             pol, b = key.rsplit("_", 1)
             by.setdefault(pol, {})[int(b)] = key
     res = {}
+    members = {key: member_predictions_of(out, key) for key in done}   # each file read once
     for k, s in src.tests.items():
         if float(np.asarray(s.mask).sum()) < 1:
             continue
-        preds = {key: member_predictions_of(out, key)[k] for key in done}
+        preds = {key: m[k] for key, m in members.items()}
         errs = {key: {"PKD": _errors(p, s), "ensemble": _errors(p.mean(0), s)} for key, p in preds.items()}
         ptm = np.asarray(ptm_predict(src.theta, s.q, s.u))
         lines = {"PTM": bootstrap_row(_errors(ptm, s), pc.draws, seed=1),
