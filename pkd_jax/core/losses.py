@@ -44,9 +44,15 @@ def masked_loss(kind: str, pred: jnp.ndarray, target: jnp.ndarray, mask: jnp.nda
     """Mean of the per-element loss over the real rows (mask 1) and all joints.
 
     Padding rows (mask 0) contribute nothing, so a padded set gives exactly the loss of the
-    unpadded one. An all-zero mask gives 0.
+    unpadded one. An all-zero mask gives 0. A per-joint mask (the shape of ``pred``) averages
+    over the entries with mask 1: a joint whose direction is unknown in a row does not move
+    the loss; an all-ones per-joint mask gives the row mask's value.
     """
-    e = elementwise(kind, pred, target).mean(-1)
+    e = elementwise(kind, pred, target)
+    if mask.ndim == e.ndim:
+        w = mask.astype(e.dtype)
+        return (w * e).sum() / jnp.maximum(w.sum(), 1.0)
+    e = e.mean(-1)
     w = mask.astype(e.dtype)
     return (w * e).sum() / jnp.maximum(w.sum(), 1.0)
 

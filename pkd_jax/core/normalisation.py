@@ -14,12 +14,13 @@ IQR_TO_SIGMA = 1.349   # interquartile range of a normal distribution, in standa
 
 
 def masked_mean_std(x: jnp.ndarray, mask: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Weighted mean and (population) std over the leading axis; mask (N,) of 0/1 weights.
+    """Weighted mean and (population) std over the leading axis; mask (N,) of 0/1 weights, or
+    (N, columns) weights per column.
 
     A column with (near) zero spread gets sigma = 1, so it maps to 0 instead of inf.
     """
-    w = mask.astype(x.dtype)[:, None]
-    n = jnp.maximum(w.sum(), 1.0)
+    w = (mask if mask.ndim == 2 else mask[:, None]).astype(x.dtype)
+    n = jnp.maximum(w.sum(0), 1.0)
     mu = (w * x).sum(0) / n
     var = (w * (x - mu) ** 2).sum(0) / n
     sd = jnp.sqrt(var)
@@ -37,8 +38,10 @@ def fit_stats(x: jnp.ndarray, y: jnp.ndarray, mask: jnp.ndarray,
 
 
 def _fit(centre_scale, x, y, mask, normalise_inputs: bool, normalise_outputs: bool) -> Stats:
-    """Stats from ``centre_scale(a, mask) -> (mu, sigma)``; a switched-off part is the identity."""
-    mi, si = centre_scale(x, mask)
+    """Stats from ``centre_scale(a, mask) -> (mu, sigma)``; a switched-off part is the identity.
+    A per-joint mask (N, n): the inputs use every row where any joint counts (q is known for
+    all joints), each torque column the rows where it counts."""
+    mi, si = centre_scale(x, mask.max(-1) if mask.ndim == 2 else mask)
     mo, so = centre_scale(y, mask)
     if not normalise_inputs:
         mi, si = jnp.zeros_like(mi), jnp.ones_like(si)
@@ -48,19 +51,21 @@ def _fit(centre_scale, x, y, mask, normalise_inputs: bool, normalise_outputs: bo
 
 
 def _sorted_real(x: jnp.ndarray, mask: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Columns sorted with masked rows (mask 0) pushed to +inf, and the count of real rows."""
-    real = (mask > 0)[:, None]
-    return jnp.sort(jnp.where(real, x, jnp.inf), axis=0), real.sum()
+    """Columns sorted with masked rows (mask 0) pushed to +inf, and the count of real rows
+    (per column for a per-column mask (N, columns))."""
+    real = (mask > 0) if mask.ndim == 2 else (mask > 0)[:, None]
+    return jnp.sort(jnp.where(real, x, jnp.inf), axis=0), jnp.broadcast_to(real.sum(0), x.shape[1:])
 
 
 def _pick(s: jnp.ndarray, n: jnp.ndarray, p: float) -> jnp.ndarray:
-    """Quantile p of the n real rows of sorted ``s``: the order statistic at p (n - 1),
+    """Quantile p of the n real rows of sorted ``s`` (n per column): the order statistic at p (n - 1),
     interpolated linearly (numpy's default); 0 when n = 0."""
     top = jnp.maximum(n - 1, 0)
     pos = p * top
     lo = jnp.floor(pos).astype(jnp.int32)
     hi = jnp.minimum(lo + 1, top)
-    q = s[lo] + (pos - lo).astype(s.dtype) * (s[hi] - s[lo])
+    at = lambda i: jnp.take_along_axis(s, i[None], axis=0)[0]  # noqa: E731  (row i[c] of column c)
+    q = at(lo) + (pos - lo).astype(s.dtype) * (at(hi) - at(lo))
     return jnp.where(n > 0, q, 0.0)
 
 

@@ -20,7 +20,7 @@ from pkd_jax.core.model import ARCHITECTURES
 from pkd_jax.core.nets import DualNet, l2_norm, select
 from pkd_jax.core.normalisation import Stats, fit_stats, fit_stats_robust, normalise_out
 from pkd_jax.core.optim import adam_init, adam_update
-from pkd_jax.core.types import Samples
+from pkd_jax.core.types import Samples, joint_mask, row_mask
 
 class Objective(NamedTuple):
     """A training objective: which data sets enter the normalisation statistics and the loss.
@@ -145,14 +145,14 @@ def check_samples(s: Samples, dof: int, what: str) -> None:
     for name, a in (("u", u), ("tau", tau)):
         if a.shape != q.shape:
             raise ValueError(f"{what}: {name} has shape {a.shape}, q has {q.shape}")
-    if m.shape != q.shape[:-1]:
-        raise ValueError(f"{what}: mask has shape {m.shape}, expected {q.shape[:-1]}")
+    if m.shape not in (q.shape[:-1], q.shape):
+        raise ValueError(f"{what}: mask has shape {m.shape}, expected {q.shape[:-1]} (rows) or {q.shape} (per joint)")
     for name, a in (("q", q), ("u", u), ("tau", tau), ("mask", m)):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{what}: {name} contains NaN or inf")
     if np.any((u != 0) & (u != 1)):
         raise ValueError(f"{what}: u must be 0 or 1")
-    if np.any(m.sum(-1) < 1):
+    if np.any(row_mask(m, q.ndim).sum(-1) < 1):
         raise ValueError(f"{what}: a data set has no rows with mask 1")
 
 
@@ -218,7 +218,10 @@ def make_stepper(cfg: TrainConfig) -> Stepper:
 
     def prepare(sys, ptm):
         sets = fit_sets(sys, ptm)
-        q, tau, mask = (jnp.concatenate([getattr(s, f) for s in sets]) for f in ("q", "tau", "mask"))
+        q, tau = (jnp.concatenate([getattr(s, f) for s in sets]) for f in ("q", "tau"))
+        per_joint = any(s.mask.ndim == s.q.ndim for s in sets)   # then every set's mask per joint
+        mask = jnp.concatenate([jnp.broadcast_to(joint_mask(s.mask, s.q.ndim), s.q.shape) if per_joint else s.mask
+                                for s in sets])
         fit = fit_stats_robust if cfg.robust_stats else fit_stats
         return fit(encode(q, cfg.revolute), tau, mask, cfg.normalise_inputs, cfg.normalise_outputs)
 

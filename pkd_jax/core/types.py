@@ -18,7 +18,12 @@ class Samples(NamedTuple):
     q:    (N, n) joint positions, radians (metres for prismatic joints)
     u:    (N, n) direction of each joint's last motion, 1 positive / 0 negative (paper eq. 5)
     tau:  (N, n) holding torques, N*m
-    mask: (N,)   1 for a real row, 0 for padding (so sets of different sizes stack and vmap)
+    mask: (N,)   1 for a real row, 0 for padding (so sets of different sizes stack and vmap);
+          or (N, n), a per-joint mask: 1 where joint j's torque of row i counts. Recordings
+          where only some joints' directions are known (the dVRK tool's sweeps:
+          :mod:`pkd_jax.recordings.dvrk_session`) carry one, so that the loss and the
+          metrics count a joint's torque only where its u is known. A mask has the rank of
+          ``tau`` (per joint) or one less (per row); :func:`row_mask` reduces either to rows.
 
     Stacking many along a new leading axis gives the batch that ``vmap`` eats.
     """
@@ -30,7 +35,25 @@ class Samples(NamedTuple):
 
     @property
     def n(self) -> int:
-        return int(np.asarray(self.mask).sum())
+        """Rows with mask 1 (for a per-joint mask: rows where any joint counts)."""
+        return int(np.asarray(row_mask(self.mask, np.ndim(self.q))).sum())
+
+    @property
+    def per_joint(self) -> bool:
+        """True for a per-joint (N, n) mask."""
+        return bool(np.ndim(self.mask) == np.ndim(self.q))
+
+
+def row_mask(mask, rank: int, xp=np):
+    """The row mask (..., N) of a mask of either kind, for data of ``rank`` (the rank of q):
+    a per-joint mask (same rank) -> 1 where any joint counts; a row mask unchanged."""
+    return mask.max(-1) if mask.ndim == rank else mask
+
+
+def joint_mask(mask, rank: int):
+    """A mask of either kind as weights that broadcast against (..., N, n) data of ``rank``:
+    a per-joint mask unchanged, a row mask with a trailing axis."""
+    return mask if mask.ndim == rank else mask[..., None]
 
 
 class JointLimits(NamedTuple):

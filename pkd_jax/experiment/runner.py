@@ -14,16 +14,17 @@ from pkd_jax.experiment.store import progress
 from pkd_jax.core.jaxutil import compile_and_run
 from pkd_jax.core.train import (OBJECTIVES, Hyper, TrainConfig, check_samples, make_stepper, make_train, validate_config,
                            validate_hyper)
-from pkd_jax.core.types import Samples
+from pkd_jax.core.types import Samples, row_mask
 
 
 def pad(s: Samples, n: int) -> Samples:
-    """Pad a data set to ``n`` rows with mask 0 (rows copy row 0, so every value stays finite)."""
+    """Pad a data set to ``n`` rows with mask 0 (rows copy row 0, so every value stays finite);
+    a per-joint mask gets rows of zeros."""
     m = int(s.q.shape[0])
     if n < m:
         raise ValueError(f"pad: cannot pad {m} rows down to {n}")
     idx = jnp.concatenate([jnp.arange(m), jnp.zeros((n - m,), jnp.int32)])
-    mask = jnp.concatenate([s.mask, jnp.zeros((n - m,), s.mask.dtype)])
+    mask = jnp.concatenate([s.mask, jnp.zeros((n - m,) + tuple(s.mask.shape[1:]), s.mask.dtype)])
     return Samples(s.q[idx], s.u[idx], s.tau[idx], mask)
 
 
@@ -216,7 +217,7 @@ KEY, HYPER, SYS, PTM, VALID = range(5)
 
 def _rows_used(s: Samples) -> np.ndarray:
     """Per member of a stacked set: 1 + the index of its last row with mask 1."""
-    m = np.asarray(s.mask) > 0
+    m = np.asarray(row_mask(np.asarray(s.mask), np.ndim(s.q))) > 0
     return np.where(m.any(-1), m.shape[-1] - np.argmax(m[..., ::-1], axis=-1), 1)
 
 

@@ -93,23 +93,27 @@ def identify(q, u, tau, mask=None, degrees=None, ridge: float = 1e-9, psi=psi_mt
     One regularised linear least-squares problem over the stacked regressor rows
     [g dpsi/dq, u V(q), (1 - u) V(q)] (float64 on the host). ``degrees`` (per joint, <= 4)
     limits a joint's polynomial order (the dVRK "1POL" joints); unused coefficients are 0.
+    ``mask``: a row mask (N,) or a per-joint mask (N, n), whose zero entries drop that joint's
+    regressor row of that sample (its torque is not fitted where its direction is unknown).
     """
     q = np.asarray(q, np.float64)
     u = np.asarray(u, np.float64)
     tau = np.asarray(tau, np.float64)
     if q.ndim != 2 or u.shape != q.shape or tau.shape != q.shape:
         raise ValueError(f"identify: q, u, tau must share a shape (N, n); got {q.shape}, {u.shape}, {tau.shape}")
-    w = np.ones(len(q)) if mask is None else np.asarray(mask, np.float64)
-    keep = w > 0
-    q, u, tau = q[keep], u[keep], tau[keep]
+    w = np.ones(q.shape) if mask is None else np.asarray(mask, np.float64)
+    w = np.broadcast_to(w if w.ndim == 2 else w[:, None], q.shape)
+    keep = w.max(-1) > 0
+    q, u, tau, w = q[keep], u[keep], tau[keep], w[keep]
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(tau))):
         raise ValueError("identify: q or tau contains NaN or inf")
     n = q.shape[1]
     deg = np.full(n, DEGREE) if degrees is None else np.asarray(degrees, int)
-    a = design_matrix(q, u, deg, psi)
+    entries = w.reshape(-1) > 0                                            # regressor rows kept
+    a = design_matrix(q, u, deg, psi)[entries]
     k = a.shape[1] - 2 * n * (DEGREE + 1)
     cols = (np.arange(DEGREE + 1)[None, :] <= deg[:, None])                # (n, 5)
-    b = tau.reshape(-1)
+    b = tau.reshape(-1)[entries]
     scale = np.maximum(np.linalg.norm(a, axis=0), 1e-12)
     an = a / scale
     lhs = an.T @ an + ridge * np.eye(an.shape[1])
