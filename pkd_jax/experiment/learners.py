@@ -44,6 +44,9 @@ class Learner(NamedTuple):
     - ``test_informed``: why the learner's design was chosen after looking at test numbers
       (empty if it was not). Its rows are reported but are no candidates of a study's
       ``selected`` row until a test set drawn after that choice confirms them.
+    - ``confirmed``: where such a test confirmed the design (empty if none did): a confirmed
+      learner's rows compete for ``selected`` on real arms again, and results.json keeps both
+      the fence's reason and the confirmation.
     """
 
     name: str
@@ -55,6 +58,7 @@ class Learner(NamedTuple):
     beyond_rows: tuple = ()
     beyond: bool = False
     test_informed: str = ""
+    confirmed: str = ""
 
     def row_names(self, beyond: bool) -> dict:
         """``{grid_rows key: row name}`` of this learner in a study with or without --beyond."""
@@ -65,6 +69,11 @@ ROBUST = (("robust_stats", True), ("loss", "huber"))
 """Robust training: z-scores from (median, IQR / 1.349) and the Huber loss (its scale
 in normalised units, :data:`pkd_jax.core.losses.HUBER_DELTA`), so a single row's pull is bounded."""
 
+CONFIRMED_BLIND = ("confirmed on two independent real arms never given to the project, scored blind with the "
+                   "same commands: below the `ensemble` row on both (random/N400)")
+"""The confirmation of the residual student and its combination with PKD (the real-arm rows
+``residual``, ``residual-ensemble``, ``PKD+residual-ensemble``)."""
+
 LEARNERS = (
     Learner("LfS", "lfs", grid="beyond", rows=(("base", "LfS"),),
             beyond_rows=(("base_ens", "LfS-ensemble"), ("val", "LfS-val"), ("val_ens", "LfS-val-ensemble"),
@@ -74,7 +83,8 @@ LEARNERS = (
     Learner("residual", "pkd", residual=True, grid="always", beyond=True,
             flags=(("zero_output_layer", True), ("stop_after_ramp", True)),
             rows=(("val", "residual"), ("val_ens", "residual-ensemble")),
-            test_informed="its zero output layer was adopted after comparing simulated test RRMSE"),
+            test_informed="its zero output layer was adopted after comparing simulated test RRMSE",
+            confirmed=CONFIRMED_BLIND),
     Learner("LfS-robust", "lfs", beyond=True, flags=ROBUST, rows=(("base", "LfS-robust"),)),
     Learner("PKD-robust", "pkd", beyond=True, flags=ROBUST, rows=(("base", "PKD-robust"),)),
     Learner("potential", "lfs", beyond=True, flags=(("net", "potential"),), rows=(("base", "potential"),)),

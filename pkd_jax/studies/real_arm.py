@@ -28,11 +28,15 @@ import numpy as np
 from pkd_jax.deploy.settings import default_settings, settings_from_dvrk
 from pkd_jax.arms.mjcf import load_mjcf_arm
 from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData, load_arm_dir, read_limits_config
+from pkd_jax.recordings.dvrk_session import (SPLIT_RULE, TEST_SPLIT, DvrkSession, check_session, exclude_flagged,
+                                             read_session, session_splits)
 from pkd_jax.recordings.table import read_recordings
+from pkd_jax.core.files import read_json
 from pkd_jax.deploy.dvrk_json import dvrk_json_name, fit_error, fit_mlse4pol, template_degrees, write_dvrk_json
 from pkd_jax.deploy.export import export_ensemble
 from pkd_jax.deploy.numpy_model import load_model
-from pkd_jax.experiment.learners import Learner, Profile, cell_spec, learner, learners, train_grid, uses_teacher
+from pkd_jax.experiment.learners import (CONFIRMED_BLIND, Learner, Profile, cell_spec, learner, learners, train_grid,
+                                        uses_teacher)
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.experiment.plots import band_along, bars_per_joint, curves
@@ -47,7 +51,7 @@ from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, training_spli
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
 from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, ptm_predict, sample_ptm
 from pkd_jax.core.train import TrainConfig, config_record, init_params
-from pkd_jax.core.types import Stats, encoded_dim
+from pkd_jax.core.types import Samples, Stats, encoded_dim
 
 ABLATION = {"none": (False, False), "input": (True, False), "output": (False, True)}
 """PKD with (normalise inputs, normalise outputs) switched off (Fig. 5b); "both" is PKD itself."""
@@ -94,6 +98,8 @@ class RealStudy(NamedTuple):
     psi: object = psi_mtm   # the teacher's potential basis (the MTM's, or an MJCF arm's)
     revolute: tuple = REVOLUTE
     basis: str | None = "mtm"   # its name in the numpy predictor (None: the file cannot carry this teacher)
+    rule: str | None = None     # the roles of the splits, where not those of pkd_jax.recordings.splits
+    session: object = None      # the dVRK tool's session trained on (pkd_jax.recordings.dvrk_session), if any
 
 
 class Cell(NamedTuple):
@@ -152,6 +158,78 @@ def prepare(arm: ArmData, rc: RealConfig, psi=None) -> RealStudy:
                      quality, psi, (True,) * n, basis)
 
 
+SESSION_RULE = ("a dVRK tool session: training on its sweeps, early stopping and grid choices on the held-out "
+                "sweeps session/valid ({split_rule}); the selected row on {select}; a joint's torque counts "
+                "only in the sweeps that move it (its direction known); tests: {tests}")
+
+
+def prepare_session(session: DvrkSession, arm: ArmData | None, rc: RealConfig) -> RealStudy:
+    """A study trained on the dVRK tool's own recordings (:mod:`pkd_jax.recordings.dvrk_session`):
+    training, early-stopping and selection sweeps from the session by its rule (whole sweeps,
+    :func:`~pkd_jax.recordings.dvrk_session.session_splits`), each row's torque counted only at
+    its swept joint (the per-joint mask); the teacher is the json the tool identified from the
+    same session; teacher samples inside the session plan's limits.
+
+    With an arm folder ``arm``: the selected row is chosen on its validation recording
+    (:func:`pkd_jax.recordings.splits.pick_splits`: ``random/N160``, MTMR_28002 ``random/N10``),
+    random poses like the console's, all of its rows (early stopping is on the session's
+    sweeps); the session's select sweeps train too; tests are the arm folder's other random
+    splits. Without: the selected row on the held-out sweeps ``session/select``, tests on
+    ``session/test``. Held-out sweeps are lines through the same few poses as the training
+    sweeps, so a choice on them favours what fits those lines (docs/dvrk-session.md measures
+    this). Rows flagged by :func:`~pkd_jax.recordings.dvrk_session.check_session` leave
+    training and selection."""
+    if session.gc_json is None:
+        raise ValueError(f"{session.path}: the session has no gc-*.json (the tool's identified json is its teacher)")
+    report = check_session(session)
+    progress(report.summary_line())
+    samples = session.samples if rc.keep_outliers else exclude_flagged(session, report)
+    parts = session_splits(session, samples=samples, test=arm is None)
+    train, valid, select = parts["session/train"], parts["session/valid"], parts["session/select"]
+    if arm is not None:
+        if arm.name != session.name:
+            raise ValueError(f"the session {session.path} is of {session.name}, the arm folder of {arm.name}")
+        quality = check_arm(arm)
+        valid_name, test_names = pick_splits({k: v for k, v in arm.splits.items() if k.startswith("random/")})
+        select = arm.splits[valid_name] if rc.keep_outliers else exclude(arm.splits[valid_name], quality.flags, valid_name)
+        train = Samples(*(np.concatenate([np.asarray(a), np.asarray(b)])
+                          for a, b in zip(train, parts["session/select"])))
+        tests = {k.split("/")[-1]: arm.splits[k] for k in test_names}
+        for k in test_names:
+            if quality.flagged(k).any():
+                tests[k.split("/")[-1] + "-unflagged"] = exclude(arm.splits[k], quality.flags, k)
+        split_files = {k: v for k, v in (arm.split_files or {}).items() if k in test_names + [valid_name]}
+    else:
+        quality = QualityReport(session.name, {}, {}, (), ("no arm folder: tested on the session's held-out sweeps",))
+        valid_name, test_names = "session/select", []
+        tests = {"session-test": parts[TEST_SPLIT]}
+        split_files = {}
+    split_files["session"] = tuple((str(session.path / f[0]), int(f[4])) for f in session.files)
+    gc = read_json(session.gc_json, "the session's gc json").get("GC_controller")
+    sarm = ArmData(session.name, {**parts, **({} if arm is None else {k: arm.splits[k] for k in [valid_name] + test_names})},
+                   session.limits, "the session's sweep plan (dataCollection_info.json)", session.gc_json,
+                   gc if isinstance(gc, dict) else None, split_files)
+    n_of = lambda x: int(np.asarray(x.mask).sum())  # noqa: E731
+    progress(f"{session.name}: session {session.path.name}: train {n_of(train)}, early stopping {n_of(valid)}, "
+             f"selection {n_of(select)} joint torques (rows x known joints); tests "
+             f"{', '.join(f'{k} ({v.q.shape[0]})' for k, v in tests.items())}")
+    theta = from_dvrk_json(session.gc_json)
+    ptm_info = {"source": f"{session.gc_json.name} (the dVRK tool's json of the session)"}
+    rule = SESSION_RULE.format(split_rule=SPLIT_RULE,
+                               select=f"{valid_name} of the arm folder (all rows)" if arm is not None else
+                               "the held-out sweeps session/select",
+                               tests="the other random splits of the arm folder" if arm is not None
+                               else "the held-out sweeps session/test")
+    keys = jax.vmap(jax.random.PRNGKey)(np.arange(rc.seeds))
+    init_keys, ptm_keys = jax.vmap(lambda k: jax.random.split(k))(keys).transpose(1, 0, 2)
+    ptm_sets = jax.vmap(lambda k: sample_ptm(k, theta, rc.T_p, session.limits, psi_mtm))(ptm_keys)
+    base = {"arm": session.name, "seeds": rc.seeds, "T_p": rc.T_p, "max_epochs": rc.max_epochs, "cell_format": 3,
+            "roles": rule, "session": session.path.name,
+            "excluded_entries": 0 if rc.keep_outliers else int(np.asarray(report.flagged()).sum())}
+    return RealStudy(sarm, rc, valid_name, train, valid, select, tests, theta, ptm_info,
+                     init_keys, ptm_sets, base, quality, psi_mtm, REVOLUTE, "mtm", rule, session)
+
+
 def study_cells(st: RealStudy, prof: Profile = REAL) -> list[Cell]:
     """Every cell: the registry's learners, then the normalisation ablation of PKD."""
     rc = st.rc
@@ -181,6 +259,7 @@ SELECT = "select"
 """Key of the selection part among a cell's row sets."""
 COMBINED = "PKD+residual-ensemble"
 COMBINED_REASON = "the combination of two ensembles was added after a test miss on one real arm"
+COMBINED_CONFIRMED = CONFIRMED_BLIND
 """The one combination row; it is test-informed (not a ``selected`` candidate)."""
 
 
@@ -271,12 +350,16 @@ def _rows_of(st: RealStudy, cells: list[Cell], done: dict, split: str, samples) 
     return table, ablation
 
 
-def test_informed_rows(st: RealStudy, cells: list[Cell]) -> dict:
-    """{row: reason} of the rows whose rule or setting was chosen after a look at test numbers."""
-    out = {row: c.learner.test_informed for c in cells if c.learner.test_informed
+def test_informed_rows(st: RealStudy, cells: list[Cell], confirmed: bool = False) -> dict:
+    """{row: reason} of the rows whose rule or setting was chosen after a look at test numbers
+    and that no later test confirmed (the fenced rows, no candidates of ``selected``); with
+    ``confirmed`` those that a later test did confirm, {row: (reason, confirmation)}."""
+    pick = (lambda ln: bool(ln.confirmed)) if confirmed else (lambda ln: not ln.confirmed)  # noqa: E731
+    info = (lambda ln: (ln.test_informed, ln.confirmed)) if confirmed else (lambda ln: ln.test_informed)  # noqa: E731
+    out = {row: info(c.learner) for c in cells if c.learner.test_informed and pick(c.learner)
            for row in c.learner.row_names(st.rc.beyond).values()}
-    if st.rc.beyond and {"PKD", "residual"} <= {c.key for c in cells}:
-        out[COMBINED] = COMBINED_REASON
+    if st.rc.beyond and {"PKD", "residual"} <= {c.key for c in cells} and confirmed == bool(COMBINED_CONFIRMED):
+        out[COMBINED] = (COMBINED_REASON, COMBINED_CONFIRMED) if confirmed else COMBINED_REASON
     return out
 
 
@@ -361,6 +444,9 @@ def uncertainty(st: RealStudy, cells: list[Cell], done: dict, out: Path, level: 
     :func:`pkd_jax.experiment.plots.band_along`)."""
     if _row_source(st, cells, UNCERTAINTY_ROW) is None:
         return None
+    if st.select.per_joint:
+        return {"members": UNCERTAINTY_ROW, "level": level, "splits": {},
+                "note": "the selection rows know one joint's direction each: a band per joint is not scaled on them"}
     n_sel = int(np.asarray(st.select.mask).sum())
     if n_sel < min_rows(level):
         return {"members": UNCERTAINTY_ROW, "level": level, "splits": {},
@@ -486,14 +572,16 @@ def assemble(st: RealStudy, cells: list[Cell], done: dict, prof: Profile = REAL,
         choices[k] = {dict(c.learner.row_names(True))["val"]: done[c.key]["rows"][k]["choice"]
                       for c in cells if len(c.spec[2]) > 1 and "val" in dict(c.learner.row_names(True))}
     grid = next((c.spec[2] for c in cells if c.key == "PKD"), None)
-    rule = (f"lowest avg RRMSE on the selection rows (odd rows) of {st.valid_name}; early stopping and grid "
-            f"choices on its even rows")
+    rule = st.rule or (f"lowest avg RRMSE on the selection rows (odd rows) of {st.valid_name}; early stopping and "
+                       f"grid choices on its even rows")
     results = {"arm": st.arm.name, "rrmse": table, "timing": {k: done[k]["timing"] for k in done},
                "selection": {"rule": rule, "chosen": chosen, "select_avg_rrmse": score, "scores": scores,
                              "fenced": fenced,
                              "early_stopping_scores": {m: r["avg_mean"] for m, r in v_table.items()},
                              "fenced_scores": {m: s_table[m]["avg_mean"] for m in fenced if m in s_table}},
-               "test_informed": {m: {"test_informed": True, "reason": why} for m, why in fenced.items()},
+               "test_informed": {**{m: {"test_informed": True, "reason": why} for m, why in fenced.items()},
+                                 **{m: {"test_informed": True, "reason": why, "confirmed": conf, "candidate": True}
+                                    for m, (why, conf) in test_informed_rows(st, cells, confirmed=True).items()}},
                "config": {**st.base, **{o: {"cfg": prof.cfg[o]._asdict(), "hyper": prof.hp[o]} for o in prof.cfg},
                           "grids": prof.grid, "valid_split": st.valid_name,
                           "test_splits": list(st.tests),
@@ -535,21 +623,29 @@ def recordings_arm(path: str | Path, mjcf: str | Path | None = None, limits_json
     return arm, psi, record
 
 
-def run(arm: ArmData | str | Path, rc: RealConfig, out: str | Path, argv=None, recompute: bool = False,
-        psi=None, arm_record: dict | None = None) -> dict:
+def run(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, argv=None, recompute: bool = False,
+        psi=None, arm_record: dict | None = None, session: DvrkSession | str | Path | None = None) -> dict:
     """The whole study on one arm (an :class:`ArmData` or its ``<ARM>_<SN>`` folder): prepare ->
     cells (resumable, ``out/cells``; a cell of other data files is recomputed, ``recompute``
     recomputes all) -> assemble -> report; with ``rc.export`` also the selected row's model.
-    Returns the results dict (also ``out/results.json``)."""
+    ``session``: train on a dVRK tool session instead (:func:`prepare_session`; ``arm``, if
+    given, only tests). Returns the results dict (also ``out/results.json``)."""
     t0 = time.time()
     out = Path(out)
-    if not isinstance(arm, ArmData):
-        arm = load_arm_dir(arm)
+    if arm is not None and not isinstance(arm, ArmData):
+        arm = load_arm_dir(arm, require=() if session is not None else ("uniform/N4",))
+    if session is not None:
+        session = session if isinstance(session, DvrkSession) else read_session(session)
+        st = prepare_session(session, arm, rc)
+        arm = st.arm
+    if arm is None:
+        raise ValueError("real_arm.run: give an arm (folder or ArmData) or a dVRK session")
     if rc.export_dvrk_json and arm.gc_json is None:
         raise ValueError(f"{arm.name}: --export-dvrk-json needs the arm's gc-*.json as the template (none found)")
     inputs = {"data": splits_digest(arm.split_files)} if arm.split_files else {}
     store = CellStore(out, inputs)
-    st = prepare(arm, rc, psi)
+    if session is None:
+        st = prepare(arm, rc, psi)
     cells = study_cells(st)
     by_key = {c.key: c for c in cells}
     for c in cells:   # a cell whose members file is missing is recomputed (export and intervals need it)
