@@ -17,6 +17,14 @@ file's origin in a top-level ``"pkd_jax"`` field that the console ignores.
 The approximation is only as good as eq. 20 can follow the model (per-joint polynomials cannot
 represent cross-joint disturbances): :func:`fit_error` measures what is lost, and belongs in
 the origin record.
+
+An unweighted fit of the model can still lose to the tool's own json on measured rows: the
+metric (per-joint RRMSE, averaged over joints) weighs joint j by 1 / mean(tau_j^2), the N*m
+least squares weighs the large-torque joints hundreds of times more. :func:`fit_towards` is the
+eq. 20 fit in the metric's weights (1 / rms_j^2), penalised towards a reference json, and
+:func:`choose_export` picks among such fits and the tool's json unchanged on a selection split,
+so that the exported json is never worse than the tool's there. :func:`max_difference` says
+how far two jsons part over the console's whole travel.
 """
 from __future__ import annotations
 
@@ -29,9 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.core.sampling import sample_q
-from pkd_jax.core.types import JointLimits
+from pkd_jax.core.types import JointLimits, Samples
 from pkd_jax.experiment.store import atomic_write_text
-from pkd_jax.teacher.mlse4pol import DEGREE, PTMParams, identify, ptm_both
+from pkd_jax.teacher.mlse4pol import DEGREE, PTMParams, design_matrix, gravity_regressor, identify, ptm_both
 from pkd_jax.teacher.mtm_basis import N_GRAVITY
 
 DOF = 6
@@ -121,6 +129,425 @@ def fit_error(theta: PTMParams, predict_both: PredictBoth, limits: JointLimits, 
     return {"rrmse_pos_percent": [round(float(x), 4) for x in ep],
             "rrmse_neg_percent": [round(float(x), 4) for x in en],
             "avg_rrmse_percent": round(float((ep.mean() + en.mean()) / 2), 4),
+            "n_poses": int(n_poses), "seed": int(seed)}
+
+
+# ------------------------------------------------- an export that cannot lose to the tool's json
+N_UNKNOWNS = N_GRAVITY + 2 * DOF * (DEGREE + 1)
+"""70 unknowns of eq. 20: theta_g (shared by both directions), theta_pos (6 x 5), theta_neg (6 x 5)."""
+EXPORT_LAMS = tuple(float(10.0 ** e) for e in np.arange(-8.0, 2.01, 0.5))
+"""Penalty weights :func:`choose_export` tries (dimensionless, see :func:`fit_towards`), half a
+decade apart: from the plain weighted least squares (1e-8; at 1e-4 a far reference still pulls
+on the weakly determined high-order coefficients) to nearly the reference (1e2). Cheap: one
+70 x 70 eigendecomposition per (mix, orders), then per lam a product with it and one prediction
+of the selection rows."""
+EXPORT_MIXES = (0.0, 0.5, 1.0)
+"""Shares of the measured training rows in the targets :func:`choose_export` tries (0: the
+model's torques only, 1: the measured rows only)."""
+EXPORT_DEGREE_SETS = (None, (DEGREE,) * DOF)
+"""Per-joint polynomial orders :func:`choose_export` tries: None for the template's (the
+caller's ``template_degrees``), then 4 everywhere."""
+UNEXCITED = 1e-12
+"""A coefficient whose column of the weighted design has a squared norm below this fraction of
+the largest is not determined by the targets (e.g. the polynomial of a joint whose rows are all
+masked): :func:`fit_towards` keeps it at the reference instead of dividing by ~0."""
+SCORE_TIE = 1e-12
+"""Selection scores (avg RRMSE, a fraction) closer than this are a tie in :func:`choose_export`,
+which the tool's json wins: float64 rounding of a score is ~1e-16, so a fit that equals the tool
+up to rounding does not replace it."""
+_CHUNK_POSES = 8192
+"""Poses per design-matrix chunk while the normal equations are summed (bounds the memory)."""
+_EIG_CUTOFF = N_UNKNOWNS * np.finfo(np.float64).eps
+"""Eigenvalues of the scaled normal matrix (unit diagonal) below this fraction of the largest
+count as 0 (numpy's lstsq default), so lam = 0 gives the least-squares fit nearest theta_ref."""
+
+
+def _theta64(theta: PTMParams, who: str) -> np.ndarray:
+    """theta as the (70,) float64 vector x = (theta_g, theta_pos.ravel(), theta_neg.ravel()) of
+    :func:`pkd_jax.teacher.mlse4pol.design_matrix`."""
+    parts = [np.asarray(t, np.float64) for t in theta]
+    want = ((N_GRAVITY,), (DOF, DEGREE + 1), (DOF, DEGREE + 1))
+    if len(parts) != 3:
+        raise ValueError(f"{who}: theta must be (theta_g, theta_pos, theta_neg), got {len(parts)} arrays")
+    for name, a, s in zip(PTMParams._fields, parts, want):
+        if a.shape != s:
+            raise ValueError(f"{who}: {name} has shape {a.shape}, the dVRK MLSE4POL model has {s}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{who}: {name} contains NaN or inf")
+    return np.concatenate([parts[0], parts[1].reshape(-1), parts[2].reshape(-1)])
+
+
+def _params64(x: np.ndarray) -> PTMParams:
+    """The (70,) vector back as float64 PTMParams (numpy arrays, never float32)."""
+    p = DOF * (DEGREE + 1)
+    x = np.array(x, np.float64)
+    return PTMParams(x[:N_GRAVITY], x[N_GRAVITY:N_GRAVITY + p].reshape(DOF, DEGREE + 1),
+                     x[N_GRAVITY + p:].reshape(DOF, DEGREE + 1))
+
+
+def _orders(degrees, who: str) -> np.ndarray:
+    """(6,) int polynomial orders (None: 4 everywhere), each in 0..4."""
+    if degrees is None:
+        return np.full(DOF, DEGREE)
+    deg = np.asarray(degrees).reshape(-1)
+    if deg.size != DOF or np.any(deg < 0) or np.any(deg > DEGREE) or np.any(deg != np.round(deg)):
+        raise ValueError(f"{who}: degrees must be {DOF} integers in 0..{DEGREE}, got {list(np.ravel(degrees))}")
+    return deg.astype(int)
+
+
+def _in_order(deg: np.ndarray) -> np.ndarray:
+    """(70,) bool: theta_g and, per joint and direction, the coefficients of power <= deg[j]."""
+    cols = (np.arange(DEGREE + 1)[None, :] <= deg[:, None]).reshape(-1)
+    return np.concatenate([np.ones(N_GRAVITY, bool), cols, cols])
+
+
+def _row_weights(w, n: int, who: str) -> np.ndarray:
+    """(N, 6) float64 weights from a row mask (N,) or a per-joint mask (N, 6)."""
+    w = np.asarray(w, np.float64)
+    if w.shape == (n,):
+        w = np.repeat(w[:, None], DOF, axis=1)
+    elif w.shape != (n, DOF):
+        raise ValueError(f"{who}: weights must have shape ({n},) or ({n}, {DOF}), got {w.shape}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"{who}: weights must be finite and >= 0")
+    return w
+
+
+def _rows(q, u, tau, w, who: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(q, u, tau, w) as float64 (N, 6) arrays, rows of weight 0 dropped, tau 0 where its weight is 0
+    (so padding or masked values, NaN included, cannot reach a fit or a score)."""
+    q, u, tau = (np.asarray(a, np.float64) for a in (q, u, tau))
+    if q.ndim != 2 or q.shape[1] != DOF or u.shape != q.shape or tau.shape != q.shape:
+        raise ValueError(f"{who}: q, u, tau must share a shape (N, {DOF}); got {q.shape}, {u.shape}, {tau.shape}")
+    w = _row_weights(w, len(q), who)
+    keep = w.any(axis=1)
+    q, u, tau, w = q[keep], u[keep], tau[keep], w[keep]
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(u))):
+        raise ValueError(f"{who}: q or u contains NaN or inf on a row of weight > 0")
+    if not np.all(np.isfinite(tau[w > 0])):
+        raise ValueError(f"{who}: tau contains NaN or inf where its weight is > 0")
+    return q, u, np.where(w > 0, tau, 0.0), w
+
+
+def _check_rms(rms, who: str) -> np.ndarray:
+    rms = np.asarray(rms, np.float64)
+    if rms.shape != (DOF,) or not np.all(np.isfinite(rms)) or np.any(rms <= 0):
+        raise ValueError(f"{who}: rms must be {DOF} finite numbers > 0 (N*m per joint), got {rms.tolist()}")
+    return rms
+
+
+def _normal_equations(q, u, tau, w, rms) -> tuple[np.ndarray, np.ndarray]:
+    """(H, c) = (A^T W A, A^T W tau) / sum(w) of one block, W = w_ij / rms_j^2, A the eq. 20 rows
+    (float64, summed over chunks of poses)."""
+    wr = w / rms[None, :] ** 2
+    h, c = np.zeros((N_UNKNOWNS, N_UNKNOWNS)), np.zeros(N_UNKNOWNS)
+    for i in range(0, len(q), _CHUNK_POSES):
+        a = design_matrix(q[i:i + _CHUNK_POSES], u[i:i + _CHUNK_POSES])
+        aw = a * wr[i:i + _CHUNK_POSES].reshape(-1)[:, None]
+        h += a.T @ aw
+        c += aw.T @ tau[i:i + _CHUNK_POSES].reshape(-1)
+    total = w.sum()
+    return h / total, c / total
+
+
+def _solver(x_ref: np.ndarray, h: np.ndarray, c: np.ndarray, deg: np.ndarray) -> Callable[[float], np.ndarray]:
+    """lam -> argmin over x of x^T H x - 2 c^T x + lam ||D (x - x_ref')||^2, D^2 = diag(H), x_ref' the
+    reference with the coefficients above ``deg`` zeroed (those and unexcited ones fixed)."""
+    x0 = np.where(_in_order(deg), x_ref, 0.0)
+    d2 = np.diag(h).copy()
+    free = _in_order(deg) & (d2 > UNEXCITED * d2.max())
+    if not free.any():
+        return lambda lam: x0.copy()
+    d = np.sqrt(d2[free])
+    hn = h[np.ix_(free, free)] / np.outer(d, d)                 # unit diagonal
+    bn = (c - h @ x0)[free] / d
+    ev, vec = np.linalg.eigh(hn)
+    proj = vec.T @ bn
+    cut = _EIG_CUTOFF * ev.max()                                # ev.max() >= 1: unit diagonal
+
+    def solve(lam: float) -> np.ndarray:
+        if lam == np.inf:
+            return x0.copy()
+        s = ev + lam
+        inv = np.zeros_like(s)
+        inv[s > cut] = 1.0 / s[s > cut]
+        x = x0.copy()
+        x[free] += (vec @ (inv * proj)) / d
+        return x
+    return solve
+
+
+def _check_lam(lam, who: str) -> float:
+    lam = float(lam)
+    if np.isnan(lam) or lam < 0:
+        raise ValueError(f"{who}: lam must be >= 0 (inf: the reference), got {lam}")
+    return lam
+
+
+def fit_towards(theta_ref: PTMParams, targets: Sequence[tuple], rms, lam: float,
+                degrees: Sequence[int] | None = None) -> PTMParams:
+    """The eq. 20 parameters fitted to ``targets`` in the weights of avg RRMSE, penalised towards
+    a reference json ``theta_ref`` (e.g. the dVRK tool's):
+
+        min_delta  sum_b share_b / S_b sum_ij w_bij (A_ij (theta_ref + delta) - tau_bij)^2 / rms_j^2
+                   + lam ||D delta||^2,
+
+    eq. 20, tau(q, u) = g dpsi/dq(q) theta_g + u P(q; theta_pos) + (1 - u) P(q; theta_neg), in its
+    regressor rows A_ij (:func:`pkd_jax.teacher.mlse4pol.design_matrix`, float64), delta =
+    (delta_g (10, shared by both directions), delta_pos (6 x 5), delta_neg (6 x 5)).
+
+    ``targets`` is a sequence of blocks ``(q, u, tau, w, share)``: q, u, tau (N, 6) (rad, {0, 1},
+    N*m), w a row mask (N,) or a per-joint mask (N, 6), ``share`` the block's total weight (e.g.
+    the model's torques and measured rows mixed as (1 - m, m); shares are normalised to sum 1, a
+    block of share 0 is ignored). S_b = sum_ij w_bij (a row mask counts once per joint), so each
+    block enters as a weighted mean. Weights: joint j's squared error is divided by rms_j^2,
+    ``rms`` (6,) the per-joint RMS of measured torque (N*m), because avg RRMSE weighs joint j by
+    1 / mean(tau_j^2); the N*m least squares of :func:`fit_mlse4pol` instead weighs the joints
+    2 and 3 of an MTM (RMS ~0.3-0.5 N*m) 300-1000 times more than joints 1, 5, 6 (~0.015-0.04).
+    With one block of measured rows and rms from those rows the data term is the mean over joints
+    of RRMSE_j^2.
+
+    D is diagonal with D_kk^2 = H_kk, H the data term's Hessian (the squared column norms of the
+    weighted design): lam ||D delta||^2 charges moving coefficient k by delta_k what the data
+    term would rise by if that coefficient alone moved, in the data term's own units (relative
+    squared error), so lam is dimensionless and the same grid fits every arm and unit. lam -> 0
+    is the plain weighted least squares (the solution nearest theta_ref in D's metric where the
+    targets leave directions undetermined); lam = inf returns theta_ref. Coefficients whose
+    column has no weight (H_kk below ``UNEXCITED`` of the largest, e.g. a joint masked 0 in every
+    row) stay at theta_ref.
+
+    ``degrees`` (per joint, 0..4; None: 4 everywhere) limits the polynomial orders: a joint's
+    coefficients above ``degrees[j]`` are set to 0 in both directions (not kept at theta_ref's
+    values: a lowered order means that polynomial, e.g. the dVRK "1POL" joints, and the console
+    evaluates every coefficient written); the others are fitted, pulled towards theta_ref's values.
+    So lam = inf returns theta_ref exactly (float64) when ``degrees`` is None or not below
+    theta_ref's orders, else theta_ref with those coefficients zeroed.
+
+    Returns float64 numpy arrays (never float32). Raises ValueError for theta_ref of the wrong
+    shape or not finite, targets of the wrong shapes or with NaN / inf where weighted, negative
+    weights or shares, no weight at all, rms not 6 numbers > 0, lam < 0 or NaN, bad degrees.
+    """
+    who = "fit_towards"
+    x_ref = _theta64(theta_ref, who)
+    rms = _check_rms(rms, who)
+    lam = _check_lam(lam, who)
+    deg = _orders(degrees, who)
+    blocks = []
+    for b, block in enumerate(targets):
+        if len(block) != 5:
+            raise ValueError(f"{who}: target block {b} must be (q, u, tau, w, share), has {len(block)} entries")
+        q, u, tau, w, share = block
+        share = float(share)
+        if not np.isfinite(share) or share < 0:
+            raise ValueError(f"{who}: target block {b} has share {share}; shares must be finite and >= 0")
+        rows = _rows(q, u, tau, w, f"{who}: target block {b}")
+        if share > 0 and not rows[3].sum() > 0:
+            raise ValueError(f"{who}: target block {b} has share {share} but no row of weight > 0")
+        if share > 0:
+            blocks.append((rows, share))
+    if not blocks:
+        raise ValueError(f"{who}: no target block has a share > 0")
+    if lam == np.inf:
+        return _params64(np.where(_in_order(deg), x_ref, 0.0))
+    total = sum(s for _, s in blocks)
+    h, c = np.zeros((N_UNKNOWNS, N_UNKNOWNS)), np.zeros(N_UNKNOWNS)
+    for rows, share in blocks:
+        hb, cb = _normal_equations(*rows, rms)
+        h += share / total * hb
+        c += share / total * cb
+    return _params64(_solver(x_ref, h, c, deg)(lam))
+
+
+def _regressor_parts(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(g dpsi/dq (N, 6, 10), per-joint Vandermonde (N, 6, 5)) in float64 for poses q (N, 6)."""
+    q = np.asarray(q, np.float64)
+    with jax.enable_x64(True):
+        yg = np.asarray(gravity_regressor(jnp.asarray(q)), np.float64)
+    return yg, q[..., None] ** np.arange(DEGREE + 1)
+
+
+def _both64(x: np.ndarray, parts: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """eq. 20 after positive and negative motion, (N, 6) each, float64, for the (70,) vector x."""
+    yg, v = parts
+    p = DOF * (DEGREE + 1)
+    tg = yg @ x[:N_GRAVITY]
+    tp = x[N_GRAVITY:N_GRAVITY + p].reshape(DOF, DEGREE + 1)
+    tn = x[N_GRAVITY + p:].reshape(DOF, DEGREE + 1)
+    return tg + np.einsum("njk,jk->nj", v, tp), tg + np.einsum("njk,jk->nj", v, tn)
+
+
+def _scorer(s: Samples, who: str) -> Callable[[np.ndarray], np.ndarray]:
+    """x -> per-joint RRMSE sqrt(sum w err^2 / sum w tau^2) (float64, a fraction) on the rows of ``s``."""
+    q, u, tau, w = _rows(s.q, s.u, s.tau, s.mask, who)
+    den = (w * tau ** 2).sum(axis=0)
+    if not np.all(den > 0):
+        j = int(np.argmin(den > 0))
+        raise ValueError(f"{who}: joint {j + 1} has no weighted nonzero torque to score RRMSE on")
+    parts = _regressor_parts(q)
+
+    def score(x: np.ndarray) -> np.ndarray:
+        tp, tn = _both64(x, parts)
+        err = u * tp + (1 - u) * tn - tau
+        return np.sqrt((w * err ** 2).sum(axis=0) / den)
+    return score
+
+
+def choose_export(theta_tool: PTMParams, model_both: PredictBoth, train: Samples, select: Samples,
+                  limits: JointLimits, *, lams: Sequence[float] = EXPORT_LAMS,
+                  mixes: Sequence[float] = EXPORT_MIXES,
+                  degree_sets: Sequence[Sequence[int] | None] = EXPORT_DEGREE_SETS,
+                  template_degrees: Sequence[int] | None = None, n_poses: int = 20000,
+                  seed: int = 0) -> tuple[PTMParams, dict]:
+    """The dVRK json (eq. 20 parameters) to export for a learned model, chosen on the selection
+    rows among fits towards the tool's json and the tool's json unchanged.
+
+    eq. 20, tau(q, u) = g dpsi/dq(q) theta_g + u P(q; theta_pos) + (1 - u) P(q; theta_neg), is all
+    the console runs, so a model reaches it only as an eq. 20 fit, and that fit can be worse than
+    the tool's own json (``theta_tool``) on measured rows. Targets: the model's torques on
+    ``n_poses`` poses drawn inside ``limits`` (:func:`pkd_jax.core.sampling.sample_q`, key
+    ``seed``; ``model_both(q) -> (tau_pos, tau_neg)`` as in :func:`fit_mlse4pol`, both
+    directions) and the measured training rows ``train`` (mask (N,) or (N, 6)); rms_j the RMS of
+    ``train``'s measured torque per joint (masked), the weights of :func:`fit_towards`.
+
+    Candidates: :func:`fit_towards` from ``theta_tool`` for every (lam, mix, degrees) of the grid
+    (``mix`` the measured rows' share, 0 = the model only; ``None`` in ``degree_sets`` stands for
+    ``template_degrees``, the template's orders, e.g. :func:`template_degrees` of the arm json,
+    and means 4 everywhere when that is None; repeated orders are tried once), plus theta_tool
+    unchanged (lam = inf). Each is scored on ``select`` (measured, mask (N,) or (N, 6)) by the
+    average over joints of per-joint RRMSE sqrt(sum w err^2 / sum w tau^2) (float64); the lowest
+    wins, ties (within ``SCORE_TIE``) going to theta_tool, then to the earlier candidate.
+
+    Per-joint fallback: for each joint j in order whose RRMSE under the winner is above
+    theta_tool's, joint j's polynomials (theta_pos[j], theta_neg[j]) are replaced by theta_tool's,
+    and the replacement is kept if the average on ``select`` does not rise. theta_g stays the
+    winner's: it is shared by every joint, so the tool's joint j is restored only where the shared
+    theta_g allows (joint j's torque becomes the winner's gravity term plus the tool's polynomial,
+    not the tool's joint j).
+
+    By construction the returned json's average selection RRMSE is never above theta_tool's: the
+    tool is a candidate, wins ties, and a fallback is kept only when the average does not rise.
+    The selection score of the choice is optimistic (it was chosen on it); judge it on a test split.
+
+    Returns (theta, report): theta float64 numpy PTMParams; report (JSON-serialisable, RRMSE as
+    fractions) with ``candidates`` (every candidate's ``lam`` ("inf" for the tool), ``mix``,
+    ``degrees``, ``select_avg_rrmse``, ``select_rrmse`` per joint; the tool first), ``chosen``
+    (the winner's index into candidates and its settings), ``fallback_joints`` (joint numbers
+    1..6 whose polynomials are the tool's), ``tool`` and ``final`` (selection scores), ``rms_Nm``,
+    ``n_poses``, ``seed``.
+    Raises ValueError for limits of another arm, a model output of the wrong shape or with NaN /
+    inf, rows of the wrong shape, a joint without weighted training or selection torque, grid
+    entries out of range (lams >= 0 finite, mixes in [0, 1], degrees 6 integers in 0..4).
+    """
+    who = "choose_export"
+    _check_limits(limits, who)
+    x_tool = _theta64(theta_tool, who)
+    if n_poses < 1:
+        raise ValueError(f"{who}: n_poses must be >= 1, got {n_poses}")
+    lams = [_check_lam(lam, who) for lam in lams]
+    if not lams or not np.all(np.isfinite(lams)):
+        raise ValueError(f"{who}: lams must be a non-empty list of finite numbers >= 0 (the tool is always tried)")
+    mixes = [float(m) for m in mixes]
+    if not mixes or not all(0.0 <= m <= 1.0 for m in mixes):
+        raise ValueError(f"{who}: mixes must be a non-empty list of shares in [0, 1], got {mixes}")
+    tpl = _orders(template_degrees, who)
+    orders = []
+    for d in degree_sets:
+        o = tuple(int(k) for k in (tpl if d is None else _orders(d, who)))
+        if o not in orders:
+            orders.append(o)
+    if not orders:
+        raise ValueError(f"{who}: degree_sets is empty")
+
+    tr = _rows(train.q, train.u, train.tau, train.mask, f"{who}: train")
+    wsum = tr[3].sum(axis=0)
+    if not np.all(wsum > 0):
+        raise ValueError(f"{who}: joint {int(np.argmin(wsum > 0)) + 1} has no training row of weight > 0")
+    rms = np.sqrt((tr[3] * tr[2] ** 2).sum(axis=0) / wsum)
+    rms = _check_rms(rms, f"{who}: the training rows' torque")
+    score = _scorer(select, f"{who}: select")
+
+    normals = {}
+    if any(m < 1 for m in mixes):
+        q = sample_q(jax.random.PRNGKey(seed), int(n_poses), limits)
+        tp, tn = _predict_host(model_both, q, who)
+        q2 = np.concatenate([np.asarray(q, np.float64)] * 2)
+        u2 = np.concatenate([np.ones(tp.shape), np.zeros(tn.shape)])
+        normals["model"] = _normal_equations(q2, u2, np.concatenate([tp, tn]), np.ones(q2.shape), rms)
+    if any(m > 0 for m in mixes):
+        normals["train"] = _normal_equations(*tr, rms)
+
+    def entry(x, **settings):
+        r = score(x)
+        return {**settings, "select_avg_rrmse": float(r.mean()), "select_rrmse": [float(v) for v in r]}
+
+    xs = [x_tool]
+    candidates = [entry(x_tool, lam="inf", mix=None, degrees=None)]
+    for m in mixes:
+        h = (1 - m) * normals["model"][0] if m < 1 else 0.0
+        c = (1 - m) * normals["model"][1] if m < 1 else 0.0
+        if m > 0:
+            h, c = h + m * normals["train"][0], c + m * normals["train"][1]
+        for o in orders:
+            solve = _solver(x_tool, h, c, np.asarray(o))
+            for lam in lams:
+                x = solve(lam)
+                xs.append(x)
+                candidates.append(entry(x, lam=lam, mix=m, degrees=list(o)))
+    best = 0
+    for i, cand in enumerate(candidates):
+        if cand["select_avg_rrmse"] < candidates[best]["select_avg_rrmse"] - SCORE_TIE:
+            best = i
+
+    x = xs[best].copy()
+    r = score(x)
+    r_tool = np.asarray(candidates[0]["select_rrmse"])
+    p = DOF * (DEGREE + 1)
+    fallbacks = []
+    for j in range(DOF):
+        if not r[j] > r_tool[j]:
+            continue
+        y = x.copy()
+        for start in (N_GRAVITY, N_GRAVITY + p):
+            sl = slice(start + j * (DEGREE + 1), start + (j + 1) * (DEGREE + 1))
+            y[sl] = x_tool[sl]
+        ry = score(y)
+        if ry.mean() <= r.mean():
+            x, r = y, ry
+            fallbacks.append(j + 1)
+    report = {"candidates": candidates,
+              "chosen": {"index": best, **{k: candidates[best][k] for k in ("lam", "mix", "degrees")}},
+              "fallback_joints": fallbacks,
+              "tool": {k: candidates[0][k] for k in ("select_avg_rrmse", "select_rrmse")},
+              "final": {"select_avg_rrmse": float(r.mean()), "select_rrmse": [float(v) for v in r]},
+              "rms_Nm": [float(v) for v in rms], "n_poses": int(n_poses), "seed": int(seed)}
+    return _params64(x), report
+
+
+def max_difference(theta_a: PTMParams, theta_b: PTMParams, limits: JointLimits, n_poses: int = 20000,
+                   seed: int = 2) -> dict:
+    """The largest |tau_a - tau_b| per joint (N*m) of two eq. 20 parameter sets over ``n_poses``
+    poses drawn inside ``limits`` (key ``seed``), after positive and negative motion.
+
+    eq. 20, tau(q, u) = g dpsi/dq(q) theta_g + u P(q; theta_pos) + (1 - u) P(q; theta_neg), is
+    linear in theta, so the difference is eq. 20 of theta_a - theta_b (float64). A json chosen on
+    measured rows is only checked where the arm was recorded; this says how far it parts from
+    another (e.g. the tool's) over the console's whole travel, polynomials extrapolating included.
+    Returns ``max_abs_Nm`` (per joint, both directions), ``max_abs_pos_Nm``, ``max_abs_neg_Nm``,
+    ``at_q_deg`` (per joint, the pose of the largest difference, degrees), ``n_poses``, ``seed``.
+    """
+    who = "max_difference"
+    _check_limits(limits, who)
+    dx = _theta64(theta_a, who) - _theta64(theta_b, who)
+    if n_poses < 1:
+        raise ValueError(f"{who}: n_poses must be >= 1, got {n_poses}")
+    q = np.asarray(sample_q(jax.random.PRNGKey(seed), int(n_poses), limits), np.float64)
+    dp, dn = (np.abs(t) for t in _both64(dx, _regressor_parts(q)))
+    both = np.maximum(dp, dn)
+    at = np.argmax(both, axis=0)
+    return {"max_abs_Nm": [float(v) for v in both.max(axis=0)],
+            "max_abs_pos_Nm": [float(v) for v in dp.max(axis=0)],
+            "max_abs_neg_Nm": [float(v) for v in dn.max(axis=0)],
+            "at_q_deg": [[float(v) for v in np.degrees(q[i])] for i in at],
             "n_poses": int(n_poses), "seed": int(seed)}
 
 
@@ -338,5 +765,6 @@ def write_dvrk_json(theta: PTMParams, template: str | Path, out_path: str | Path
     return atomic_write_text(out_path, out)
 
 
-__all__ = ["DOF", "N_PARAMS", "ORIGIN_FIELD", "PARAM_FIELDS", "dvrk_json_name", "fit_error", "fit_mlse4pol",
-           "template_degrees", "write_dvrk_json"]
+__all__ = ["DOF", "EXPORT_DEGREE_SETS", "EXPORT_LAMS", "EXPORT_MIXES", "N_PARAMS", "N_UNKNOWNS", "ORIGIN_FIELD",
+           "PARAM_FIELDS", "SCORE_TIE", "UNEXCITED", "choose_export", "dvrk_json_name", "fit_error", "fit_mlse4pol",
+           "fit_towards", "max_difference", "template_degrees", "write_dvrk_json"]
