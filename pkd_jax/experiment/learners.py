@@ -18,7 +18,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax.core.metrics import rrmse
 from pkd_jax.experiment.results import predict_runs, rrmse_runs, valid_rrmse_runs
 from pkd_jax.experiment.runner import stack_hyper, train_many
 from pkd_jax.teacher.mlse4pol import psi_mtm, ptm_predict, residual_samples
@@ -177,9 +176,21 @@ def cell_spec(ln: Learner, prof: Profile, *, revolute: tuple, max_epochs: int, b
     return cfg, dict(prof.hp[ln.objective]), grid
 
 
+class GridResult(NamedTuple):
+    """What :func:`train_grid` returns: per test name ``err[name]`` (R0, G, n) RRMSE and
+    ``pred[name]`` (R0, G, N, n) predictions; ``verr`` (R0, G) the avg validation RRMSE; the
+    vmapped :class:`~pkd_jax.core.train.TrainResult` of all R0 x G runs; the call's timing."""
+
+    err: dict
+    verr: np.ndarray
+    pred: dict
+    res: object
+    timing: dict
+
+
 def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Samples, valid: Samples,
                tests: dict, revolute, ptm: Samples | None = None, residual_theta=None, psi=psi_mtm,
-               chunk: int | None = None, group="auto"):
+               chunk: int | None = None, group="auto") -> GridResult:
     """Train every member of a group (leading axis R0 of keys, sys, valid, ptm) with every
     setting of ``grid`` (dicts of Hyper fields over ``hp0``) in ONE vmapped call.
 
@@ -196,9 +207,7 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
     worse, so without the wait early stopping ends many runs at their initial nets.
     ``chunk``: compaction every ``chunk`` epochs; ``group``: members in lock-step groups
     (:func:`train_many`).
-    ``tests`` maps names to test sets. Returns (err, verr, pred, TrainResult, timing): per test
-    name err[name] (R0, G, n) RRMSE and pred[name] (R0, G, N, n) predictions; verr (R0, G) the
-    avg validation RRMSE in N*m.
+    ``tests`` maps names to test sets. Returns a :class:`GridResult`.
     """
     n_g = len(grid)
     r0 = int(keys.shape[0])
@@ -228,4 +237,4 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
         err[name] = np.asarray(rrmse_runs(p, test.tau, test.mask)).reshape(r0, n_g, -1)
         pred[name] = np.asarray(p).reshape(r0, n_g, *p.shape[1:])
     verr = valid_rrmse_runs(res, val_true, revolute, off_val).reshape(r0, n_g)
-    return err, verr, pred, res, t
+    return GridResult(err, verr, pred, res, t)

@@ -34,6 +34,11 @@ def stack(sets: Sequence[Samples]) -> Samples:
     return Samples(*(jnp.stack(a) for a in zip(*(pad(s, n) for s in sets))))
 
 
+def repeat(s: Samples, members: int) -> Samples:
+    """The same data set for every member: a new leading axis of ``members`` (a broadcast, no copy)."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (members,) + x.shape), s)
+
+
 def take(s: Samples, n: int) -> Samples:
     """The first ``n`` rows; ValueError if the set has fewer."""
     if n > s.q.shape[0]:

@@ -59,7 +59,7 @@ from pkd_jax.experiment.pose_planning import (candidate_pool, d_optimal, ensembl
                                               member_predictions, plot_plan, pose_scores, teacher_predictions,
                                               write_plan)
 from pkd_jax.experiment.protocols import REAL
-from pkd_jax.experiment.runner import describe_timing
+from pkd_jax.experiment.runner import describe_timing, repeat
 from pkd_jax.experiment.store import (CellStore, atomic_write_bytes, atomic_write_csv, atomic_write_json, cell_commits,
                                       commit_comment, progress, provenance, run_cells, write_table)
 from pkd_jax.experiment.uncertainty import ensemble_spread
@@ -207,10 +207,6 @@ def _concat(a: Samples, b: Samples) -> Samples:
     return Samples(*(jnp.concatenate([x, y]) for x, y in zip(a, b)))
 
 
-def _per_seed(s: Samples, seeds: int) -> Samples:
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,) + x.shape), s)
-
-
 def _stack(sets) -> Samples:
     return Samples(*(jnp.stack(xs) for xs in zip(*sets)))
 
@@ -218,7 +214,7 @@ def _stack(sets) -> Samples:
 def grid_rows(src: Source, b: int, seeds: int) -> Rows:
     """The first ``b`` usable rows of the grid in recording order (every seed the same)."""
     idx = _ok_rows(src.grid)[:b]
-    return Rows(_per_seed(_take(src.grid, idx), seeds), np.broadcast_to(idx, (seeds, len(idx))))
+    return Rows(repeat(_take(src.grid, idx), seeds), np.broadcast_to(idx, (seeds, len(idx))))
 
 
 def random_rows(src: Source, b: int, seeds: int, seed: int, b_max: int) -> Rows:
@@ -286,7 +282,7 @@ def planned_rows(src: Source, chosen: dict, seeds: int, seed: int) -> Rows:
     with key ``fold_in(PRNGKey(seed + 4), r)``, so a resumed chain measures the same rows)."""
     if src.kind == "pool":
         idx = np.asarray(chosen["index"], np.int64)
-        return Rows(_per_seed(_take(src.grid, idx), seeds), np.broadcast_to(idx, (seeds, len(idx))))
+        return Rows(repeat(_take(src.grid, idx), seeds), np.broadcast_to(idx, (seeds, len(idx))))
     parts = []
     for r, (q, u) in enumerate(zip(chosen["q_rounds"], chosen["u_rounds"])):
         parts.append(src.measure(np.asarray(q, np.float32), np.asarray(u, np.float32),
@@ -294,7 +290,7 @@ def planned_rows(src: Source, chosen: dict, seeds: int, seed: int) -> Rows:
     rows = parts[0]
     for p in parts[1:]:
         rows = _concat(rows, p)
-    return Rows(_per_seed(rows, seeds), None)
+    return Rows(repeat(rows, seeds), None)
 
 
 # ------------------------------------------------------------------------------------ cells
@@ -348,7 +344,7 @@ def train_cell(pp: Prepared, rows: Rows, out: Path, key: str, pad_to: int = 0):
     :func:`members_path` (its digest into the cell)."""
     src, pc = pp.src, pp.pc
     cfg, hp, grid = pp.spec
-    err, _, pred, res, t = train_grid(cfg, hp, grid, pp.init_keys, _padded(rows.sys, pad_to), _per_seed(src.valid, pc.seeds),
+    err, _, pred, res, t = train_grid(cfg, hp, grid, pp.init_keys, _padded(rows.sys, pad_to), repeat(src.valid, pc.seeds),
                                     src.tests, REVOLUTE, pp.ptm_sets, group=pc.group)
     preds = {k: np.asarray(pred[k][:, 0], np.float32) for k in src.tests}
     buf = io.BytesIO()

@@ -32,7 +32,9 @@ from pkd_jax.recordings.dvrk_session import (SPLIT_RULE, TEST_SPLIT, DvrkSession
                                              read_session, session_splits)
 from pkd_jax.recordings.table import read_recordings
 from pkd_jax.core.files import read_json
-from pkd_jax.deploy.dvrk_json import dvrk_json_name, fit_error, fit_mlse4pol, template_degrees, write_dvrk_json
+from pkd_jax.deploy.dvrk_json import (choose_export, dvrk_json_name, fit_error, max_difference, template_degrees,
+                                      write_dvrk_json)
+from pkd_jax.arms.mtm import MTM_LIMITS, MTML_TO_SIM
 from pkd_jax.deploy.export import export_ensemble
 from pkd_jax.deploy.numpy_model import load_model
 from pkd_jax.experiment.learners import (CONFIRMED_BLIND, Learner, Profile, cell_spec, learner, learners, train_grid,
@@ -42,7 +44,7 @@ from pkd_jax.core.metrics import rrmse
 from pkd_jax.experiment.plots import band_along, bars_per_joint, curves
 from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
 from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
-from pkd_jax.experiment.runner import describe_timing
+from pkd_jax.experiment.runner import describe_timing, repeat
 from pkd_jax.experiment.uncertainty import band, calibration_report, ensemble_spread, min_rows
 from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
 from pkd_jax.experiment.store import (CellStore, atomic_write_bytes, atomic_write_csv, atomic_write_json, cell_commits,
@@ -50,8 +52,8 @@ from pkd_jax.experiment.store import (CellStore, atomic_write_bytes, atomic_writ
 from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, training_split, validation_roles
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
 from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, ptm_predict, sample_ptm
-from pkd_jax.core.train import TrainConfig, config_record, init_params
-from pkd_jax.core.types import Samples, Stats, encoded_dim
+from pkd_jax.core.train import config_record, init_params
+from pkd_jax.core.types import JointLimits, Samples, Stats, encoded_dim
 
 ABLATION = {"none": (False, False), "input": (True, False), "output": (False, True)}
 """PKD with (normalise inputs, normalise outputs) switched off (Fig. 5b); "both" is PKD itself."""
@@ -249,10 +251,6 @@ def study_cells(st: RealStudy, prof: Profile = REAL) -> list[Cell]:
     return out
 
 
-def _per_seed(st: RealStudy, s):
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (st.rc.seeds,) + x.shape), s)
-
-
 VALID = "valid"
 """Key of the early-stopping part among a cell's row sets (beside the test splits' short names)."""
 SELECT = "select"
@@ -312,7 +310,7 @@ def train_cell(st: RealStudy, ln: Learner, spec: tuple, out: Path) -> dict:
     and the two validation parts); the members kept beside the cell (:func:`members_path`)."""
     cfg, hp, grid = spec
     sets = {**st.tests, VALID: st.valid, SELECT: st.select}
-    err, verr, pred, res, t = train_grid(cfg, hp, grid, st.init_keys, _per_seed(st, st.train), _per_seed(st, st.valid),
+    err, verr, pred, res, t = train_grid(cfg, hp, grid, st.init_keys, repeat(st.train, st.rc.seeds), repeat(st.valid, st.rc.seeds),
                                          sets, st.revolute, st.ptm_sets if uses_teacher(ln) else None,
                                          st.theta if ln.residual else None, st.psi, chunk=st.rc.chunk,
                                          group=st.rc.group)
@@ -523,35 +521,79 @@ def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, cho
     return path
 
 
-def export_dvrk(st: RealStudy, model_path: Path, n_poses: int = 20000) -> dict:
-    """The selected model as the dVRK console's gc json: its MLSE4POL fit on ``n_poses`` poses
-    inside the limits (:func:`pkd_jax.deploy.dvrk_json.fit_mlse4pol`) written into a copy of the
-    arm's own json (``<export>/gc-<ARM>-<SN>.json``), read back with the project's reader, and
-    scored on every test split beside the model it came from and the dVRK tool's json."""
+def console_limits(arm: ArmData) -> JointLimits:
+    """The travel over which the dVRK console evaluates the json: the MTM's joint ranges
+    (:data:`pkd_jax.arms.mtm.MTM_LIMITS`, a right arm; an MTML's mirrored, joints 1, 4, 6), widened
+    to the arm's own collection box where that reaches further."""
+    lo, hi = np.asarray(MTM_LIMITS.lower, np.float64), np.asarray(MTM_LIMITS.upper, np.float64)
+    if arm.name.upper().startswith("MTML"):
+        lo, hi = np.where(MTML_TO_SIM < 0, -hi, lo), np.where(MTML_TO_SIM < 0, -lo, hi)
+    return arm.limits._replace(lower=np.minimum(lo, arm.limits.lower), upper=np.maximum(hi, arm.limits.upper))
+
+
+def outside_box(limits: JointLimits, q) -> np.ndarray:
+    """Rows of ``q`` (N, n) with a joint outside the box ``limits`` (the collection box)."""
+    q = np.asarray(q, np.float64)
+    return np.any((q < np.asarray(limits.lower) - 1e-9) | (q > np.asarray(limits.upper) + 1e-9), axis=1)
+
+
+def export_dvrk(st: RealStudy, model_path: Path, n_poses: int = 20000, draws: int | None = None) -> dict:
+    """The selected model as the dVRK console's gc json, chosen so that it cannot be worse than
+    the dVRK tool's json on the selection rows (:func:`pkd_jax.deploy.dvrk_json.choose_export`):
+    a correction of the tool's parameters fitted with the per-joint weights of avg RRMSE to the
+    model's torques on ``n_poses`` poses inside the limits and to the measured training rows,
+    its penalty, target mix and orders chosen on the selection rows with "the tool's json
+    unchanged" among the candidates. Written (float64) into a copy of the arm's own json
+    (``<export>/gc-<ARM>-<SN>.json``), read back with the project's reader, and scored on every
+    test split beside the model and the tool's json, with the paired bootstrap interval of
+    (exported - tool); also on the test rows outside the collection box, and the largest
+    difference to the tool's json over the console's travel (:func:`console_limits`)."""
     if st.arm.gc_json is None:
         raise ValueError(f"{st.arm.name}: --export-dvrk-json needs the arm's gc-*.json as the template (none found)")
     m = load_model(model_path)
     both = lambda q: tuple(np.stack(x) for x in zip(*(m.predict_both(qi) for qi in np.asarray(q, np.float64))))  # noqa: E731
     degrees = template_degrees(st.arm.gc_json)
-    theta = fit_mlse4pol(both, st.arm.limits, n_poses=n_poses, seed=0, degrees=degrees)
+    theta, choice = choose_export(st.theta, both, st.train, st.select, st.arm.limits, template_degrees=degrees,
+                                  n_poses=n_poses, seed=0)
     fit = fit_error(theta, both, st.arm.limits)
+    travel = console_limits(st.arm)
+    diff = max_difference(theta, st.theta, travel)
     path = Path(st.rc.export) / dvrk_json_name(st.arm.name)
+    chosen = {k: choice[k] for k in ("chosen", "fallback_joints", "tool", "final", "rms_Nm", "n_poses", "seed")}
     write_dvrk_json(theta, st.arm.gc_json, path, {"model": Path(model_path).name, "row": m.meta.get("row"),
-                                                   "fitted_on_poses": n_poses, "fit_rrmse_vs_model": fit})
+                                                   "rule": "choose_export on the selection rows", "choice": chosen,
+                                                   "fit_rrmse_vs_model": fit})
     back = from_dvrk_json(path)
-    scores = {}
+    scores, intervals, outside = {}, {}, {}
+    draws = st.rc.draws if draws is None else draws
     for k, s in st.tests.items():
         if float(np.asarray(s.mask).sum()) < 1:
             continue
         q, u, tau = (np.asarray(x, np.float64) for x in (s.q, s.u, s.tau))
         pm = np.stack([np.where(ui > 0.5, *m.predict_both(qi)) for qi, ui in zip(q, u)])
+        pj, pt = np.asarray(ptm_predict(back, s.q, s.u)), np.asarray(ptm_predict(st.theta, s.q, s.u))
         row = lambda pred: round(float(100 * np.mean(np.asarray(rrmse(pred, s.tau, s.mask)))), 3)  # noqa: E731
-        scores[k] = {"exported_json": row(ptm_predict(back, s.q, s.u)), "dvrk_tool_json": row(ptm_predict(st.theta, s.q, s.u)),
+        scores[k] = {"exported_json": row(jnp.asarray(pj)), "dvrk_tool_json": row(jnp.asarray(pt)),
                      "selected_model": row(jnp.asarray(pm, jnp.float32))}
-    progress(f"exported the selected model as {path}: " + "; ".join(
-        f"{k} exported json {v['exported_json']:.1f} %, dVRK json {v['dvrk_tool_json']:.1f} %, model {v['selected_model']:.1f} %"
-        for k, v in scores.items()))
-    return {"path": str(path), "fit_rrmse_vs_model": fit, "test_avg_rrmse": scores}
+        ej, et = row_errors(pj, tau, np.asarray(s.mask)), row_errors(pt, tau, np.asarray(s.mask))
+        intervals[k] = {"exported_json": bootstrap_row(ej, draws), "dvrk_tool_json": bootstrap_row(et, draws),
+                        "exported - tool": bootstrap_difference(ej, et, draws)}
+        off = outside_box(st.arm.limits, q) & (np.asarray(s.mask) > 0)
+        if off.any():
+            om = off.astype(np.float32)
+            outside[k] = {"rows": int(off.sum()),
+                          "exported_json": round(float(100 * np.mean(np.asarray(rrmse(pj, tau, om)))), 3),
+                          "dvrk_tool_json": round(float(100 * np.mean(np.asarray(rrmse(pt, tau, om)))), 3)}
+    progress(f"exported the selected model as {path} (choice on the selection rows: {choice['chosen']}, "
+             f"fallback joints {choice['fallback_joints']}; selection {choice['final']['select_avg_rrmse'] * 100:.1f} % "
+             f"vs the tool's {choice['tool']['select_avg_rrmse'] * 100:.1f} %): " + "; ".join(
+                 f"{k} exported json {v['exported_json']:.1f} %, dVRK json {v['dvrk_tool_json']:.1f} %, "
+                 f"model {v['selected_model']:.1f} %" for k, v in scores.items()))
+    return {"path": str(path), "fit_rrmse_vs_model": fit, "test_avg_rrmse": scores, "intervals": intervals,
+            "choice": {**chosen, "candidates": choice["candidates"]}, "outside_collection_box": outside,
+            "console_travel_deg": {"lower": np.degrees(travel.lower).round(2).tolist(),
+                                   "upper": np.degrees(travel.upper).round(2).tolist()},
+            "max_difference_to_tool_over_console_travel": diff}
 
 
 def assemble(st: RealStudy, cells: list[Cell], done: dict, prof: Profile = REAL, out: Path | None = None) -> dict:
@@ -699,6 +741,16 @@ def report(results: dict, out: Path) -> str:
         for k, v in ex["test_avg_rrmse"].items():
             lines.append(f"  {k}: exported gc json {v['exported_json']:.1f} %, the dVRK tool's json {v['dvrk_tool_json']:.1f} %, "
                          f"the selected model {v['selected_model']:.1f} % ({ex['path']})")
+            d = ex.get("intervals", {}).get(k, {}).get("exported - tool")
+            if d:
+                lines.append(f"    exported - tool json: {d['value']:+.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
+                             f"{'' if d['excludes_0'] else '  (includes 0)'}")
+        if "choice" in ex:
+            c = ex["choice"]
+            lines.append(f"  exported json chosen on the selection rows: {c['chosen']}, fallback joints "
+                         f"{c['fallback_joints']}; selection avg RRMSE {100 * c['final']['select_avg_rrmse']:.1f} % vs the "
+                         f"tool's {100 * c['tool']['select_avg_rrmse']:.1f} %; largest difference to the tool over the "
+                         f"console's travel (N m) {ex['max_difference_to_tool_over_console_travel'].get('max_abs_Nm')}")
     for m, why in sel["fenced"].items():
         lines.append(f"  test-informed, not a candidate: {m} ({why})")
     u = results.get("uncertainty")

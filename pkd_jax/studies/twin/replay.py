@@ -19,11 +19,11 @@ a ``results.json`` of the real-arm study (:func:`study_rows`), absent where none
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.arms import recorded_grid
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid, uses_teacher
+from pkd_jax.experiment.runner import repeat
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.experiment.store import progress
@@ -40,10 +40,6 @@ METHODS = ("PTM", "PTM_lsq", "LfS", "PKD")
 """Rows of a comparison: the real arm's json PTM (PTM; where it has no json, its least-squares
 PTM), the least-squares PTM of its grid (PTM_lsq; the replay's PTM is fitted that way on the
 twin's grid), LfS and PKD. The replay's PTM row is its least-squares PTM for both PTM rows."""
-
-
-def _per_seed(s, seeds: int):
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,) + x.shape), s)
 
 
 def _row(err: np.ndarray) -> dict:
@@ -73,11 +69,11 @@ def replay(sets: recorded_grid.SimSets, limits, seeds: int = 10, max_epochs: int
     for name in learners:
         ln = learner(name)
         cfg, hp, grid = cell_spec(ln, REAL, revolute=REVOLUTE, max_epochs=max_epochs, beyond=False, T_p=T_p)
-        err, _, _, res, t = train_grid(cfg, hp, grid, init_keys, _per_seed(sets.train, seeds),
-                                       _per_seed(sets.valid, seeds), tests, REVOLUTE,
-                                       ptm_sets if uses_teacher(ln) else None, chunk=chunk)
-        out[name] = {**_row(err["test"][:, 0]), "noiseless": _row(err["test_noiseless"][:, 0]), "timing": t,
-                     "stop_epoch": np.asarray(res.stop_epoch).tolist()}
+        g = train_grid(cfg, hp, grid, init_keys, repeat(sets.train, seeds), repeat(sets.valid, seeds), tests,
+                       REVOLUTE, ptm_sets if uses_teacher(ln) else None, chunk=chunk)
+        t = g.timing
+        out[name] = {**_row(g.err["test"][:, 0]), "noiseless": _row(g.err["test_noiseless"][:, 0]), "timing": t,
+                     "stop_epoch": np.asarray(g.res.stop_epoch).tolist()}
         progress(f"replay {name}: {out[name]['avg_mean']:.1f} +- {out[name]['avg_std']:.1f} % "
                  f"(noiseless {out[name]['noiseless']['avg_mean']:.1f}); compile {t['compile_s']:.1f} s, "
                  f"run {t['run_s']:.1f} s")
