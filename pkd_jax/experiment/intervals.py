@@ -10,6 +10,11 @@ with replacement, and recomputes the row. A difference "A - B" is bootstrapped p
 poses (and, where both rows have the same members, the same member draw) in A and B, so what the
 two rows share cancels. The 95 % interval is the 2.5 and 97.5 % percentiles of the replicates.
 
+A row may also be the mean over R replicates, each its own set of members (the same study
+cell trained on another random draw of the training rows): :func:`bootstrap_replicates` draws
+the replicates with replacement as well, then the poses (shared by all replicates) and the
+members within each replicate, so that the interval includes the randomness of the draw.
+
 A claim "A beats B" is made only when the interval of A - B lies below 0.
 """
 from __future__ import annotations
@@ -32,7 +37,10 @@ class RowErrors(NamedTuple):
 
 
 def row_errors(pred, tau, mask=None) -> RowErrors:
-    """:class:`RowErrors` of predictions ``pred`` (M, N, n) or (N, n) of measured ``tau`` (N, n)."""
+    """:class:`RowErrors` of predictions ``pred`` (M, N, n) or (N, n) of measured ``tau`` (N, n).
+    ``mask``: a row mask (N,) or a per-joint mask (N, n) (:class:`pkd_jax.core.types.Samples`),
+    whose zero entries leave both sums of that joint (their squared error and torque are 0); a
+    pose then counts where any of its joints does."""
     pred = np.asarray(pred, np.float64)
     tau = np.asarray(tau, np.float64)
     if pred.ndim == 2:
@@ -40,6 +48,9 @@ def row_errors(pred, tau, mask=None) -> RowErrors:
     if pred.ndim != 3 or pred.shape[1:] != tau.shape:
         raise ValueError(f"row_errors: predictions of shape {pred.shape} do not match torques {tau.shape} "
                          f"(expected (M, N, n) or (N, n))")
+    if mask is not None and np.shape(mask) == tau.shape:
+        jm = (np.asarray(mask) > 0).astype(np.float64)
+        return RowErrors((pred - tau[None]) ** 2 * jm, tau ** 2 * jm, jm.max(1))
     m = np.ones(tau.shape[0]) if mask is None else np.asarray(mask, np.float64).reshape(-1)
     if m.shape[0] != tau.shape[0]:
         raise ValueError(f"row_errors: mask has {m.shape[0]} rows, the torques {tau.shape[0]}")
@@ -122,4 +133,60 @@ def bootstrap_difference(a: RowErrors, b: RowErrors, draws: int = DEFAULT_DRAWS,
             "excludes_0": bool(ci[0] > 0 or ci[1] < 0)}
 
 
-__all__ = ["DEFAULT_DRAWS", "LEVEL", "RowErrors", "bootstrap_difference", "bootstrap_row", "row_errors", "row_value"]
+def _replicate_values(reps, counts: np.ndarray, weights: list) -> np.ndarray:
+    """(draws, R) every replicate's figure in every draw."""
+    return np.stack([_replicates(r, counts, w) for r, w in zip(reps, weights)], axis=-1)
+
+
+def _check_replicates(reps, what: str) -> list:
+    reps = [reps] if isinstance(reps, RowErrors) else list(reps)
+    if not reps:
+        raise ValueError(f"{what}: no replicate")
+    if any(r.tau2.shape != reps[0].tau2.shape or not np.array_equal(r.mask, reps[0].mask) for r in reps):
+        raise ValueError(f"{what}: the replicates are not on the same test split")
+    return reps
+
+
+def bootstrap_replicates(reps, draws: int = DEFAULT_DRAWS, seed: int = 0, level: float = LEVEL) -> dict:
+    """{"value", "ci95", "draws", "replicates"} of a row that is the mean over replicates
+    ``reps`` (a sequence of :class:`RowErrors` on one test split, each with its own members).
+    Each draw takes the replicates with replacement, the poses, and the members within each
+    replicate; one replicate gives :func:`bootstrap_row`'s figures."""
+    _check(level, draws)
+    reps = _check_replicates(reps, "bootstrap_replicates")
+    rng = np.random.default_rng(seed)
+    counts = _draws(reps[0].e2.shape[1], reps[0].mask, draws, rng)
+    wr = _member_weights(len(reps), draws, rng)
+    wm = [_member_weights(r.e2.shape[0], draws, rng) for r in reps]
+    rep = (_replicate_values(reps, counts, wm) * wr).sum(-1)
+    value = float(np.mean([row_value(r) for r in reps]))
+    return {"value": round(value, 3), "ci95": _interval(rep, level), "draws": draws, "replicates": len(reps)}
+
+
+def bootstrap_replicates_difference(a, b, draws: int = DEFAULT_DRAWS, seed: int = 0, level: float = LEVEL) -> dict:
+    """{"value", "ci95", "draws", "excludes_0"} of row a minus row b, each a mean over its
+    replicates (:func:`bootstrap_replicates`), on the same test split: paired over the poses,
+    over the replicates where a and b have as many (replicate r of both drew the same rows), and
+    over the members of a replicate where both have as many; one replicate each gives
+    :func:`bootstrap_difference`'s figures."""
+    _check(level, draws)
+    a = _check_replicates(a, "bootstrap_replicates_difference")
+    b = _check_replicates(b, "bootstrap_replicates_difference")
+    if a[0].tau2.shape != b[0].tau2.shape or not np.array_equal(a[0].mask, b[0].mask):
+        raise ValueError("bootstrap_replicates_difference: the rows are not on the same test split")
+    rng = np.random.default_rng(seed)
+    counts = _draws(a[0].e2.shape[1], a[0].mask, draws, rng)
+    wra = _member_weights(len(a), draws, rng)
+    wrb = wra if len(b) == len(a) else _member_weights(len(b), draws, rng)
+    wma = [_member_weights(r.e2.shape[0], draws, rng) for r in a]
+    paired = len(b) == len(a)
+    wmb = [wma[i] if paired and r.e2.shape[0] == a[i].e2.shape[0] else _member_weights(r.e2.shape[0], draws, rng)
+           for i, r in enumerate(b)]
+    d = (_replicate_values(a, counts, wma) * wra).sum(-1) - (_replicate_values(b, counts, wmb) * wrb).sum(-1)
+    ci = _interval(d, level)
+    value = float(np.mean([row_value(r) for r in a]) - np.mean([row_value(r) for r in b]))
+    return {"value": round(value, 3), "ci95": ci, "draws": draws, "excludes_0": bool(ci[0] > 0 or ci[1] < 0)}
+
+
+__all__ = ["DEFAULT_DRAWS", "LEVEL", "RowErrors", "bootstrap_difference", "bootstrap_replicates",
+           "bootstrap_replicates_difference", "bootstrap_row", "row_errors", "row_value"]

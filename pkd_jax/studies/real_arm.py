@@ -45,7 +45,7 @@ from pkd_jax.experiment.plots import band_along, bars_per_joint, curves
 from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
 from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
 from pkd_jax.experiment.runner import describe_timing, repeat
-from pkd_jax.experiment.uncertainty import band, calibration_report, ensemble_spread, min_rows
+from pkd_jax.experiment.uncertainty import band, calibration_report, compare_bands, ensemble_spread, min_rows
 from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
 from pkd_jax.experiment.store import (CellStore, atomic_write_bytes, atomic_write_csv, atomic_write_json, cell_commits,
                                      commit_comment, progress, provenance, run_cells, splits_digest, write_table)
@@ -53,7 +53,7 @@ from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, training_spli
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
 from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, ptm_predict, sample_ptm
 from pkd_jax.core.train import config_record, init_params
-from pkd_jax.core.types import JointLimits, Samples, Stats, encoded_dim
+from pkd_jax.core.types import JointLimits, Samples, Stats, encoded_dim, row_mask
 
 ABLATION = {"none": (False, False), "input": (True, False), "output": (False, True)}
 """PKD with (normalise inputs, normalise outputs) switched off (Fig. 5b); "both" is PKD itself."""
@@ -460,6 +460,9 @@ def uncertainty(st: RealStudy, cells: list[Cell], done: dict, out: Path, level: 
         pred, teacher, tau = pr(k), ptm(s), np.asarray(s.tau)
         res[k] = calibration_report(sel_pred, np.asarray(st.select.tau), pred, tau, sel_ptm, teacher, level=level,
                                     mask_sel=np.asarray(st.select.mask), mask_test=np.asarray(s.mask))
+        res[k]["against_constant_bands"] = compare_bands(sel_pred, np.asarray(st.select.tau), pred, tau, sel_ptm,
+                                                         teacher, level=level, mask_sel=np.asarray(st.select.mask),
+                                                         mask_test=np.asarray(s.mask), draws=st.rc.draws)
         mean, spread = ensemble_spread(pred[:, keep], teacher[keep])
         band_along(out / f"band_{k}.png", tau[keep], mean, *band(mean, spread, res[k]["scale"]),
                    f"{st.arm.name}, test {k}: the {UNCERTAINTY_ROW} members' {100 * level:.0f} % band "
@@ -578,12 +581,10 @@ def export_dvrk(st: RealStudy, model_path: Path, n_poses: int = 20000, draws: in
         ej, et = row_errors(pj, tau, np.asarray(s.mask)), row_errors(pt, tau, np.asarray(s.mask))
         intervals[k] = {"exported_json": bootstrap_row(ej, draws), "dvrk_tool_json": bootstrap_row(et, draws),
                         "exported - tool": bootstrap_difference(ej, et, draws)}
-        off = outside_box(st.arm.limits, q) & (np.asarray(s.mask) > 0)
+        off = outside_box(st.arm.limits, q) & (row_mask(np.asarray(s.mask), 2) > 0)
         if off.any():
-            om = off.astype(np.float32)
-            outside[k] = {"rows": int(off.sum()),
-                          "exported_json": round(float(100 * np.mean(np.asarray(rrmse(pj, tau, om)))), 3),
-                          "dvrk_tool_json": round(float(100 * np.mean(np.asarray(rrmse(pt, tau, om)))), 3)}
+            avg = lambda p: round(float(100 * np.mean(np.sqrt(((p - tau)[off] ** 2).sum(0) / (tau[off] ** 2).sum(0)))), 3)  # noqa: E731
+            outside[k] = {"rows": int(off.sum()), "exported_json": avg(pj), "dvrk_tool_json": avg(pt)}
     progress(f"exported the selected model as {path} (choice on the selection rows: {choice['chosen']}, "
              f"fallback joints {choice['fallback_joints']}; selection {choice['final']['select_avg_rrmse'] * 100:.1f} % "
              f"vs the tool's {choice['tool']['select_avg_rrmse'] * 100:.1f} %): " + "; ".join(
@@ -758,6 +759,16 @@ def report(results: dict, out: Path) -> str:
         lines.append(f"  {k}: the {u['members']} members' {100 * u['level']:.0f} % band (scaled on the selection rows): "
                      f"coverage {100 * r['test']['coverage_avg']:.1f} % (selection rows "
                      f"{100 * r['selection']['coverage_avg']:.1f} %), width / RMS torque {r['test']['sharpness_avg']:.2f}")
+        c = r.get("against_constant_bands")
+        if c:
+            b = c["bands"]
+            lines.append("    bands scaled on the selection rows, coverage [95 %] and width / RMS torque: " + "; ".join(
+                f"{n} {100 * b[n]['coverage_avg']:.1f} % [{100 * b[n]['coverage_avg_ci95'][0]:.1f}, "
+                f"{100 * b[n]['coverage_avg_ci95'][1]:.1f}] {b[n]['width_avg']:.2f}" for n in ("learned", "constant", "teacher")))
+            e = c["equal_coverage"]
+            lines.append(f"    at equal coverage on the test rows (oracle): width learned / constant "
+                         f"{e['ratio_learned_over_constant_avg']:.2f}; rank correlation of spread and |error| "
+                         f"{c['ranking']['spearman_avg']} {c['ranking']['spearman_avg_ci95']}")
     for k, iv in results.get("intervals", {}).items():
         lines.append(f"  {k}: 95 % bootstrap intervals over test poses and seeds:")
         for m, r in iv["rows"].items():

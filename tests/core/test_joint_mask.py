@@ -127,3 +127,14 @@ def test_identify_with_a_joint_mask_ignores_the_unknown_entries():
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-9)
     pred = np.asarray(ptm_predict(a, jnp.asarray(q), jnp.asarray(u)))
     assert np.max(np.abs(pred - tau)[m > 0]) < 1e-4
+
+
+def test_row_errors_of_a_joint_mask_give_the_metric_of_the_counted_entries():
+    """The bootstrap's row figure with a per-joint mask equals rrmse with that mask."""
+    from pkd_jax.experiment.intervals import bootstrap_row, row_errors, row_value
+    s = sweeps(toy(jax.random.PRNGKey(8), 40))
+    p = np.asarray(s.tau) + np.random.default_rng(0).normal(0, 0.1, s.tau.shape)
+    r = row_errors(p, np.asarray(s.tau), np.asarray(s.mask))
+    assert row_value(r) == pytest.approx(100 * float(np.mean(rrmse(jnp.asarray(p), s.tau, s.mask))), rel=1e-5)
+    lo, hi = bootstrap_row(r, draws=200)["ci95"]
+    assert lo < row_value(r) < hi
