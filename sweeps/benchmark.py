@@ -22,15 +22,14 @@ import jax
 import numpy as np
 
 from pkd_jax.arms import sim
-from pkd_jax.experiment.cli import parse_group, run_cli
 from pkd_jax.core.sampling import sample_q
-from pkd_jax.experiment.runner import train_many
-from pkd_jax.experiment.protocols import SIM
-from pkd_jax.studies.data_efficiency import make_study_sets, n_valid, stack_runs
-from pkd_jax.experiment.store import atomic_write_json, progress
-from pkd_jax.teacher.mlse4pol import identify, sample_ptm
 from pkd_jax.core.train import hyper, make_train
-
+from pkd_jax.experiment.cli import parse_group, run_cli
+from pkd_jax.experiment.protocols import SIM
+from pkd_jax.experiment.runner import train_many
+from pkd_jax.experiment.store import atomic_write_json, progress
+from pkd_jax.studies.data_efficiency import make_study_sets, n_valid, stack_runs
+from pkd_jax.teacher.mlse4pol import identify, sample_ptm
 
 
 def _time(f, *args, repeat=3):
@@ -59,7 +58,7 @@ def bench_training(a, arm, data):
     res_g, tg = train_many(cfg, keys, hp, sys_runs, ptm, val_runs, axes=(0, None, 0, 0, 0), group=a.group)
 
     one = jax.jit(make_train(cfg))
-    at = lambda tree, i: None if tree is None else jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    at = lambda tree, i: None if tree is None else jax.tree.map(lambda x: x[i], tree)
     t0 = time.perf_counter()
     compiled = one.lower(keys[0], hp, at(sys_runs, 0), at(ptm, 0), at(val_runs, 0)).compile()
     t1 = time.perf_counter()

@@ -42,10 +42,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from pkd_jax.core.files import read_json
 from pkd_jax.arms import recorded_grid, twin
 from pkd_jax.arms.mtm import ARMS
 from pkd_jax.arms.registry import load_named, twin_from
+from pkd_jax.core.files import read_json
 from pkd_jax.experiment.cli import run_cli
 from pkd_jax.experiment.plots import bars_per_joint
 from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, write_table
@@ -288,7 +288,7 @@ def comparison_lines(results: dict) -> list[str]:
                 within = "-" if r["within"] is None else ("yes" if r["within"] else "NO")
                 lines.append(f"    {m:8} {_fig(r['replay']):>13} {_fig(r['real']):>13} {ratio:>6}  {within}")
             b = s["PKD_below_LfS"]
-            word = lambda x: "-" if x is None else ("yes" if x else "no")  # noqa: E731
+            word = lambda x: "-" if x is None else ("yes" if x else "no")
             lines.append(f"    PKD < LfS: replay {word(b['replay'])}, real {word(b['real'])}")
     return lines
 

@@ -33,9 +33,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
-
-import numpy as np
 
 from pkd_jax.arms import sim
 from pkd_jax.experiment.cli import add_run_options, check_run_options, run_cli

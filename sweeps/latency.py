@@ -28,15 +28,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax.deploy import controller
-from pkd_jax.experiment.cli import run_cli
-from pkd_jax.deploy.export import export_ensemble, export_model, load_model
+from pkd_jax.arms.mtm import MTM_LIMITS
 from pkd_jax.core.encoding import encoded_dim
 from pkd_jax.core.model import predict_both
 from pkd_jax.core.nets import dual_init
 from pkd_jax.core.normalisation import Stats
-from pkd_jax.arms.mtm import MTM_LIMITS
 from pkd_jax.core.sampling import sample_q
+from pkd_jax.deploy import controller
+from pkd_jax.deploy.export import export_ensemble, export_model, load_model
+from pkd_jax.experiment.cli import run_cli
 from pkd_jax.experiment.store import atomic_write_json, progress
 from pkd_jax.teacher.mlse4pol import PTMParams
 

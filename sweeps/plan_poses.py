@@ -23,10 +23,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pkd_jax.deploy.numpy_model import load_model
 from pkd_jax.experiment import pose_planning as pp
@@ -51,7 +50,8 @@ def parse(argv) -> argparse.Namespace:
     ap.add_argument("--length-scale", type=float, default=pp.LENGTH_SCALE,
                     help=f"distance penalty length, range-normalised joint units (default {pp.LENGTH_SCALE})")
     ap.add_argument("--reduce", choices=("max", "mean"), default="max", help="spread over joints: worst joint or mean")
-    ap.add_argument("--gap-weight", type=float, default=GAP_WEIGHT, help=f"weight of the squared student-teacher gap (default {GAP_WEIGHT})")
+    ap.add_argument("--gap-weight", type=float, default=GAP_WEIGHT,
+                    help=f"weight of the squared student-teacher gap (default {GAP_WEIGHT})")
     ap.add_argument("--level", type=float, default=0.9, help="coverage level of the calibration (default 0.9)")
     a = ap.parse_args(argv)
     if a.k < 1:
@@ -92,7 +92,7 @@ def _ensemble(path: str, n: int, teacher):
     if m.ptm is not None:
         base = PTMParams(*(jnp.asarray(m.ptm[f], jnp.float32) for f in ("theta_g", "theta_pos", "theta_neg")))
         psi_np = m.ptm["psi"]
-        psi = lambda q: psi_np(q, jnp)  # noqa: E731
+        psi = lambda q: psi_np(q, jnp)
         teacher, gap = base, "the model's PTM base"
     return (params, stats, m.revolute, teacher, base, psi), {"members": m.members, "arch": m.arch,
                                                              "ptm_base": m.ptm is not None, "gap_teacher": gap}

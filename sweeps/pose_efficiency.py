@@ -1,5 +1,7 @@
-"""How many poses to record, and which: PKD's test RRMSE against recorded rows for the grid order,
-random and planned recording policies (pkd_jax.studies.pose_efficiency, docs/pose-efficiency.md).
+"""How many poses to record, and which: PKD's test RRMSE against distinct recorded rows for the grid
+order, random, space-filling and planned recording policies, under the arm's json teacher and a
+teacher identified from the recorded rows only (pkd_jax.studies.pose_efficiency,
+docs/pose-efficiency.md).
 
     python sweeps/pose_efficiency.py --out results/pose_efficiency            # the twin + every shared arm
     python sweeps/pose_efficiency.py --arms MTML_34863 --real-results MTML_34863=results/ev/MTML_34863/results.json
@@ -8,8 +10,9 @@ random and planned recording policies (pkd_jax.studies.pose_efficiency, docs/pos
 ``--arms``: ``twin`` (the simulated twin MTM, its grid in the recording pattern of the first real
 arm found) and/or the names of arm folders under ``--data-dir`` (pool-based: the candidates are
 the arm's uniform/N4 rows). One folder per arm under OUT, each with results.json, results.csv,
-pose_efficiency_<split>.png, planned_<B>.csv / .png and table.txt; OUT/summary.json gathers the
-targets. Cells resume; a cell of other data, rows or settings is recomputed (``--recompute``: all).
+pose_efficiency_<split>_<teacher>.png, planned_<teacher>_<B>.csv / .png and table.txt;
+OUT/summary.json gathers the targets. Cells resume; a cell of other data, rows, teacher or settings
+is recomputed (``--recompute``: all).
 """
 from __future__ import annotations
 
@@ -34,21 +37,27 @@ def parse(argv) -> argparse.Namespace:
     ap.add_argument("--real-results", nargs="*", default=[], metavar="ARM=FILE",
                     help="a real-arm study's results.json per arm: its full-grid selected row becomes a line")
     ap.add_argument("--seeds", type=int, default=d.seeds)
-    ap.add_argument("--budgets", type=int, nargs="+", default=list(d.budgets), help="recorded rows per cell")
+    ap.add_argument("--budgets", type=int, nargs="+", default=list(d.budgets), help="distinct recorded rows per cell")
     ap.add_argument("--policies", nargs="+", default=list(d.policies), choices=pe.POLICIES)
+    ap.add_argument("--teachers", nargs="+", default=list(d.teachers), choices=pe.TEACHERS,
+                    help="json: the arm's dVRK json (the twin: its full grid's least squares); "
+                         "rows: least squares of each cell's recorded rows only")
+    ap.add_argument("--replicates", type=int, default=d.replicates,
+                    help="independent draws of the random rows (and of the twin's space-filling rows)")
     ap.add_argument("--teacher-samples", type=int, default=d.T_p, help="T^p")
     ap.add_argument("--max-epochs", type=int, default=d.max_epochs)
-    ap.add_argument("--draws", type=int, default=d.draws, help="bootstrap replicates")
+    ap.add_argument("--draws", type=int, default=d.draws, help="bootstrap draws")
     ap.add_argument("--candidates", type=int, default=8192, help="the twin's planner candidates inside the limits")
     ap.add_argument("--seconds-per-row", type=float, default=pe.SECONDS_PER_ROW,
                     help=f"recording time per row for the hours axis (default {pe.SECONDS_PER_ROW:.2f})")
     ap.add_argument("--seed", type=int, default=d.seed)
     ap.add_argument("--group", default="auto",
                     help="members in lock-step groups: 'auto' (default), 'all' (one vmapped call) or a number")
-    ap.add_argument("--quick", action="store_true", help="smoke run: 2 seeds, budgets 32 64, T^p 2000, 150 epochs")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke run: 2 seeds, 2 replicates, budgets 32 64, T^p 2000, 150 epochs")
     add_recompute_option(ap)
     a = ap.parse_args(argv)
-    for name in ("seeds", "teacher_samples", "max_epochs", "candidates"):
+    for name in ("seeds", "replicates", "teacher_samples", "max_epochs", "candidates"):
         if getattr(a, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
     if min(a.budgets) < 1:
@@ -63,8 +72,10 @@ def parse(argv) -> argparse.Namespace:
 
 def config(a) -> pe.PoseConfig:
     if a.quick:
-        return pe.PoseConfig.quick()._replace(policies=tuple(a.policies), seed=a.seed, group=a.group)
-    return pe.PoseConfig(seeds=a.seeds, budgets=tuple(a.budgets), policies=tuple(a.policies), T_p=a.teacher_samples,
+        return pe.PoseConfig.quick()._replace(policies=tuple(a.policies), teachers=tuple(a.teachers), seed=a.seed,
+                                              group=a.group)
+    return pe.PoseConfig(seeds=a.seeds, budgets=tuple(a.budgets), policies=tuple(a.policies),
+                         teachers=tuple(a.teachers), replicates=a.replicates, T_p=a.teacher_samples,
                          max_epochs=a.max_epochs, draws=a.draws, seed=a.seed, group=a.group)
 
 

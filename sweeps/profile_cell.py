@@ -31,13 +31,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax.experiment.cli import run_cli
 from pkd_jax.core.losses import masked_loss
 from pkd_jax.core.nets import dual_both, dual_init, select
-from pkd_jax.experiment.runner import stack_hyper, train_many
-from pkd_jax.experiment.store import atomic_write_json, progress, provenance
 from pkd_jax.core.train import TrainConfig, hyper
 from pkd_jax.core.types import Samples
+from pkd_jax.experiment.cli import run_cli
+from pkd_jax.experiment.runner import stack_hyper, train_many
+from pkd_jax.experiment.store import atomic_write_json, progress, provenance
 
 SIZES = (10, 50, 100, 500, 1000, 5000)
 
@@ -114,8 +114,8 @@ def evaluation(members: int, rows: int = 20000) -> dict:
     ``jaxutil.map_members``) against the members vmapped (the former way), same numbers."""
     from pkd_jax.core.model import predict
     from pkd_jax.core.normalisation import Stats
-    from pkd_jax.experiment.results import predict_runs
     from pkd_jax.core.train import TrainResult
+    from pkd_jax.experiment.results import predict_runs
     k = jax.random.split(jax.random.PRNGKey(7), members)
     params = jax.vmap(lambda kk: dual_init(kk, (12, 30, 30, 30, 6)))(k)
     stats = Stats(jnp.zeros((members, 12)), jnp.ones((members, 12)), jnp.zeros((members, 6)), jnp.ones((members, 6)))

@@ -1,7 +1,8 @@
 """The real-arm offline study (paper Sec. IV-C, Fig. 5): PTM vs LfS vs PKD on one dVRK MTM.
 
     python sweeps/real_mtm.py --arm-dir ../shared/data/dfnn4gcc/MTML_34863 --out results/real/MTML_34863
-    python sweeps/real_mtm.py --dvrk-session SESSION_DIR [--arm-dir ARM_DIR] --out results/session --export models --export-dvrk-json
+    python sweeps/real_mtm.py --dvrk-session SESSION_DIR [--arm-dir ARM_DIR] --out results/session \
+        --export models --export-dvrk-json
 
 Trains every learner (all seeds in one vmapped call each) on ``uniform/N4``, early-stops on the
 even rows of ``random/N160``, chooses the ``selected`` row on its odd rows and tests on
@@ -9,8 +10,8 @@ even rows of ``random/N160``, chooses the ``selected`` row on its odd rows and t
 MTMR_28002 validates on N10 and tests on N319). The PTM is the dVRK json one, or identified by
 least squares on the training set where no json exists. ``--dvrk-session``: train on the recordings
 the dVRK gravity-compensation tool made (its session folder), its json the teacher, early stopping
-and selection on held-out sweeps of the session; ``--arm-dir`` then only tests (its random splits). Also the normalisation ablation
-(paper Fig. 5b) for PKD. Finished cells are kept in ``OUT/cells``; a rerun skips them. The
+and selection on held-out sweeps of the session; ``--arm-dir`` then only tests (its random splits). Also the
+normalisation ablation (paper Fig. 5b) for PKD. Finished cells are kept in ``OUT/cells``; a rerun skips them. The
 study itself: :mod:`pkd_jax.studies.real_arm`.
 """
 from __future__ import annotations
@@ -86,7 +87,8 @@ def parse(argv) -> argparse.Namespace:
 def config(a: argparse.Namespace) -> RealConfig:
     return RealConfig(seeds=a.seeds, T_p=a.teacher_samples, max_epochs=a.max_epochs, ablation=not a.no_ablation,
                       beyond=a.beyond, chunk=a.chunk or None, group=a.group, teacher_batch=a.teacher_batch,
-                      choose_tp=tuple(a.choose_tp), export=a.export, export_dvrk_json=a.export_dvrk_json, keep_outliers=a.keep_outliers,
+                      choose_tp=tuple(a.choose_tp), export=a.export, export_dvrk_json=a.export_dvrk_json,
+                      keep_outliers=a.keep_outliers,
                       learners=tuple(a.learners), draws=a.draws)
 
 

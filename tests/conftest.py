@@ -1,7 +1,10 @@
 import atexit
+import importlib.util
 import os
 import shutil
+import sys
 import tempfile
+import types
 from pathlib import Path
 
 import jax
@@ -23,7 +26,14 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs",
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 REPO = Path(__file__).resolve().parents[1]
+# The one place the shared real-arm data are looked for: $PKD_DATA, else ../shared/data/dfnn4gcc
+# beside the repository. Tests reach it through the data_dir fixture (marked needs_data below).
 DATA = Path(os.environ.get("PKD_DATA", REPO.parent / "shared" / "data" / "dfnn4gcc"))
+
+# tests/ itself on sys.path, whatever the import mode: the helper modules (model_files,
+# synthetic_arm) and this file are imported by name from every subfolder.
+if str(Path(__file__).parent) not in sys.path:
+    sys.path.insert(0, str(Path(__file__).parent))
 
 
 @pytest.fixture(scope="session")
@@ -31,3 +41,31 @@ def data_dir() -> Path:
     if not DATA.is_dir():
         pytest.skip(f"real MTM data not found at {DATA} (set PKD_DATA)")
     return DATA
+
+
+_SWEEPS: dict[str, types.ModuleType] = {}
+
+
+def load_sweep(name: str) -> types.ModuleType:
+    """sweeps/<name>.py as a module (loaded once per session), without touching sys.path."""
+    if name not in _SWEEPS:
+        path = REPO / "sweeps" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(f"sweeps_{name}", path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = mod          # dataclasses and pickling look the module up by name
+        spec.loader.exec_module(mod)
+        _SWEEPS[name] = mod
+    return _SWEEPS[name]
+
+
+@pytest.fixture(scope="session")
+def sweep():
+    """``sweep("data_efficiency").main([...])``: a script of sweeps/ as a module."""
+    return load_sweep
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test that reads the shared data (through the data_dir fixture) is marked needs_data."""
+    for item in items:
+        if "data_dir" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.needs_data)

@@ -1,5 +1,5 @@
 """Test helper (not a test module): rewrite a model file with arrays dropped or replaced, to
-build corrupted files for the loaders' error paths (tests/test_deploy.py, tests/test_potential.py)."""
+build corrupted files for the loaders' error paths (tests/deploy/test_deploy.py, tests/core/test_potential.py)."""
 import numpy as np
 
 

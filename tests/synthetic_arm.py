@@ -53,7 +53,7 @@ def write_arm(root: Path, name: str = "MTML_99999", per_joint: int = 2, sizes=(1
     grid = np.array(list(itertools.product(*pts)))
     q = np.concatenate([grid, grid])
     u = np.concatenate([np.ones_like(grid), np.zeros_like(grid)])
-    noise = lambda n: rng.normal(0, 0.002, (n, 6))  # noqa: E731
+    noise = lambda n: rng.normal(0, 0.002, (n, 6))
     taus = [_torque(q, u, theta) + noise(len(q))]
     _save(arm / TRAIN, q, u, taus[0])
     for n in sizes:

@@ -11,7 +11,7 @@ leaning forward). It exists so that the simulation study can run on an arm other
 Conventions are those of :mod:`pkd_jax.arms.mtm` (standard DH, frame 0 = world with z up, joint 1
 vertical so it carries no gravity; ``ARM7_COMS[i]`` is the centre of mass of link i+1 in DH frame
 i+1). ``arm7.xml`` was written from these tables the way ``mtm.xml`` was (body i frame = DH frame
-i-1 * Rz(q_i + offset_i)); ``tests/test_arm7.py`` checks that its gravity torques equal the DH
+i-1 * Rz(q_i + offset_i)); ``tests/arms/test_arm7.py`` checks that its gravity torques equal the DH
 potential gradient. Its disturbance: joint springs on joints 1, 3, 5 and 7 and two stiff spatial
 tendons, "harness" (base over links 1-4, crosses joints 1-4) and "wrist" (link 4 over links 5-7,
 crosses joints 5-7), taut everywhere inside the limits.

@@ -268,7 +268,7 @@ def magnitudes(arm: sim.SimArm, n_samples: int = 4096, seed: int = 1) -> dict:
     springs, cables = _generated(m, arm.qpos_adr, q, SPRING_PREFIX), _generated(m, arm.qpos_adr, q, CABLE_PREFIX)
     d = fric.magnitude(arm.friction, q, g + eps, xp=np)
     tiny = 1e-9 * max(float(rms(g).max()), float(rms(eps).max()))   # float noise of eps - generated
-    rnd = lambda x: [float(f"{v:.4g}") if v > tiny else 0.0 for v in rms(x)]  # noqa: E731
+    rnd = lambda x: [float(f"{v:.4g}") if v > tiny else 0.0 for v in rms(x)]
     return {"configs": int(n_samples), "joints": list(arm.joint_names), "g": rnd(g), "springs": rnd(springs),
             "cables": rnd(cables), "file": rnd(eps - springs - cables), "eps_c": rnd(eps), "d": rnd(d),
             "tau": rnd(np.sqrt((g + eps) ** 2 + d ** 2))}

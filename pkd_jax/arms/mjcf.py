@@ -37,10 +37,9 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from pkd_jax.arms import arm7, sim
 from pkd_jax.arms import mtm as robots
-from pkd_jax.arms import sim
 from pkd_jax.arms.disturbance import DisturbanceRatios, add_disturbance
-from pkd_jax.arms import arm7
 from pkd_jax.core.sampling import make_limits
 from pkd_jax.core.types import JointLimits
 

@@ -12,7 +12,7 @@ Conventions (used by :mod:`pkd_jax.arms.sim` and by ``mtm.xml``):
 - ``MTM_COMS[i]`` is the centre of mass of link i+1 in DH frame i+1 (metres), ``MTM_MASSES`` in kg.
 
 ``mtm.xml`` was generated from these tables (body i frame = DH frame i-1 * Rz(q_i + offset_i));
-``tests/test_sim.py`` checks that its gravity torques equal the DH potential gradient.
+``tests/arms/test_sim.py`` checks that its gravity torques equal the DH potential gradient.
 """
 from __future__ import annotations
 

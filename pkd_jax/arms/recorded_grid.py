@@ -74,7 +74,7 @@ def sim_sets(arm: sim.SimArm, noise: sim.NoiseLevels, key: jax.Array, idx, u, n_
     tau = jnp.asarray(np.asarray(sim.holding_torque(arm, q_all, u_all), np.float32))
     qn, tn = sim.add_noise(kn, q_all, tau, noise.q_std, noise.tau_std)
     m, v = len(q_tr), len(q_tr) + n_valid
-    part = lambda a, b, q=qn, t=tn: Samples(q[a:b], u_all[a:b], t[a:b], _ones(b - a))  # noqa: E731
+    part = lambda a, b, q=qn, t=tn: Samples(q[a:b], u_all[a:b], t[a:b], _ones(b - a))
     return SimSets(part(0, m), part(m, v), part(v, len(q_all)), part(v, len(q_all), q_all, tau))
 
 

@@ -48,13 +48,22 @@ import numpy as np
 
 from pkd_jax.arms import friction as fric
 from pkd_jax.arms import mjxutil
-from pkd_jax.core.constants import GRAVITY
 from pkd_jax.arms.friction import FrictionParams
-from pkd_jax.core.jaxutil import CompileCache, is_tracer
 from pkd_jax.arms.kinematics import dh_frames
-from pkd_jax.arms.mtm import (MTM_COMS, MTM_DH, MTM_FRICTION, MTM_JOINTS, MTM_LIMITS, MTM_MASSES, MTM_Q_STD,
-                            MTM_TAU_STD, mtm_xml_path)
+from pkd_jax.arms.mtm import (
+    MTM_COMS,
+    MTM_DH,
+    MTM_FRICTION,
+    MTM_JOINTS,
+    MTM_LIMITS,
+    MTM_MASSES,
+    MTM_Q_STD,
+    MTM_TAU_STD,
+    mtm_xml_path,
+)
 from pkd_jax.arms.twin import coupled_torque
+from pkd_jax.core.constants import GRAVITY
+from pkd_jax.core.jaxutil import CompileCache, is_tracer
 from pkd_jax.core.sampling import sample_q, sample_u
 from pkd_jax.core.types import JointLimits, Samples
 
@@ -199,7 +208,7 @@ def _build_terms_fn(mj_model: mujoco.MjModel, qpos_adr, dof_adr, dtype, coupled:
 
     def terms(q, fr, k=None):
         if coupled:   # per configuration inside the map (a batched (N, n, n) sin miscompiled on the CPU)
-            f = lambda qi: (lambda ge: (ge[0], ge[1] + coupled_torque(qi, k)))(one(qi))  # noqa: E731
+            f = lambda qi: (lambda ge: (ge[0], ge[1] + coupled_torque(qi, k)))(one(qi))
         g, eps_c = jax.lax.map(f if coupled else one, q, batch_size=min(q.shape[0], _CHUNK))
         return g, eps_c, fric.magnitude(fr, q, g + eps_c)
 

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 
-from pkd_jax.core.types import MLP, DualNet, Layer
+from pkd_jax.core.types import MLP, DualNet
 
 
 def mlp_init(key: jax.Array, sizes: Sequence[int], dtype=jnp.float32) -> MLP:

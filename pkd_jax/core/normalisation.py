@@ -64,7 +64,7 @@ def _pick(s: jnp.ndarray, n: jnp.ndarray, p: float) -> jnp.ndarray:
     pos = p * top
     lo = jnp.floor(pos).astype(jnp.int32)
     hi = jnp.minimum(lo + 1, top)
-    at = lambda i: jnp.take_along_axis(s, i[None], axis=0)[0]  # noqa: E731  (row i[c] of column c)
+    at = lambda i: jnp.take_along_axis(s, i[None], axis=0)[0]  # row i[c] of column c
     q = at(lo) + (pos - lo).astype(s.dtype) * (at(hi) - at(lo))
     return jnp.where(n > 0, q, 0.0)
 

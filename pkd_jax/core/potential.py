@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from pkd_jax.core.encoding import encode, encoded_dim
-from pkd_jax.core.nets import MLP, mlp_apply, mlp_init
+from pkd_jax.core.nets import mlp_apply, mlp_init
 from pkd_jax.core.normalisation import Stats, normalise_in
 from pkd_jax.core.types import PotentialNet
 

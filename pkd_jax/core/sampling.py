@@ -130,7 +130,7 @@ def grid_configurations(limits: JointLimits, per_joint: int = 4) -> np.ndarray:
     n = lo.size
     if per_joint < 1:
         raise ValueError(f"grid_configurations: per_joint must be >= 1, got {per_joint}")
-    lin = lambda a, b: np.linspace(a, b, per_joint) if per_joint > 1 else np.array([0.5 * (a + b)])  # noqa: E731
+    lin = lambda a, b: np.linspace(a, b, per_joint) if per_joint > 1 else np.array([0.5 * (a + b)])
     axes = [lin(lo[j], hi[j]) for j in range(n)]
     idx = np.stack(np.meshgrid(*[np.arange(per_joint)] * n, indexing="ij"), -1).reshape(-1, n)
     q = np.stack([axes[j][idx[:, j]] for j in range(n)], -1)

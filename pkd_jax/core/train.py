@@ -22,6 +22,7 @@ from pkd_jax.core.normalisation import Stats, fit_stats, fit_stats_robust, norma
 from pkd_jax.core.optim import adam_init, adam_update
 from pkd_jax.core.types import Samples, joint_mask, row_mask
 
+
 class Objective(NamedTuple):
     """A training objective: which data sets enter the normalisation statistics and the loss.
 
@@ -264,7 +265,7 @@ def make_stepper(cfg: TrainConfig) -> Stepper:
 
         def body(c: TrainState) -> TrainState:
             e = c.epoch
-            l, g = jax.value_and_grad(data_loss)(c.params, e)
+            loss, g = jax.value_and_grad(data_loss)(c.params, e)
             p, o = adam_update(g, c.opt, c.params, hp.lr, hp.weight_decay, cfg.decoupled_wd)
             vl = valid_loss(p)
             better = vl < c.best_loss
@@ -273,7 +274,7 @@ def make_stepper(cfg: TrainConfig) -> Stepper:
                               best_loss=jnp.where(better, vl, c.best_loss),
                               best_epoch=jnp.where(better, e, c.best_epoch),
                               wait=jnp.where(better, 0, c.wait + 1),
-                              tc=c.tc.at[e].set(l), vc=c.vc.at[e].set(vl))
+                              tc=c.tc.at[e].set(loss), vc=c.vc.at[e].set(vl))
 
         return jax.lax.while_loop(lambda c: running(c) & (c.epoch < until), body, c)
 

@@ -41,9 +41,18 @@ from pkd_jax.core.jaxutil import is_tracer
 from pkd_jax.core.model import predict_both
 from pkd_jax.core.nets import DualNet
 from pkd_jax.core.normalisation import Stats, denormalise_out
+from pkd_jax.deploy.settings import (
+    CONTROL_PERIOD,
+    DVRK_DEFAULTS,
+    FIELDS,
+    GCSettings,
+    check_settings,
+    default_settings,
+    make_settings,
+    settings_from_dvrk,
+    with_limits,
+)
 from pkd_jax.teacher.mlse4pol import PTMParams, ptm_both
-from pkd_jax.deploy.settings import (CONTROL_PERIOD, DVRK_DEFAULTS, FIELDS, GCSettings, check_settings, default_settings,
-                                     make_settings, settings_from_dvrk, with_limits)
 
 
 # ----------------------------------------------------------------------------- eq. 21 - 23

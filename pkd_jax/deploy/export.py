@@ -73,13 +73,13 @@ from pathlib import Path
 
 import numpy as np
 
-from pkd_jax.deploy.settings import GCSettings, check_settings
 from pkd_jax.core.nets import DualNet
 from pkd_jax.core.normalisation import Stats
 from pkd_jax.core.potential import PotentialNet
-from pkd_jax.experiment.store import atomic_write_bytes
-from pkd_jax.deploy.numpy_model import FORMAT_VERSION, ModelFileError, NumpyModel, _numpy_bases, load_model, validate_arrays
 from pkd_jax.core.types import JointLimits
+from pkd_jax.deploy.numpy_model import FORMAT_VERSION, ModelFileError, NumpyModel, _numpy_bases, load_model, validate_arrays
+from pkd_jax.deploy.settings import GCSettings, check_settings
+from pkd_jax.experiment.store import atomic_write_bytes
 
 __all__ = ["FORMAT_VERSION", "ModelFileError", "NumpyModel", "export_ensemble", "export_model", "load_model"]
 

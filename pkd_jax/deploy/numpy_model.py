@@ -12,10 +12,16 @@ from pathlib import Path
 import numpy as np
 
 from pkd_jax.core.constants import GRAVITY
-from pkd_jax.deploy.model_file import FORMAT_VERSION, ModelFileError, _numpy_bases, validate_arrays
-from pkd_jax.deploy.numpy_nets import (_encoding_vjp, _fold_potential, _relu_mlp, _relu_mlp_members,
-                                       _softplus_mlp_grad, _softplus_mlp_grad_members)
 from pkd_jax.core.types import DualNet, JointLimits, PotentialNet, Stats
+from pkd_jax.deploy.model_file import FORMAT_VERSION, ModelFileError, _numpy_bases, validate_arrays
+from pkd_jax.deploy.numpy_nets import (
+    _encoding_vjp,
+    _fold_potential,
+    _relu_mlp,
+    _relu_mlp_members,
+    _softplus_mlp_grad,
+    _softplus_mlp_grad_members,
+)
 from pkd_jax.experiment.uncertainty import GAP_WEIGHT
 
 _CSTEP = 1e-20           # complex-step size: exact first derivatives, no cancellation
@@ -57,7 +63,7 @@ class NumpyModel:
         self.limits = JointLimits(fields["limits_lower"], fields["limits_upper"], fields["coupling"],
                                   float(cl[0]), float(cl[1]))
         self.arch = fields["arch"]
-        one = (lambda x: x) if fields["batched"] else (lambda x: x[0])  # noqa: E731  (no member axis in the file)
+        one = (lambda x: x) if fields["batched"] else (lambda x: x[0])  # no member axis in the file
         nets = {t: [(one(w), one(b)) for w, b in layers] for t, layers in fields["nets"].items()}
         self.params = (DualNet(nets["pos"], nets["neg"]) if self.arch == "dual"
                        else PotentialNet(nets["pot"], nets["dir"], nets["free"]))

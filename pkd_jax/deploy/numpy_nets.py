@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+
 def _layer(a: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a @ W + b per member: a (E,) or (K, m), W (K, m, k), b (K, k) -> (K, k)."""
     return np.matmul(a[..., None, :], w)[..., 0, :] + b

@@ -150,7 +150,7 @@ def default_settings(n: int = 6, period: float = CONTROL_PERIOD) -> tuple[GCSett
     base, defaulted = settings_from_dvrk(None, min(n, len(DVRK_DEFAULTS["db_vel_vec"])), period)
     if n <= base.n:
         return base, defaulted
-    pad = lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], n - base.n)])  # noqa: E731
+    pad = lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], n - base.n)])
     return check_settings(GCSettings(*(pad(x) for x in base))), defaulted
 
 

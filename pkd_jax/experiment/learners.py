@@ -18,11 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pkd_jax.core.train import OBJECTIVES, TrainConfig, hyper
+from pkd_jax.core.types import Samples
 from pkd_jax.experiment.results import predict_runs, rrmse_runs, valid_rrmse_runs
 from pkd_jax.experiment.runner import stack_hyper, train_many
 from pkd_jax.teacher.mlse4pol import psi_mtm, ptm_predict, residual_samples
-from pkd_jax.core.train import OBJECTIVES, TrainConfig, hyper
-from pkd_jax.core.types import Samples
 
 
 class Learner(NamedTuple):
@@ -211,7 +211,7 @@ def train_grid(cfg: TrainConfig, hp0: dict, grid: Sequence[dict], keys, sys: Sam
     """
     n_g = len(grid)
     r0 = int(keys.shape[0])
-    rep = lambda tree: None if tree is None else jax.tree.map(lambda x: jnp.repeat(x, n_g, axis=0), tree)  # noqa: E731
+    rep = lambda tree: None if tree is None else jax.tree.map(lambda x: jnp.repeat(x, n_g, axis=0), tree)
     sys_r, val_r, ptm_r, keys_r = rep(sys), rep(valid), rep(ptm), rep(keys)
     hp = stack_hyper([hyper(**{**hp0, **{k: v for k, v in g.items() if k != "T_p"}}) for _ in range(r0) for g in grid])
     if any("T_p" in g for g in grid):

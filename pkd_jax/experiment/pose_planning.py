@@ -21,6 +21,10 @@ Two criteria, one per situation:
   matrix starts at ridge * I (plus the rows of poses already recorded), its columns scaled to
   unit RMS over the candidate pool so that the ridge is relative.
 
+Without any model, :func:`space_filling` spreads rows over the joint space: greedy k-centre
+over a pool of recorded rows, or a scrambled Sobol sequence inside the limits; every prefix of
+its order is itself spread out, so the designs of several budgets are nested.
+
 Candidates come from :func:`candidate_pool` (uniform inside the box and the coupling limit,
 :func:`pkd_jax.core.sampling.sample_q`) or from the caller (a grid). :func:`visit_order` puts
 the batch in a short open path from a start pose (nearest neighbour, then 2-opt; Euclidean
@@ -38,10 +42,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from matplotlib.figure import Figure
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
+from scipy.stats import qmc
 
 from pkd_jax.core.jaxutil import CompileCache
-from pkd_jax.core.sampling import check_within, sample_q
+from pkd_jax.core.sampling import check_within, sample_q, within
 from pkd_jax.core.types import JointLimits
 from pkd_jax.experiment.results import predict_runs
 from pkd_jax.experiment.store import atomic_write_csv
@@ -57,6 +64,10 @@ RIDGE = 1e-6
 """Ridge of the D-optimal information matrix (its columns have unit RMS over the pool)."""
 N_POOL = 4000
 """Default number of candidate poses drawn inside the limits."""
+SAME_TOL = 0.05
+"""Rows of a pool within this many radians in every joint are one configuration
+(:func:`space_filling`): a recorded grid pose visited twice differs by less than 0.02 rad, two
+grid levels by far more."""
 
 _gravity_jit = jax.jit(gravity_regressor, static_argnums=1)
 _ptm_both_jit = jax.jit(ptm_both, static_argnums=2)
@@ -370,6 +381,113 @@ def d_optimal(cand, k: int, recorded=None, recorded_u=None, ridge: float = RIDGE
     return Design(idx, us, np.asarray(log_det), scale)
 
 
+# ------------------------------------------------------------------------ space filling
+class Fill(NamedTuple):
+    """A space-filling design (:func:`space_filling`), in design order: its first m rows are
+    the design of m rows."""
+
+    q: np.ndarray                # (k, n) radians
+    u: np.ndarray                # (k, n) direction per joint, 1 positive / 0 negative
+    index: np.ndarray | None     # (k,) rows of the candidates (pool-based); None for a Sobol design
+
+
+def _balanced_pick(rows: np.ndarray, u: np.ndarray, counts: np.ndarray, taken_n: int) -> int:
+    """Of the candidate rows ``rows`` (one configuration), the one whose directions keep every
+    joint's count of u = 1 nearest half of the ``taken_n + 1`` rows (the first on a tie)."""
+    cost = np.abs(counts + u[rows] - 0.5 * (taken_n + 1)).sum(-1)
+    return int(rows[int(np.argmin(cost))])
+
+
+def _configurations(cand: np.ndarray, tol: float) -> np.ndarray:
+    """(Nc,) a label per candidate: rows within ``tol`` rad of each other in every joint
+    (chained) are one configuration."""
+    pairs = cKDTree(cand).query_pairs(tol, p=np.inf, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(cand), len(cand)))
+    return connected_components(graph, directed=False)[1]
+
+
+def _k_centre(cand: np.ndarray, cand_u: np.ndarray, k: int, tol: float) -> np.ndarray:
+    z = np.concatenate([np.sin(cand), np.cos(cand)], axis=-1)
+    config = _configurations(cand, tol)
+    order = np.argsort(config, kind="stable")
+    bounds = np.searchsorted(config[order], np.arange(config.max() + 2))
+    taken = np.zeros(len(cand), bool)
+    counts = np.zeros(cand.shape[1])
+    d2 = np.full(len(cand), np.inf)
+    idx = np.empty(k, np.int64)
+    for i in range(k):
+        if i == 0:
+            j = int(np.argmin(((z - z.mean(0)) ** 2).sum(-1)))
+        else:
+            j = int(np.argmax(np.where(taken, -np.inf, d2)))
+        same = order[bounds[config[j]]:bounds[config[j] + 1]]
+        j = _balanced_pick(same[~taken[same]], cand_u, counts, i)
+        idx[i], taken[j] = j, True
+        counts += cand_u[j]
+        d2 = np.minimum(d2, ((z - z[j]) ** 2).sum(-1))
+    return idx
+
+
+def _sobol(k: int, limits: JointLimits, seed) -> tuple[np.ndarray, np.ndarray]:
+    n = limits.lower.size
+    words = np.atleast_1d(np.asarray(seed, np.int64)).tolist()
+    m = max(int(np.ceil(np.log2(max(k, 2)))), 1)
+    while True:
+        x = qmc.Sobol(d=n, scramble=True, rng=np.random.default_rng(words)).random_base2(m)
+        q = limits.lower + x * (limits.upper - limits.lower)
+        q = q[within(q, limits)]
+        if len(q) >= k:
+            break
+        if m >= 30:
+            raise ValueError(f"space_filling: the limits keep {len(q)} of 2^{m} Sobol points, fewer than k = {k}")
+        m += 1
+    mu = max(int(np.ceil(np.log2(max(k, 2)))), 1)
+    u = qmc.Sobol(d=n, scramble=True, rng=np.random.default_rng(words + [1])).random_base2(mu)[:k] >= 0.5
+    return q[:k], u.astype(np.float64)
+
+
+def space_filling(k: int, limits: JointLimits | None = None, cand=None, cand_u=None, seed=0,
+                  same_tol: float = SAME_TOL) -> Fill:
+    """k rows spread over the joint space, nested: the first m rows are the design of m rows.
+
+    Pool-based (``cand`` (Nc, n) radians and their directions ``cand_u`` (Nc, n), e.g. a
+    recording's rows): greedy k-centre (maximin) in the encoded space (sin q, cos q) of the
+    nets' inputs. The first row is the candidate nearest the pool's centre (the mean encoded
+    row), each next one the candidate farthest from every row taken (the first on a tie).
+    Candidates within ``same_tol`` rad of each other in every joint are one configuration (a
+    grid pose recorded on the way out and on the way back): of its rows not yet taken, the one
+    whose directions keep every joint's count of u = 1 nearest half of the rows taken is
+    chosen (the first on a tie); its other rows lie next to it and come late.
+
+    Without candidates, inside ``limits``: a scrambled Sobol sequence
+    (``scipy.stats.qmc.Sobol(d=n, scramble=True, rng=numpy.random.default_rng(seed))``) mapped
+    into the joint box, its points outside the coupling limit dropped
+    (:func:`pkd_jax.core.sampling.within`); the directions are a second scrambled Sobol sequence
+    of n dimensions (generator ``default_rng([*seed, 1])``) thresholded at 0.5, so that among
+    the first m rows each joint has u = 1 floor(m / 2) or ceil(m / 2) times (a Sobol
+    coordinate puts each aligned pair of points in the two halves). ``seed`` (an int or a
+    sequence of ints) picks the scrambling: one replicate per seed.
+    """
+    if isinstance(k, bool) or int(k) != k or k < 1:
+        raise ValueError(f"space_filling: k must be an integer >= 1, got {k}")
+    k = int(k)
+    if cand is None:
+        if limits is None:
+            raise ValueError("space_filling: give the candidates (cand, cand_u) or the joint limits")
+        q, u = _sobol(k, limits, seed)
+        return Fill(q, u, None)
+    c = _q2(cand, "cand", None if limits is None else limits.lower.size)
+    if cand_u is None:
+        raise ValueError("space_filling: candidates need their directions cand_u")
+    cu = _u2(cand_u, c.shape, "cand_u")
+    if k > len(c):
+        raise ValueError(f"space_filling: k = {k} exceeds the {len(c)} candidates")
+    if not same_tol >= 0:
+        raise ValueError(f"space_filling: same_tol must be >= 0, got {same_tol}")
+    idx = _k_centre(c, cu, k, float(same_tol))
+    return Fill(c[idx], cu[idx], idx)
+
+
 # ------------------------------------------------------------------------ visiting path
 def _start(start, limits: JointLimits | None, n: int) -> np.ndarray:
     if start is not None:
@@ -567,8 +685,9 @@ def plot_plan(png: str | Path, q_recorded, q_planned, limits: JointLimits, title
     return Path(png)
 
 
-__all__ = ["CONFIG_NAME", "Design", "LENGTH_SCALE", "N_POOL", "Plan", "RIDGE", "candidate_pool", "d_optimal",
+__all__ = ["CONFIG_NAME", "Design", "Fill", "LENGTH_SCALE", "N_POOL", "Plan", "RIDGE", "SAME_TOL", "candidate_pool",
+           "d_optimal",
            "direction_spreads", "ensemble_spread_fn", "greedy_batch", "identification_rows", "member_predictions",
            "teacher_predictions",
            "information_log_det", "limits_from_config", "normalise", "path_length", "plan_poses", "plot_plan",
-           "pose_scores", "visit_order", "write_plan"]
+           "pose_scores", "space_filling", "visit_order", "write_plan"]

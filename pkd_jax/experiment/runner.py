@@ -8,13 +8,22 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
-from pkd_jax.experiment.store import progress
 from pkd_jax.core.jaxutil import compile_and_run
-from pkd_jax.core.train import (OBJECTIVES, Hyper, TrainConfig, check_samples, make_stepper, make_train, validate_config,
-                           validate_hyper)
+from pkd_jax.core.train import (
+    OBJECTIVES,
+    Hyper,
+    TrainConfig,
+    check_samples,
+    make_stepper,
+    make_train,
+    validate_config,
+    validate_hyper,
+)
 from pkd_jax.core.types import Samples, row_mask
+from pkd_jax.experiment.store import progress
 
 
 def pad(s: Samples, n: int) -> Samples:

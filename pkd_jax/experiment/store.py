@@ -327,11 +327,12 @@ def provenance(argv: list[str] | None = None, inputs: Mapping[str, str] | None =
     ``JAX_DEFAULT_MATMUL_PRECISION``, those set) and JAX's x64 / matmul precision settings,
     Python / JAX / jaxlib / numpy / scipy / mujoco / mujoco-mjx versions, the device(s).
     Imports JAX lazily (this module stays free of numerics)."""
+    from importlib import metadata
+
     import jax
     import jaxlib
     import numpy
     import scipy
-    from importlib import metadata
 
     def version(dist):
         try:

@@ -78,7 +78,7 @@ def read_mat(path: Path, lower: np.ndarray) -> Samples:
         r = int(np.argmax(np.abs(norm - 1).max(1)))
         raise ValueError(f"{path}: row {r} has sin^2 + cos^2 != 1; columns are not (sin, cos, u)")
     q = decode(x[:, :2 * DOF], REVOLUTE, lower, _UNWRAP_MARGIN)
-    f = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    f = lambda a: jnp.asarray(a, jnp.float32)
     return Samples(f(q), f(u), f(y), jnp.ones((len(q),), jnp.float32))
 
 

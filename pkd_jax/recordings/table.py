@@ -7,7 +7,7 @@ Format (one row per static measurement; docs/interchange.md):
 | ``q1`` .. ``qn`` | joint positions, rad (m for a prismatic joint) |
 | ``u1`` .. ``un`` | direction of each joint's last motion, 1 positive / 0 negative (paper eq. 5) |
 | ``tau1`` .. ``taun`` | holding torques, N*m (N for a prismatic joint) |
-| ``split`` | the set the row belongs to: ``train`` / ``valid`` / ``test`` or any non-empty name, e.g. ``uniform/N4``, ``random/N160`` |
+| ``split`` | the set the row belongs to: ``train`` / ``valid`` / ``test`` or any non-empty name (``random/N160``) |
 
 Exactly these 3n + 1 columns, in any order; n is read off the header (or given). CSV: a header
 line, then one line per row; lines starting with ``#`` before the header are comments, blank
@@ -254,7 +254,7 @@ def read_recordings(path: str | Path, *, limits: JointLimits | None = None, n_jo
         limits = make_limits(q.min(0) - pad, q.max(0) + pad, degrees=False)
         source = "inferred from data"
     names = list(dict.fromkeys(t.cols[SPLIT].tolist()))
-    f = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731  (as pkd_jax.recordings.dfnn4gcc.read_mat)
+    f = lambda a: jnp.asarray(a, jnp.float32)  # as pkd_jax.recordings.dfnn4gcc.read_mat
     splits, split_files = {}, {}
     for s in names:
         idx = np.nonzero(t.cols[SPLIT] == s)[0]

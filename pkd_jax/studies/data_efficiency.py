@@ -17,20 +17,29 @@ import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.arms import sim
-from pkd_jax.experiment.learners import Learner, Profile, cell_spec, learners, train_grid, uses_teacher
-from pkd_jax.experiment.protocols import SIM
 from pkd_jax.core.metrics import rrmse
+from pkd_jax.core.sampling import sample_q, sample_u
+from pkd_jax.core.train import config_record
+from pkd_jax.core.types import Samples
+from pkd_jax.experiment.learners import Learner, Profile, cell_spec, learners, train_grid, uses_teacher
 from pkd_jax.experiment.plots import curves, data_efficiency
+from pkd_jax.experiment.protocols import SIM
 from pkd_jax.experiment.results import column, grid_rows, select_on_valid
 from pkd_jax.experiment.runner import describe_timing, stack, take
-from pkd_jax.core.sampling import sample_q, sample_u
-from pkd_jax.experiment.store import (CellStore, atomic_write_csv, atomic_write_json, cell_commits, commit_comment,
-                                     progress, provenance, run_cells, write_table)
+from pkd_jax.experiment.store import (
+    CellStore,
+    atomic_write_csv,
+    atomic_write_json,
+    cell_commits,
+    commit_comment,
+    progress,
+    provenance,
+    run_cells,
+    write_table,
+)
 from pkd_jax.studies.sim_arms import arm_inputs
 from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
-from pkd_jax.teacher.mlse4pol import PTMParams, identify, psi_mtm, ptm_predict, sample_ptm
-from pkd_jax.core.train import TrainConfig, config_record
-from pkd_jax.core.types import Samples
+from pkd_jax.teacher.mlse4pol import identify, psi_mtm, ptm_predict, sample_ptm
 
 
 class StudySets(NamedTuple):
@@ -243,7 +252,7 @@ def train_cell(st: Study, ln: Learner, teacher: str | None, spec: tuple, out: Pa
                                          group=st.sc.group)
     n_t, n_g = len(sizes), len(grid)
     verr = verr.reshape(seeds, n_t, n_g)
-    by_size = lambda a: a.reshape(seeds, n_t, n_g, *a.shape[2:])  # noqa: E731
+    by_size = lambda a: a.reshape(seeds, n_t, n_g, *a.shape[2:])
     per_size = [grid_rows(by_size(err["test"])[:, j], verr[:, j], by_size(pred["test"])[:, j], test) for j in range(n_t)]
     rows = {k: [r[k] for r in per_size] for k in ROW_KEYS if k in per_size[0]}
     per_fresh = [grid_rows(by_size(err["fresh"])[:, j], verr[:, j], by_size(pred["fresh"])[:, j], st.fresh)
@@ -260,7 +269,8 @@ def train_cell(st: Study, ln: Learner, teacher: str | None, spec: tuple, out: Pa
                out / f"curves_{name}_Ts{sizes[j]}.png")
     progress(f"{name}: {describe_timing(t)}; avg RRMSE % "
              + ", ".join(f"{s}: {r['avg_mean']:.1f}" for s, r in zip(sizes, rows["base"])))
-    return {"rows": rows, "fresh_rows": fresh_rows, "valid_rows": valid_rows, "choice": np.stack([r["choice"] for r in per_size], 1).tolist(),
+    return {"rows": rows, "fresh_rows": fresh_rows, "valid_rows": valid_rows,
+            "choice": np.stack([r["choice"] for r in per_size], 1).tolist(),
             "rrmse_runs": (100 * err).round(3).tolist(), "valid_rrmse_runs": (100 * verr).round(3).tolist(),
             "timing": t, "stop_epoch": np.asarray(res.stop_epoch).reshape(seeds, n_t, n_g).tolist()}
 
@@ -380,7 +390,7 @@ def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm,
     st = prepare_study(arm, sc, psi, label, config_extra)
     cells = study_cells(st, prof)
     by_key = {c.key: c for c in cells}
-    g = lambda k: len(by_key[k].spec[2])  # noqa: E731
+    g = lambda k: len(by_key[k].spec[2])
     inputs = arm_inputs(arm)
     done = run_cells(CellStore(out, inputs), [(c.key, c.config) for c in cells],
                      lambda k: train_cell(st, by_key[k].learner, by_key[k].teacher, by_key[k].spec, out, k),

@@ -1,14 +1,33 @@
-"""How many poses to record, and which: test RRMSE against the number of recorded rows for three
-recording policies (docs/pose-efficiency.md).
+"""How many poses to record, and which: test RRMSE against the number of recorded rows for four
+recording policies and two teachers (docs/pose-efficiency.md).
+
+A budget B is the number of distinct rows recorded: every member (seed) of a cell trains on the
+same B rows, and a cell records ``distinct_rows`` (= B, checked). The policies:
 
 - ``grid``: the dVRK / paper grid in its recording order, the first B rows of ``uniform/N4``;
-- ``random``: B rows at random (per seed, nested: a larger budget adds rows to a smaller one's);
+- ``random``: B rows at random, replicate r drawn with ``numpy.random.default_rng([seed, r])``,
+  nested over budgets (a larger budget adds rows to a smaller one's);
+- ``spacefill``: :func:`pkd_jax.experiment.pose_planning.space_filling`, nested: on a pool greedy
+  k-centre over the candidates in the encoded (sin q, cos q) space (deterministic, one
+  replicate), on a simulated arm a scrambled Sobol sequence inside the limits (replicate r:
+  scrambling seed [seed, r]);
 - ``planned``: rounds. The first budget is the teacher-only D-optimal design on the teacher's
   identification regressor (eq. 20, :func:`pkd_jax.experiment.pose_planning.d_optimal`); before
   each larger budget, the previous round's seed ensemble scores every candidate not yet
-  recorded by its predictive spread (member disagreement plus the student-teacher gap,
+  recorded by its predictive spread (member disagreement plus the gap to the cell's teacher,
   :mod:`pkd_jax.experiment.uncertainty`), per joint relative to the teacher's RMS torque, and
   :func:`pkd_jax.experiment.pose_planning.greedy_batch` records the next rows, spread out.
+
+``grid`` and ``planned`` are deterministic and have one replicate; ``random`` (and ``spacefill``
+on a simulated arm) has :attr:`PoseConfig.replicates`, each replicate a cell of its own.
+
+The teacher of a cell (:func:`cell_teacher`):
+
+- ``json``: the arm's dVRK json (the dVRK tool's own recording), else (the twin) the
+  least-squares PTM of the full grid, order and ridge chosen on the early-stopping rows;
+- ``rows``: the least-squares PTM of the cell's B rows only, order and ridge chosen on the
+  early-stopping rows (:func:`pkd_jax.teacher.mlse4pol.identify_on_valid`): the teacher a user
+  who records B rows has.
 
 Two sources of rows (:class:`Source`):
 
@@ -16,17 +35,22 @@ Two sources of rows (:class:`Source`):
   recording (each grid configuration with the direction it was recorded in); to record a row is
   to read it. The validation and test splits are other recordings and never candidates;
 - the twin MTM (:func:`twin_source`): the grid is a real arm's grid pattern replayed on the
-  twin; random and planned rows lie anywhere inside the limits (planned: among
+  twin; random, space-filling and planned rows lie anywhere inside the limits (planned: among
   ``n_candidates`` poses drawn inside the limits, each joint approached from the direction the
   planner chooses), measured by simulation with the twin's noise.
 
-One cell is one policy at one budget: the paper's PKD (the real-arm protocol
+One cell is one policy, teacher, replicate and budget (key ``<policy>_<teacher>_r<r>_<B>``; the
+full grid ``full_<teacher>``): the paper's PKD (the real-arm protocol
 :data:`pkd_jax.experiment.protocols.REAL`, its reference schedule), every seed in one vmapped
-training call, early stopping on the even rows of the validation split; per test split the
-per-seed RRMSE and the seed ensemble's (the mean prediction). The teacher is the same in
-every cell: the arm's dVRK json (the dVRK tool's own recording), else the least-squares PTM
-of the full grid with order and ridge chosen on the early-stopping rows. The members'
-predictions on the test splits are kept beside the cell for the bootstrap intervals.
+training call on the same rows, early stopping on the even rows of the validation split, the
+teacher samples of seed s drawn with the seed's key from the cell's teacher. A cell is keyed by
+its configuration, teacher and rows digest; every budget's cell has the same shape (rows padded
+with mask 0), so one compiled program serves them all. The members' and the teacher's
+predictions on the test splits are kept beside the cell for the bootstrap intervals, which
+resample the replicates, the test poses and the seeds
+(:func:`pkd_jax.experiment.intervals.bootstrap_replicates`). Rows per curve: ``PKD`` (the mean
+over replicates and seeds of one model's RRMSE), ``ensemble`` (the mean over replicates of the
+seed ensemble's), and under the ``rows`` teacher ``PTM`` (that teacher alone).
 
     from pkd_jax.studies import pose_efficiency as pe
     src = pe.real_source("../shared/data/dfnn4gcc/MTML_34863")
@@ -49,19 +73,44 @@ from pkd_jax.arms.recorded_grid import grid_pattern, measure_poses, sim_sets
 from pkd_jax.arms.registry import load_named
 from pkd_jax.core.files import read_json
 from pkd_jax.core.metrics import rrmse
-from pkd_jax.core.sampling import sample_q, sample_u
+from pkd_jax.core.sampling import within
 from pkd_jax.core.train import config_record
 from pkd_jax.core.types import JointLimits, Samples
 from pkd_jax.experiment.digests import array_digest, json_digest, splits_digest
-from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
+from pkd_jax.experiment.intervals import (
+    DEFAULT_DRAWS,
+    bootstrap_replicates,
+    bootstrap_replicates_difference,
+    bootstrap_row,
+    row_errors,
+)
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid
-from pkd_jax.experiment.pose_planning import (candidate_pool, d_optimal, ensemble_spread_fn, greedy_batch,
-                                              member_predictions, plot_plan, pose_scores, teacher_predictions,
-                                              write_plan)
+from pkd_jax.experiment.pose_planning import (
+    candidate_pool,
+    d_optimal,
+    ensemble_spread_fn,
+    greedy_batch,
+    member_predictions,
+    plot_plan,
+    pose_scores,
+    space_filling,
+    teacher_predictions,
+    write_plan,
+)
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.experiment.runner import describe_timing, repeat
-from pkd_jax.experiment.store import (CellStore, atomic_write_bytes, atomic_write_csv, atomic_write_json, cell_commits,
-                                      commit_comment, progress, provenance, run_cells, write_table)
+from pkd_jax.experiment.store import (
+    CellStore,
+    atomic_write_bytes,
+    atomic_write_csv,
+    atomic_write_json,
+    cell_commits,
+    commit_comment,
+    progress,
+    provenance,
+    run_cells,
+    write_table,
+)
 from pkd_jax.experiment.uncertainty import ensemble_spread
 from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData, load_arm_dir
 from pkd_jax.recordings.quality import check_arm, exclude
@@ -69,13 +118,20 @@ from pkd_jax.recordings.splits import pick_splits, training_split, validation_ro
 from pkd_jax.studies.sim_arms import arm_inputs
 from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, ptm_predict, sample_ptm
 
-POLICIES = ("grid", "random", "planned")
+POLICIES = ("grid", "random", "spacefill", "planned")
+TEACHERS = ("json", "rows")
+"""``json``: the arm's dVRK json (the twin: the full grid's least squares); ``rows``: the least
+squares of the cell's own rows (:func:`cell_teacher`)."""
 BUDGETS = (32, 64, 128, 256, 512, 2048)
-"""Recorded rows per cell (the full grid, 8192 rows on the MTMs, is one more cell, "full")."""
+"""Distinct recorded rows per cell (the full grid, 8192 rows on the MTMs, is one more cell per
+teacher, ``full_<teacher>``)."""
 SECONDS_PER_ROW = 4 * 3600 / (8192 + 600)
 """Recording time per row (s) for the saving figure: the paper's protocol, about four hours for
 the grid walked out and back (8192 rows) and some 600 random poses, about 1.6 s a row."""
-CELL_FORMAT = 1
+PAIRS = (("planned", "random"), ("planned", "grid"), ("random", "grid"), ("spacefill", "random"),
+         ("spacefill", "grid"), ("planned", "spacefill"))
+"""The paired differences between policies reported at every budget."""
+CELL_FORMAT = 2
 
 
 class PoseConfig(NamedTuple):
@@ -84,16 +140,19 @@ class PoseConfig(NamedTuple):
     seeds: int = 10
     budgets: tuple = BUDGETS
     policies: tuple = POLICIES
+    teachers: tuple = TEACHERS
+    replicates: int = 5             # independent draws of the random (and the simulated space-filling) rows
     T_p: int = 30000
     max_epochs: int = 2000
     group: object = "auto"          # members in lock-step groups (train_many); None: one vmapped call
-    draws: int = DEFAULT_DRAWS      # bootstrap replicates
+    draws: int = DEFAULT_DRAWS      # bootstrap draws
     seed: int = 0                   # random rows, the twin's data and candidates
 
     @classmethod
     def quick(cls) -> "PoseConfig":
-        """The smoke-run preset: 2 seeds, budgets 32 and 64, 2000 teacher samples, 150 epochs."""
-        return cls(seeds=2, budgets=(32, 64), T_p=2000, max_epochs=150, draws=200)
+        """The smoke-run preset: 2 seeds, 2 replicates, budgets 32 and 64, 2000 teacher samples,
+        150 epochs."""
+        return cls(seeds=2, budgets=(32, 64), replicates=2, T_p=2000, max_epochs=150, draws=200)
 
 
 class Source(NamedTuple):
@@ -191,8 +250,8 @@ def twin_source(pattern_arm: ArmData | str | Path | None = None, seed: int = 0, 
 
 # ------------------------------------------------------------------------------------ rows
 class Rows(NamedTuple):
-    """The recorded rows of one cell: (seeds, B, n) arrays (the same rows for every seed except
-    under the random policy) and, for a pool, their row indices (seeds, B)."""
+    """The recorded rows of one cell, the same for every seed: (B, n) arrays and, for a pool,
+    their row indices (B,)."""
 
     sys: Samples
     index: np.ndarray | None
@@ -207,44 +266,113 @@ def _concat(a: Samples, b: Samples) -> Samples:
     return Samples(*(jnp.concatenate([x, y]) for x, y in zip(a, b)))
 
 
-def _stack(sets) -> Samples:
-    return Samples(*(jnp.stack(xs) for xs in zip(*sets)))
+def first(rows: Rows, b: int) -> Rows:
+    """The first ``b`` rows (a smaller budget of a nested design)."""
+    if b > int(rows.sys.q.shape[0]):
+        raise ValueError(f"asked for the first {b} rows of a design of {rows.sys.q.shape[0]}")
+    return Rows(Samples(*(x[:b] for x in rows.sys)), None if rows.index is None else rows.index[:b])
 
 
-def grid_rows(src: Source, b: int, seeds: int) -> Rows:
-    """The first ``b`` usable rows of the grid in recording order (every seed the same)."""
+def distinct_rows(rows: Rows) -> int:
+    """How many distinct (q, u) rows a cell records."""
+    qu = np.concatenate([np.asarray(rows.sys.q, np.float64), np.asarray(rows.sys.u, np.float64)], axis=1)
+    return int(len(np.unique(qu, axis=0)))
+
+
+def grid_rows(src: Source, b: int) -> Rows:
+    """The first ``b`` usable rows of the grid in recording order."""
     idx = _ok_rows(src.grid)[:b]
-    return Rows(repeat(_take(src.grid, idx), seeds), np.broadcast_to(idx, (seeds, len(idx))))
+    return Rows(_take(src.grid, idx), idx)
 
 
-def random_rows(src: Source, b: int, seeds: int, seed: int, b_max: int) -> Rows:
-    """Per seed s, the first ``b`` of ``b_max`` random rows (nested over budgets): a pool's rows
-    in a random order of ``numpy.random.default_rng([seed, s])``; a simulated arm's poses
-    uniform inside the limits with random directions, measured once at ``b_max``."""
+def _uniform_q(rng: np.random.Generator, n: int, limits: JointLimits, chunk: int = 1024) -> np.ndarray:
+    """(n, dof) poses uniform inside the box and the coupling limit, by rejection in chunks of a
+    fixed size (so that the first rows do not depend on ``n``)."""
+    out, have = [], 0
+    while have < n:
+        q = rng.uniform(limits.lower, limits.upper, (chunk, limits.lower.size))
+        q = q[within(q, limits)]
+        out.append(q)
+        have += len(q)
+    return np.concatenate(out)[:n]
+
+
+def random_rows(src: Source, b: int, replicate: int, seed: int = 0, b_max: int | None = None) -> Rows:
+    """Replicate ``replicate``'s first ``b`` of ``b_max`` random rows (nested over budgets),
+    drawn with ``numpy.random.default_rng([seed, replicate])``: a pool's rows in a random order;
+    a simulated arm's poses uniform inside the limits with random directions, measured once at
+    ``b_max`` (noise key ``fold_in(PRNGKey(seed + 3), replicate)``)."""
+    b_max = b if b_max is None else b_max
+    rng = np.random.default_rng([seed, replicate])
+    if src.kind == "pool":
+        return first(grid_index_rows(src, rng.permutation(_ok_rows(src.grid))[:b_max]), b)
+    q = _uniform_q(rng, b_max, src.limits)
+    u = rng.integers(0, 2, q.shape).astype(np.float64)
+    key = jax.random.fold_in(jax.random.PRNGKey(seed + 3), replicate)
+    return first(Rows(src.measure(q, u, key), None), b)
+
+
+def spacefill_rows(src: Source, b: int, replicate: int, seed: int = 0, b_max: int | None = None) -> Rows:
+    """The first ``b`` of ``b_max`` space-filling rows
+    (:func:`pkd_jax.experiment.pose_planning.space_filling`, nested over budgets): a pool's
+    greedy k-centre over its usable rows (deterministic: ``replicate`` is not used); a simulated
+    arm's scrambled Sobol poses (scrambling seed ``[seed, replicate]``) measured once at
+    ``b_max`` (noise key ``fold_in(PRNGKey(seed + 5), replicate)``)."""
+    b_max = b if b_max is None else b_max
     if src.kind == "pool":
         ok = _ok_rows(src.grid)
-        idx = np.stack([np.random.default_rng([seed, s]).permutation(ok)[:b] for s in range(seeds)])
-        return Rows(_stack([_take(src.grid, i) for i in idx]), idx)
-    sets = []
-    for s in range(seeds):
-        k = jax.random.fold_in(jax.random.PRNGKey(seed + 3), s)
-        kq, ku, kn = jax.random.split(k, 3)
-        q = sample_q(kq, b_max, src.limits)
-        u = sample_u(ku, b_max, int(q.shape[1]))
-        sets.append(_take(src.measure(q, u, kn), np.arange(b)))
-    return Rows(_stack(sets), None)
+        fill = space_filling(b_max, src.limits, np.asarray(src.grid.q, np.float64)[ok],
+                             np.asarray(src.grid.u, np.float64)[ok])
+        return first(grid_index_rows(src, ok[fill.index]), b)
+    fill = space_filling(b_max, src.limits, seed=[seed, replicate])
+    key = jax.random.fold_in(jax.random.PRNGKey(seed + 5), replicate)
+    return first(Rows(src.measure(fill.q, fill.u, key), None), b)
 
 
-def _rms_weight(src: Source, q, u) -> np.ndarray:
+def grid_index_rows(src: Source, idx) -> Rows:
+    """The pool rows ``idx`` as a recording."""
+    idx = np.asarray(idx, np.int64)
+    return Rows(_take(src.grid, idx), idx)
+
+
+_ROWS_TEACHERS: dict = {}
+
+
+def cell_teacher(src: Source, rows: Rows, teacher: str) -> tuple:
+    """(PTMParams, info) of a cell's teacher: ``json``, the source's own (the arm's dVRK json;
+    the twin's full-grid least squares); ``rows``, the least squares of the cell's rows only,
+    order and ridge chosen on the early-stopping rows (never a test row)."""
+    if teacher == "json":
+        return src.theta, dict(src.ptm_info)
+    if teacher == "rows":
+        key = (_rows_digest(rows), array_digest(*(np.asarray(x) for x in src.valid)))
+        if key not in _ROWS_TEACHERS:          # the fit is a function of these arrays alone
+            if len(_ROWS_TEACHERS) >= 512:
+                _ROWS_TEACHERS.clear()
+            theta, info = identify_on_valid(rows.sys, src.valid)
+            info["source"] = (f"least squares on the cell's {int(rows.sys.q.shape[0])} rows, order and ridge "
+                              f"chosen on the early-stopping rows")
+            _ROWS_TEACHERS[key] = (theta, info)
+        theta, info = _ROWS_TEACHERS[key]
+        return theta, dict(info)
+    raise ValueError(f"unknown teacher {teacher!r}; known: {list(TEACHERS)}")
+
+
+def _theta_digest(theta) -> str:
+    return array_digest(*(np.asarray(x) for x in theta))
+
+
+def _rms_weight(theta, q, u) -> np.ndarray:
     """1 / RMS of the teacher's torque per joint over the candidates: a joint's spread counts
     relative to its torques, as its error counts in the RRMSE."""
-    t = teacher_predictions(src.theta, q, u)
+    t = teacher_predictions(theta, q, u)
     return 1.0 / np.maximum(np.sqrt((t ** 2).mean(0)), 1e-12)
 
 
 def planned_start(src: Source, b: int) -> dict:
     """The first planned round: the teacher-only D-optimal ``b`` rows (pool: among the usable grid
-    rows, their recorded direction fixed; sim: among the candidates, directions chosen)."""
+    rows, their recorded direction fixed; sim: among the candidates, directions chosen). The
+    design uses the teacher's regressor, not its parameters: the same for every teacher."""
     if src.kind == "pool":
         ok = _ok_rows(src.grid)
         des = d_optimal(np.asarray(src.grid.q, np.float64)[ok], b, cand_u=np.asarray(src.grid.u, np.float64)[ok])
@@ -253,16 +381,18 @@ def planned_start(src: Source, b: int) -> dict:
     return {"q": src.candidates[des.index].tolist(), "u": des.u.tolist(), "log_det": des.log_det[[0, -1]].tolist()}
 
 
-def planned_next(src: Source, res, recorded: dict, k: int) -> dict:
-    """The next ``k`` planned rows from the trained members ``res`` (a vmapped TrainResult) and
-    the rows ``recorded`` so far ({"index"} or {"q", "u"})."""
+def planned_next(src: Source, res, recorded: dict, k: int, theta=None) -> dict:
+    """The next ``k`` planned rows from the trained members ``res`` (a vmapped TrainResult), the
+    rows ``recorded`` so far ({"index"} or {"q", "u"}) and the cell's teacher ``theta`` (None:
+    the source's)."""
+    theta = src.theta if theta is None else theta
     if src.kind == "pool":
         ok = _ok_rows(src.grid)
         left = np.setdiff1d(ok, np.asarray(recorded["index"], np.int64))
         q, u = (np.asarray(x, np.float64)[left] for x in (src.grid.q, src.grid.u))
         preds = member_predictions(res.params, res.stats, REVOLUTE, q, u)
-        _, spread = ensemble_spread(preds, teacher_predictions(src.theta, q, u))
-        score = (spread * _rms_weight(src, q, u)).max(-1)
+        _, spread = ensemble_spread(preds, teacher_predictions(theta, q, u))
+        score = (spread * _rms_weight(theta, q, u)).max(-1)
         rec_q = np.asarray(src.grid.q, np.float64)[np.asarray(recorded["index"], np.int64)]
         pick, _ = greedy_batch(q, score, k, src.limits, rec_q)
         return {"index": left[pick].tolist(), "score_max": float(score.max())}
@@ -270,19 +400,18 @@ def planned_next(src: Source, res, recorded: dict, k: int) -> dict:
     taken = {tuple(r) for r in rec_q.round(12).tolist()}
     left = np.asarray([i for i, c in enumerate(src.candidates.round(12).tolist()) if tuple(c) not in taken])
     cand = src.candidates[left]
-    sp = ensemble_spread_fn(res.params, res.stats, REVOLUTE, teacher=src.theta)(cand)
-    w = _rms_weight(src, cand, np.ones_like(cand))
+    sp = ensemble_spread_fn(res.params, res.stats, REVOLUTE, teacher=theta)(cand)
+    w = _rms_weight(theta, cand, np.ones_like(cand))
     score, u = pose_scores(sp, "max", w)
     pick, _ = greedy_batch(cand, score, k, src.limits, rec_q)
     return {"q": cand[pick].tolist(), "u": u[pick].tolist(), "score_max": float(score.max())}
 
 
-def planned_rows(src: Source, chosen: dict, seeds: int, seed: int) -> Rows:
+def planned_rows(src: Source, chosen: dict, seed: int = 0) -> Rows:
     """The planned rows so far as a recording: pool rows read, simulated rows measured (round r
     with key ``fold_in(PRNGKey(seed + 4), r)``, so a resumed chain measures the same rows)."""
     if src.kind == "pool":
-        idx = np.asarray(chosen["index"], np.int64)
-        return Rows(repeat(_take(src.grid, idx), seeds), np.broadcast_to(idx, (seeds, len(idx))))
+        return grid_index_rows(src, chosen["index"])
     parts = []
     for r, (q, u) in enumerate(zip(chosen["q_rounds"], chosen["u_rounds"])):
         parts.append(src.measure(np.asarray(q, np.float32), np.asarray(u, np.float32),
@@ -290,7 +419,7 @@ def planned_rows(src: Source, chosen: dict, seeds: int, seed: int) -> Rows:
     rows = parts[0]
     for p in parts[1:]:
         rows = _concat(rows, p)
-    return Rows(repeat(rows, seeds), None)
+    return Rows(rows, None)
 
 
 # ------------------------------------------------------------------------------------ cells
@@ -299,26 +428,35 @@ class Prepared(NamedTuple):
     pc: PoseConfig
     spec: tuple
     init_keys: jax.Array
-    ptm_sets: Samples
+    ptm_keys: jax.Array
     base: dict
 
 
 def prepare(src: Source, pc: PoseConfig) -> Prepared:
-    """The learner's spec and every seed's initialisation key and teacher samples (as the
+    """The learner's spec and every seed's initialisation and teacher-sample keys (as the
     real-arm study draws them: seed s -> PRNGKey(s) split into the two)."""
+    for t in pc.teachers:
+        if t not in TEACHERS:
+            raise ValueError(f"unknown teacher {t!r}; known: {list(TEACHERS)}")
+    if pc.replicates < 1:
+        raise ValueError(f"PoseConfig.replicates must be >= 1, got {pc.replicates}")
     cfg, hp, grid = spec = cell_spec(learner("PKD"), REAL, revolute=REVOLUTE, max_epochs=pc.max_epochs, beyond=False,
                                      T_p=pc.T_p)
     keys = jax.vmap(jax.random.PRNGKey)(np.arange(pc.seeds))
     init_keys, ptm_keys = jax.vmap(lambda k: jax.random.split(k))(keys).transpose(1, 0, 2)
-    ptm_sets = jax.vmap(lambda k: sample_ptm(k, src.theta, pc.T_p, src.limits))(ptm_keys)
     base = {"arm": src.name, "kind": src.kind, "seeds": pc.seeds, "T_p": pc.T_p, "max_epochs": pc.max_epochs,
-            "learner": "PKD", "cfg": config_record(cfg), "hyper": hp, "grid": grid, "ptm": src.ptm_info,
-            "cell_format": CELL_FORMAT}
-    return Prepared(src, pc, spec, init_keys, ptm_sets, base)
+            "learner": "PKD", "cfg": config_record(cfg), "hyper": hp, "grid": grid, "cell_format": CELL_FORMAT}
+    return Prepared(src, pc, spec, init_keys, ptm_keys, base)
+
+
+def teacher_samples(pp: Prepared, theta) -> Samples:
+    """(seeds, T_p, n) every seed's teacher samples of ``theta`` (seed s: its own key)."""
+    return jax.vmap(lambda k: sample_ptm(k, theta, pp.pc.T_p, pp.src.limits))(pp.ptm_keys)
 
 
 def members_path(out: Path, key: str) -> Path:
-    """Where a cell keeps its members' test predictions (seeds, N, n) per split (the intervals)."""
+    """Where a cell keeps its members' and its teacher's test predictions per split (the
+    intervals): ``pred_<split>`` (seeds, N, n), ``teacher_<split>`` (N, n)."""
     return Path(out) / "members" / f"{key}.npz"
 
 
@@ -338,37 +476,50 @@ def _padded(s: Samples, n: int) -> Samples:
     return Samples(s.q[:, idx], s.u[:, idx], s.tau[:, idx], m)
 
 
-def train_cell(pp: Prepared, rows: Rows, out: Path, key: str, pad_to: int = 0):
-    """Every seed on its rows (padded to ``pad_to`` rows, :func:`_padded`) in one vmapped call;
-    (cell dict, TrainResult). The members' predictions on every test split go to
-    :func:`members_path` (its digest into the cell)."""
+def train_cell(pp: Prepared, rows: Rows, theta, out: Path, key: str, pad_to: int = 0):
+    """Every seed on the same rows (padded to ``pad_to`` rows, :func:`_padded`) with teacher
+    samples of ``theta``, in one vmapped call; (cell dict, TrainResult). The members' and the
+    teacher's predictions on every test split go to :func:`members_path` (their digest into
+    the cell)."""
     src, pc = pp.src, pp.pc
     cfg, hp, grid = pp.spec
-    err, _, pred, res, t = train_grid(cfg, hp, grid, pp.init_keys, _padded(rows.sys, pad_to), repeat(src.valid, pc.seeds),
-                                    src.tests, REVOLUTE, pp.ptm_sets, group=pc.group)
+    err, _, pred, res, t = train_grid(cfg, hp, grid, pp.init_keys, _padded(repeat(rows.sys, pc.seeds), pad_to),
+                                      repeat(src.valid, pc.seeds), src.tests, REVOLUTE, teacher_samples(pp, theta),
+                                      group=pc.group)
     preds = {k: np.asarray(pred[k][:, 0], np.float32) for k in src.tests}
+    ptm = {k: np.asarray(ptm_predict(theta, s.q, s.u), np.float32) for k, s in src.tests.items()}
+    arrays = {**{f"pred_{k}": v for k, v in preds.items()}, **{f"teacher_{k}": v for k, v in ptm.items()}}
     buf = io.BytesIO()
-    np.savez(buf, **{f"pred_{k}": v for k, v in preds.items()})
+    np.savez(buf, **arrays)
     atomic_write_bytes(members_path(out, key), buf.getvalue())
-    cell = {"rows": int(rows.sys.q.shape[1]), "rows_digest": _rows_digest(rows),
-            "members_digest": array_digest(*preds.values()),
+    tests = src.tests
+    cell = {"rows": int(rows.sys.q.shape[0]), "rows_digest": _rows_digest(rows),
+            "members_digest": array_digest(*arrays.values()),
             "rrmse": {k: {"per_seed": (100 * err[k][:, 0]).round(4).tolist(),
-                          "ensemble": (100 * np.asarray(rrmse(jnp.asarray(p.mean(0)), src.tests[k].tau,
-                                                              src.tests[k].mask))).round(4).tolist()}
+                          "ensemble": (100 * np.asarray(rrmse(jnp.asarray(p.mean(0)), tests[k].tau,
+                                                              tests[k].mask))).round(4).tolist(),
+                          "teacher": (100 * np.asarray(rrmse(jnp.asarray(ptm[k]), tests[k].tau,
+                                                             tests[k].mask))).round(4).tolist()}
                       for k, p in preds.items()},
             "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist()}
     if rows.index is not None:
-        cell["index_first_seed"] = np.asarray(rows.index[0]).tolist()
+        cell["index"] = np.asarray(rows.index).tolist()
     progress(f"{key}: {describe_timing(t)}; " + ", ".join(
-        f"{k} PKD {np.mean(np.asarray(v['per_seed']).mean(-1)):.1f} %, ensemble {np.mean(v['ensemble']):.1f} %"
-        for k, v in cell["rrmse"].items()))
+        f"{k} PKD {np.mean(np.asarray(v['per_seed']).mean(-1)):.1f} %, ensemble {np.mean(v['ensemble']):.1f} %, "
+        f"teacher {np.mean(v['teacher']):.1f} %" for k, v in cell["rrmse"].items()))
     return cell, res
 
 
 def member_predictions_of(out: Path, key: str) -> dict:
-    """{split: (seeds, N, n)} of a cell (:func:`members_path`)."""
+    """{split: (seeds, N, n)} the members' test predictions of a cell (:func:`members_path`)."""
     with np.load(members_path(out, key)) as z:
         return {k[5:]: z[k] for k in z.files if k.startswith("pred_")}
+
+
+def teacher_predictions_of(out: Path, key: str) -> dict:
+    """{split: (N, n)} the test predictions of a cell's teacher (:func:`members_path`)."""
+    with np.load(members_path(out, key)) as z:
+        return {k[8:]: z[k] for k in z.files if k.startswith("teacher_")}
 
 
 def _members_ok(out: Path, key: str, cell: dict) -> bool:
@@ -376,14 +527,17 @@ def _members_ok(out: Path, key: str, cell: dict) -> bool:
     if not p.exists():
         return False
     try:
-        return array_digest(*member_predictions_of(out, key).values()) == cell.get("members_digest")
+        with np.load(p) as z:
+            arrays = [z[k] for k in z.files]
+        return array_digest(*arrays) == cell.get("members_digest")
     except (OSError, ValueError, KeyError):
         return False
 
 
 class _Runner:
     """The resumable cell loop of one study: a cell is reused only with the same configuration,
-    inputs and rows, and with its members file intact (else recomputed, never trusted)."""
+    inputs, teacher and rows, and with its members file intact (else recomputed, never
+    trusted)."""
 
     def __init__(self, pp: Prepared, out: Path, recompute: bool, pad_to: int = 0):
         self.pp, self.out, self.recompute, self.pad_to = pp, Path(out), recompute, pad_to
@@ -392,66 +546,112 @@ class _Runner:
         self.done: dict = {}
         self.order: list = []
 
-    def cell(self, key: str, policy: str, budget: int, rows: Rows, after: Callable | None = None) -> dict:
-        conf = {**self.pp.base, "policy": policy, "budget": int(budget), "rows": _rows_digest(rows)}
+    def cell(self, key: str, policy: str, teacher: str, replicate: int, budget: int, rows: Rows,
+             after: Callable | None = None) -> dict:
+        """The cell ``key`` trained on ``rows`` under ``teacher``; ``after(res, theta)`` adds
+        to a freshly computed cell (the next planned round)."""
+        n = distinct_rows(rows)
+        if n != int(budget):
+            raise ValueError(f"{key}: the rows hold {n} distinct rows, not the budget {budget}")
+        theta, info = cell_teacher(self.pp.src, rows, teacher)
+        meta = {"policy": policy, "teacher": teacher, "replicate": int(replicate), "budget": int(budget)}
+        conf = {**self.pp.base, **meta, "rows": _rows_digest(rows), "teacher_params": _theta_digest(theta),
+                "teacher_info": info}
         old, _ = self.store.lookup(key, conf)
         if old is not None and not _members_ok(self.out, key, old):
             progress(f"{key}: its members file is missing or does not match the cell; recomputing")
             self.store.path(key).unlink(missing_ok=True)
 
         def compute(_k):
-            cell, res = train_cell(self.pp, rows, self.out, key, self.pad_to if key != "full" else 0)
+            cell, res = train_cell(self.pp, rows, theta, self.out, key, self.pad_to if policy != "full" else 0)
+            cell.update({**meta, "distinct_rows": n, "teacher_info": info})
             if after is not None:
-                cell.update(after(res))
+                cell.update(after(res, theta))
             return cell
 
         got = run_cells(self.store, [(key, conf)], compute,
-                        lambda _k: f"{self.pp.pc.seeds} seeds on {rows.sys.q.shape[1]} {policy} rows in one jitted call",
+                        lambda _k: (f"{self.pp.pc.seeds} seeds on the same {n} {policy} rows, teacher {teacher}, "
+                                    f"in one jitted call"),
                         recompute=self.recompute, prov=self.prov)
         self.done.update(got)
         self.order.append(key)
         return got[key]
 
+    def alias(self, key: str, same_as: str, teacher: str, info: dict) -> dict:
+        """``key`` is the cell ``same_as`` (the same rows and the same teacher parameters)."""
+        self.done[key] = {**self.done[same_as], "teacher": teacher, "teacher_info": info, "same_as": same_as}
+        progress(f"{key}: the same rows and teacher parameters as {same_as}; its cell is reused")
+        return self.done[key]
+
+
+def replicates_of(src: Source, pc: PoseConfig, policy: str) -> int:
+    """How many replicates a policy has: ``random`` pc.replicates, ``spacefill`` pc.replicates
+    on a simulated arm (Sobol scramblings) and 1 on a pool (k-centre is deterministic), the
+    deterministic ``grid`` and ``planned`` 1."""
+    if policy == "random" or (policy == "spacefill" and src.kind == "sim"):
+        return int(pc.replicates)
+    return 1
+
 
 def cells(pp: Prepared, out: Path, recompute: bool = False) -> tuple[dict, list, dict]:
-    """Every cell of the study: the full grid, then per policy its budgets (the planned chain
-    in order). Returns (cells by key, keys in order, the planned rows of every round)."""
+    """Every cell of the study: per teacher the full grid, then per policy its replicates,
+    teachers and budgets (the planned chain in order). Returns (cells by key, keys in order,
+    {teacher: {budget: the planned rows of that round}})."""
     src, pc = pp.src, pp.pc
     n_full = len(_ok_rows(src.grid))
     budgets = sorted({int(b) for b in pc.budgets if 0 < int(b) < n_full})
     if not budgets:
         raise ValueError(f"{src.name}: no budget of {list(pc.budgets)} is below the {n_full} usable grid rows")
-    run = _Runner(pp, out, recompute, max(budgets))
-    run.cell("full", "grid", n_full, grid_rows(src, n_full, pc.seeds))
+    b_max = max(budgets)
+    run = _Runner(pp, out, recompute, b_max)
+    full = grid_rows(src, n_full)
+    fulls = {}
+    for t in pc.teachers:
+        theta, info = cell_teacher(src, full, t)
+        same = next((k for k, d in fulls.items() if d == _theta_digest(theta)), None)
+        if same is not None:
+            run.alias(f"full_{t}", same, t, info)
+        else:
+            run.cell(f"full_{t}", "full", t, 0, n_full, full)
+            fulls[f"full_{t}"] = _theta_digest(theta)
     planned = {}
     for policy in pc.policies:
-        if policy == "grid":
-            for b in budgets:
-                run.cell(f"grid_{b}", "grid", b, grid_rows(src, b, pc.seeds))
-        elif policy == "random":
-            for b in budgets:
-                run.cell(f"random_{b}", "random", b, random_rows(src, b, pc.seeds, pc.seed, max(budgets)))
+        if policy in ("grid", "random", "spacefill"):
+            for r in range(replicates_of(src, pc, policy)):
+                design = (grid_rows(src, b_max) if policy == "grid" else
+                          random_rows(src, b_max, r, pc.seed) if policy == "random" else
+                          spacefill_rows(src, b_max, r, pc.seed))
+                for t in pc.teachers:
+                    for b in budgets:
+                        run.cell(f"{policy}_{t}_r{r}_{b}", policy, t, r, b, first(design, b))
         elif policy == "planned":
             start = planned_start(src, budgets[0])
-            chosen = ({"index": start["index"]} if src.kind == "pool"
-                      else {"q_rounds": [start["q"]], "u_rounds": [start["u"]]})
-            for i, b in enumerate(budgets):
-                rows = planned_rows(src, chosen, pc.seeds, pc.seed)
-                recorded = ({"index": chosen["index"]} if src.kind == "pool"
-                            else {"q": sum(chosen["q_rounds"], []), "u": sum(chosen["u_rounds"], [])})
-                nxt = budgets[i + 1] - b if i + 1 < len(budgets) else 0
-                after = (lambda res, rec=recorded, k=nxt: {"next": planned_next(src, res, rec, k)}) if nxt else None
-                c = run.cell(f"planned_{b}", "planned", b, rows, after)
-                planned[b] = recorded
-                if nxt:
-                    if src.kind == "pool":
-                        chosen = {"index": chosen["index"] + c["next"]["index"]}
-                    else:
-                        chosen = {"q_rounds": chosen["q_rounds"] + [c["next"]["q"]],
-                                  "u_rounds": chosen["u_rounds"] + [c["next"]["u"]]}
+            for t in pc.teachers:
+                planned[t] = _planned_chain(run, src, pc, t, budgets, start)
         else:
             raise ValueError(f"unknown policy {policy!r}; known: {list(POLICIES)}")
     return run.done, run.order, planned
+
+
+def _planned_chain(run: _Runner, src: Source, pc: PoseConfig, teacher: str, budgets: list, start: dict) -> dict:
+    chosen = ({"index": start["index"]} if src.kind == "pool" else {"q_rounds": [start["q"]], "u_rounds": [start["u"]]})
+    planned = {}
+    for i, b in enumerate(budgets):
+        rows = planned_rows(src, chosen, pc.seed)
+        recorded = ({"index": chosen["index"]} if src.kind == "pool"
+                    else {"q": sum(chosen["q_rounds"], []), "u": sum(chosen["u_rounds"], [])})
+        nxt = budgets[i + 1] - b if i + 1 < len(budgets) else 0
+        after = ((lambda res, theta, rec=recorded, k=nxt: {"next": planned_next(src, res, rec, k, theta)})
+                 if nxt else None)
+        c = run.cell(f"planned_{teacher}_r0_{b}", "planned", teacher, 0, b, rows, after)
+        planned[b] = recorded
+        if nxt:
+            if src.kind == "pool":
+                chosen = {"index": chosen["index"] + c["next"]["index"]}
+            else:
+                chosen = {"q_rounds": chosen["q_rounds"] + [c["next"]["q"]],
+                          "u_rounds": chosen["u_rounds"] + [c["next"]["u"]]}
+    return planned
 
 
 # ------------------------------------------------------------------------------------ results
@@ -476,43 +676,69 @@ def _errors(pred, s: Samples):
     return row_errors(pred, np.asarray(s.tau), np.asarray(s.mask))
 
 
-def assemble(pp: Prepared, done: dict, out: Path, reference: dict | None = None) -> dict:
-    """Per test split: the lines (the PTM, the full grid's PKD and seed ensemble, the reference
-    ``selected`` row where given), every policy's curve (PKD: mean over seeds; ensemble: the
-    seeds' mean prediction) with bootstrap intervals over test poses (and seeds), and the
-    paired differences planned - random, planned - grid, random - grid and every policy minus
-    the full grid at every budget."""
-    src, pc = pp.src, pp.pc
-    by = {}
+def _groups(done: dict) -> dict:
+    """{teacher: {policy: {budget: [keys by replicate]}}} of every budget cell."""
+    by: dict = {}
     for key, c in done.items():
-        if key != "full":
-            pol, b = key.rsplit("_", 1)
-            by.setdefault(pol, {})[int(b)] = key
+        if c["policy"] == "full":
+            continue
+        by.setdefault(c["teacher"], {}).setdefault(c["policy"], {}).setdefault(int(c["budget"]), []).append(
+            (int(c["replicate"]), key))
+    return {t: {pol: {b: [k for _, k in sorted(v)] for b, v in sorted(cur.items())} for pol, cur in pols.items()}
+            for t, pols in by.items()}
+
+
+def assemble(pp: Prepared, done: dict, out: Path, reference: dict | None = None) -> dict:
+    """{split: {teacher: {"lines", "curves", "differences"}}}. Lines: the teacher (``PTM``; under
+    ``rows`` the full grid's least squares), the full grid's PKD and seed ensemble, the reference
+    ``selected`` row where given. Curves, per policy and budget: ``PKD`` (mean over replicates and
+    seeds of one model's RRMSE), ``ensemble`` (mean over replicates of the seed ensemble's), under
+    the ``rows`` teacher ``PTM`` (the B rows' teacher alone), with bootstrap intervals over
+    replicates, test poses and seeds. Differences (paired over poses, seed index and, where both
+    have as many, replicate): every policy minus the full grid, the policies of :data:`PAIRS`,
+    and under ``rows`` each policy's rows - json teacher."""
+    src, pc = pp.src, pp.pc
+    by = _groups(done)
+    source = {key: c.get("same_as", key) for key, c in done.items()}
+    members = {k: member_predictions_of(out, k) for k in set(source.values())}     # each file read once
+    teachers = {k: teacher_predictions_of(out, k) for k in set(source.values())}
     res = {}
-    members = {key: member_predictions_of(out, key) for key in done}   # each file read once
     for k, s in src.tests.items():
         if float(np.asarray(s.mask).sum()) < 1:
             continue
-        preds = {key: m[k] for key, m in members.items()}
-        errs = {key: {"PKD": _errors(p, s), "ensemble": _errors(p.mean(0), s)} for key, p in preds.items()}
-        ptm = np.asarray(ptm_predict(src.theta, s.q, s.u))
-        lines = {"PTM": bootstrap_row(_errors(ptm, s), pc.draws, seed=1),
-                 "full-grid PKD": bootstrap_row(errs["full"]["PKD"], pc.draws, seed=1),
-                 "full-grid PKD ensemble": bootstrap_row(errs["full"]["ensemble"], pc.draws, seed=1)}
-        if reference and k in reference:
-            lines["full-grid selected"] = {**reference[k], "ci95": None}
-        curves = {pol: {str(b): {row: bootstrap_row(errs[key][row], pc.draws, seed=1) for row in ("PKD", "ensemble")}
-                        for b, key in sorted(keys.items())} for pol, keys in by.items()}
-        diffs = {f"{pol} - full grid": {str(b): {row: bootstrap_difference(errs[key][row], errs["full"][row], pc.draws,
-                                                                          seed=2) for row in ("PKD", "ensemble")}
-                                        for b, key in sorted(keys.items())} for pol, keys in by.items()}
-        for a, other in (("planned", "random"), ("planned", "grid"), ("random", "grid")):
-            if a in by and other in by:
-                diffs[f"{a} - {other}"] = {
-                    str(b): {row: bootstrap_difference(errs[by[a][b]][row], errs[by[other][b]][row], pc.draws,
-                                                       seed=2) for row in ("PKD", "ensemble")}
-                    for b in sorted(set(by[a]) & set(by[other]))}
-        res[k] = {"lines": lines, "curves": curves, "differences": diffs}
+        errs = {}
+        for key in done:
+            p, tp = members[source[key]][k], teachers[source[key]][k]
+            errs[key] = {"PKD": _errors(p, s), "ensemble": _errors(p.mean(0), s), "PTM": _errors(tp, s)}
+        res[k] = {}
+        for t in pc.teachers:
+            full = f"full_{t}"
+            lines = {"PTM": bootstrap_row(errs[full]["PTM"], pc.draws, seed=1),
+                     "full-grid PKD": bootstrap_row(errs[full]["PKD"], pc.draws, seed=1),
+                     "full-grid PKD ensemble": bootstrap_row(errs[full]["ensemble"], pc.draws, seed=1)}
+            if reference and k in reference:
+                lines["full-grid selected"] = {**reference[k], "ci95": None}
+            kinds = ("PKD", "ensemble", "PTM") if t == "rows" else ("PKD", "ensemble")
+            cur_of = by.get(t, {})
+            curves = {pol: {str(b): {row: bootstrap_replicates([errs[x][row] for x in keys], pc.draws, seed=1)
+                                     for row in kinds} for b, keys in cur.items()} for pol, cur in cur_of.items()}
+
+            def diff(ka, kb, rows=("PKD", "ensemble")):
+                return {row: bootstrap_replicates_difference([errs[x][row] for x in ka], [errs[x][row] for x in kb],
+                                                             pc.draws, seed=2) for row in rows}
+
+            diffs = {f"{pol} - full grid": {str(b): diff(keys, [full]) for b, keys in cur.items()}
+                     for pol, cur in cur_of.items()}
+            for x, y in PAIRS:
+                if x in cur_of and y in cur_of:
+                    diffs[f"{x} - {y}"] = {str(b): diff(cur_of[x][b], cur_of[y][b])
+                                           for b in sorted(set(cur_of[x]) & set(cur_of[y]))}
+            if t == "rows" and "json" in by:
+                for pol, cur in cur_of.items():
+                    other = by["json"].get(pol, {})
+                    diffs[f"{pol}: rows - json teacher"] = {str(b): diff(keys, other[b]) for b, keys in cur.items()
+                                                            if b in other}
+            res[k][t] = {"lines": lines, "curves": curves, "differences": diffs}
     return res
 
 
@@ -550,11 +776,12 @@ def targets(split_res: dict, within: float = 0.5, small: int = 128, compare_up_t
 
 def plot_budgets(png: Path, split_res: dict, title: str, seconds_per_row: float = SECONDS_PER_ROW) -> Path:
     """RRMSE against recorded rows (log scale), one curve per policy (the seed ensemble solid with
-    its 95 % interval, the per-seed mean dashed), the lines dotted; a top axis in hours of
-    recording at ``seconds_per_row`` (a Figure, no pyplot state)."""
+    its 95 % interval, the per-seed mean dashed, the rows' own teacher dash-dotted where there is
+    one), the lines dotted; a top axis in hours of recording at ``seconds_per_row`` (a Figure,
+    no pyplot state)."""
     fig = Figure(figsize=(7.5, 4.8))
     ax = fig.subplots()
-    colours = {"grid": "C0", "random": "C1", "planned": "C3"}
+    colours = {"grid": "C0", "random": "C1", "spacefill": "C2", "planned": "C3"}
     for pol, cur in split_res["curves"].items():
         b = np.asarray([int(x) for x in cur])
         ens = np.asarray([cur[x]["ensemble"]["value"] for x in cur])
@@ -565,6 +792,9 @@ def plot_budgets(png: Path, split_res: dict, title: str, seconds_per_row: float 
         ax.plot(b, ens, "-o", c=c, ms=4, label=f"{pol} (seed ensemble)")
         ax.fill_between(b, lo, hi, color=c, alpha=0.15, lw=0)
         ax.plot(b, per, "--", c=c, lw=1, alpha=0.8, label=f"{pol} (PKD, mean over seeds)")
+        if all("PTM" in cur[x] for x in cur):
+            ax.plot(b, [cur[x]["PTM"]["value"] for x in cur], "-.", c=c, lw=0.8, alpha=0.7,
+                    label=f"{pol} (its rows' teacher)")
     for i, (name, ln) in enumerate(split_res["lines"].items()):
         ax.axhline(ln["value"], ls=":", c=f"C{4 + i}", lw=1.2, label=f"{name} {ln['value']:.1f} %")
     ax.set_xscale("log", base=2)
@@ -581,52 +811,67 @@ def plot_budgets(png: Path, split_res: dict, title: str, seconds_per_row: float 
     return Path(png)
 
 
+def _ci(v: dict) -> str:
+    return f"[{v['ci95'][0]:+.1f}, {v['ci95'][1]:+.1f}]"
+
+
 def report(results: dict, out: Path) -> str:
-    """results.json, results.csv (commit in its first line), one PNG per test split, table.txt."""
+    """results.json, results.csv (commit in its first line), one PNG per test split and teacher,
+    table.txt."""
     atomic_write_json(out / "results.json", results)
     sec = results["config"]["seconds_per_row"]
-    rows = [["split", "policy", "rows", "row", "value", "ci95_lo", "ci95_hi", "recording_h"]]
-    lines = [f"{results['arm']}: avg RRMSE % on the test splits against recorded rows "
-             f"({results['config']['seeds']} seeds; 95 % bootstrap intervals over poses and seeds)"]
-    for k, r in results["splits"].items():
-        lines.append(f"  {k}: " + ", ".join(f"{n} {v['value']:.1f}" for n, v in r["lines"].items()))
-        for n, v in r["lines"].items():
-            rows.append([k, n, "", "line", v["value"], *(v["ci95"] or ["", ""]), ""])
-        for pol, cur in r["curves"].items():
-            for b, v in cur.items():
-                for row in ("PKD", "ensemble"):
-                    rows.append([k, pol, b, row, v[row]["value"], *v[row]["ci95"], round(int(b) * sec / 3600, 3)])
-            lines.append(f"    {pol:>8}: " + "  ".join(
-                f"{b}: {v['ensemble']['value']:.1f} ({v['PKD']['value']:.1f})" for b, v in cur.items()))
-        for name, d in r["differences"].items():
-            lines.append(f"    {name} (ensemble): " + "  ".join(
-                f"{b}: {v['ensemble']['value']:+.1f} [{v['ensemble']['ci95'][0]:+.1f}, {v['ensemble']['ci95'][1]:+.1f}]"
-                for b, v in d.items()))
-        t = results["targets"].get(k, {})
-        if "planned_within" in t:
-            w = t["planned_within"]
-            lines.append(f"    target: planned within 0.5 of {t['reference']} ({t['reference_value']:.1f}) with <= 128 rows: "
-                         f"{'met' if w['met'] else 'missed'} (best {w['value']:.1f} at {w['budget']} rows, "
-                         f"{w['minus_reference']:+.1f})")
-        if t.get("smallest_budget_within"):
-            lines.append("    smallest budget within 0.5 of the full-grid PKD ensemble: " + ", ".join(
-                f"{p} {b if b is not None else 'none'}" for p, b in t["smallest_budget_within"].items()))
-        if "planned_vs_random" in t:
-            v = t["planned_vs_random"]
-            lines.append(f"    target: planned no worse than random at every budget <= 256: "
-                         f"{'met' if v['no_worse_everywhere'] else 'missed'}; interval below 0 at "
-                         f"{v['better_with_interval_at'] or 'no budget'}")
-        plot_budgets(out / f"pose_efficiency_{k}.png", r, f"{results['arm']}: test split {k}, PKD by recording policy", sec)
-    for key, t in results["timing"].items():
-        lines.append(f"  time {key:>12}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s")
+    rows = [["split", "teacher", "policy", "rows", "row", "value", "ci95_lo", "ci95_hi", "replicates", "recording_h"]]
+    lines = [f"{results['arm']}: avg RRMSE % on the test splits against distinct recorded rows "
+             f"({results['config']['seeds']} seeds on the same rows per cell, {results['config']['replicates']} "
+             f"replicates of the random rows; 95 % bootstrap intervals over replicates, poses and seeds); "
+             f"per policy and budget: ensemble (PKD) [the rows' teacher]"]
+    for k, per_teacher in results["splits"].items():
+        for t, r in per_teacher.items():
+            lines.append(f"  {k}, teacher {t}: " + ", ".join(f"{n} {v['value']:.1f}" for n, v in r["lines"].items()))
+            for n, v in r["lines"].items():
+                rows.append([k, t, n, "", "line", v["value"], *(v["ci95"] or ["", ""]), "", ""])
+            for pol, cur in r["curves"].items():
+                for b, v in cur.items():
+                    for row, x in v.items():
+                        rows.append([k, t, pol, b, row, x["value"], *x["ci95"], x["replicates"],
+                                     round(int(b) * sec / 3600, 3)])
+                lines.append(f"    {pol:>9}: " + "  ".join(
+                    f"{b}: {v['ensemble']['value']:.1f} ({v['PKD']['value']:.1f})"
+                    + (f" [{v['PTM']['value']:.1f}]" if "PTM" in v else "") for b, v in cur.items()))
+            for name, d in r["differences"].items():
+                lines.append(f"    {name} (ensemble): " + "  ".join(
+                    f"{b}: {v['ensemble']['value']:+.1f} {_ci(v['ensemble'])}" for b, v in d.items()))
+            tg = results["targets"].get(k, {}).get(t, {})
+            if "planned_within" in tg:
+                w = tg["planned_within"]
+                lines.append(f"    target: planned within 0.5 of {tg['reference']} ({tg['reference_value']:.1f}) with "
+                             f"<= 128 rows: {'met' if w['met'] else 'missed'} (best {w['value']:.1f} at {w['budget']} "
+                             f"rows, {w['minus_reference']:+.1f})")
+            if tg.get("smallest_budget_within"):
+                lines.append("    smallest budget within 0.5 of the full-grid PKD ensemble: " + ", ".join(
+                    f"{p} {b if b is not None else 'none'}" for p, b in tg["smallest_budget_within"].items()))
+            if "planned_vs_random" in tg:
+                v = tg["planned_vs_random"]
+                lines.append(f"    target: planned no worse than random at every budget <= 256: "
+                             f"{'met' if v['no_worse_everywhere'] else 'missed'}; interval below 0 at "
+                             f"{v['better_with_interval_at'] or 'no budget'}")
+            plot_budgets(out / f"pose_efficiency_{k}_{t}.png", r,
+                         f"{results['arm']}: test split {k}, teacher {t}, PKD by recording policy", sec)
+    for key, tm in results["timing"].items():
+        lines.append(f"  time {key:>22}: compile {tm['compile_s']:.1f} s, run {tm['run_s']:.1f} s")
     atomic_write_csv(out / "results.csv", rows, commit_comment(results.get("provenance", {})))
     return write_table(out, lines)
+
+
+def _cell_summary(c: dict) -> dict:
+    keep = ("policy", "teacher", "replicate", "budget", "distinct_rows", "teacher_info", "same_as")
+    return {f: c[f] for f in keep if f in c}
 
 
 def run(src: Source, pc: PoseConfig, out: str | Path, argv=None, recompute: bool = False,
         reference: dict | None = None, seconds_per_row: float = SECONDS_PER_ROW) -> dict:
     """The whole study on one source: cells (resumable, ``out/cells``) -> intervals -> report,
-    plus the planned rows of the smallest budgets as a CSV (degrees) and a PNG."""
+    plus the planned rows of the smallest budgets per teacher as a CSV (degrees) and a PNG."""
     t0 = time.time()
     prov = provenance(argv, src.inputs)   # taken at the start: the code this run loaded
     out = Path(out)
@@ -635,22 +880,26 @@ def run(src: Source, pc: PoseConfig, out: str | Path, argv=None, recompute: bool
     done, order, planned = cells(pp, out, recompute)
     splits = assemble(pp, done, out, reference)
     results = {"arm": src.name, "kind": src.kind, "splits": splits,
-               "targets": {k: targets(v) for k, v in splits.items()},
+               "targets": {k: {t: targets(v) for t, v in per.items()} for k, per in splits.items()},
+               "cells": {k: _cell_summary(c) for k, c in done.items()},
                "timing": {k: done[k]["timing"] for k in order},
                "stop_epoch": {k: done[k]["stop_epoch"] for k in order},
-               "config": {**pp.base, **pc._asdict(), "seconds_per_row": seconds_per_row,
+               "config": {**pp.base, **pc._asdict(), "ptm": src.ptm_info, "seconds_per_row": seconds_per_row,
                           "pool_rows": len(_ok_rows(src.grid)), "tests": list(src.tests),
+                          "replicates_per_policy": {p: replicates_of(src, pc, p) for p in pc.policies},
                           "device": str(jax.devices()[0])},
                "cell_commits": cell_commits(done)}
-    for b, rec in sorted(planned.items())[:3]:
-        if src.kind == "pool":
-            idx = np.asarray(rec["index"], np.int64)
-            q, u = np.asarray(src.grid.q, np.float64)[idx], np.asarray(src.grid.u, np.float64)[idx]
-        else:
-            q, u = np.asarray(rec["q"], np.float64), np.asarray(rec["u"], np.float64)
-        write_plan(out / f"planned_{b}.csv", q, u, f"{src.name}: the planned policy's {b} rows, in planning order")
-        plot_plan(out / f"planned_{b}.png", np.asarray(src.grid.q, np.float64), q, src.limits,
-                  f"{src.name}: the planned {b} rows (grey: the grid)")
+    for t, per in planned.items():
+        for b, rec in sorted(per.items())[:3]:
+            if src.kind == "pool":
+                idx = np.asarray(rec["index"], np.int64)
+                q, u = np.asarray(src.grid.q, np.float64)[idx], np.asarray(src.grid.u, np.float64)[idx]
+            else:
+                q, u = np.asarray(rec["q"], np.float64), np.asarray(rec["u"], np.float64)
+            write_plan(out / f"planned_{t}_{b}.csv", q, u,
+                       f"{src.name}: the planned policy's {b} rows under the {t} teacher, in planning order")
+            plot_plan(out / f"planned_{t}_{b}.png", np.asarray(src.grid.q, np.float64), q, src.limits,
+                      f"{src.name}: the planned {b} rows, teacher {t} (grey: the grid)")
     results["wall_s"] = round(time.time() - t0, 1)
     results["provenance"] = prov
     report(results, out)
@@ -658,6 +907,8 @@ def run(src: Source, pc: PoseConfig, out: str | Path, argv=None, recompute: bool
     return results
 
 
-__all__ = ["BUDGETS", "POLICIES", "PoseConfig", "SECONDS_PER_ROW", "Source", "assemble", "cells", "grid_rows",
-           "members_path", "planned_next", "planned_rows", "planned_start", "plot_budgets", "prepare",
-           "random_rows", "real_source", "reference_from_results", "run", "targets", "twin_source", "walk_pattern"]
+__all__ = ["BUDGETS", "PAIRS", "POLICIES", "PoseConfig", "SECONDS_PER_ROW", "Source", "TEACHERS", "assemble",
+           "cell_teacher", "cells", "distinct_rows", "first", "grid_index_rows", "grid_rows", "members_path",
+           "planned_next", "planned_rows", "planned_start", "plot_budgets", "prepare", "random_rows",
+           "real_source", "reference_from_results", "replicates_of", "run", "spacefill_rows", "targets",
+           "teacher_predictions_of", "teacher_samples", "twin_source", "walk_pattern"]

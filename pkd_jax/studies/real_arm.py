@@ -25,35 +25,51 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax.deploy.settings import default_settings, settings_from_dvrk
 from pkd_jax.arms.mjcf import load_mjcf_arm
-from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData, load_arm_dir, read_limits_config
-from pkd_jax.recordings.dvrk_session import (SPLIT_RULE, TEST_SPLIT, DvrkSession, check_session, exclude_flagged,
-                                             read_session, session_splits)
-from pkd_jax.recordings.table import read_recordings
-from pkd_jax.core.files import read_json
-from pkd_jax.deploy.dvrk_json import (choose_export, dvrk_json_name, fit_error, max_difference, template_degrees,
-                                      write_dvrk_json)
 from pkd_jax.arms.mtm import MTM_LIMITS, MTML_TO_SIM
-from pkd_jax.deploy.export import export_ensemble
-from pkd_jax.deploy.numpy_model import load_model
-from pkd_jax.experiment.learners import (CONFIRMED_BLIND, Learner, Profile, cell_spec, learner, learners, train_grid,
-                                        uses_teacher)
-from pkd_jax.experiment.protocols import REAL
+from pkd_jax.core.files import read_json
 from pkd_jax.core.metrics import rrmse
-from pkd_jax.experiment.plots import band_along, bars_per_joint, curves
-from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
-from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
-from pkd_jax.experiment.runner import describe_timing, repeat
-from pkd_jax.experiment.uncertainty import band, calibration_report, compare_bands, ensemble_spread, min_rows
-from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
-from pkd_jax.experiment.store import (CellStore, atomic_write_bytes, atomic_write_csv, atomic_write_json, cell_commits,
-                                     commit_comment, progress, provenance, run_cells, splits_digest, write_table)
-from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, training_split, validation_roles
-from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
-from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, ptm_predict, sample_ptm
 from pkd_jax.core.train import config_record, init_params
 from pkd_jax.core.types import JointLimits, Samples, Stats, encoded_dim, row_mask
+from pkd_jax.deploy.dvrk_json import choose_export, dvrk_json_name, fit_error, max_difference, template_degrees, write_dvrk_json
+from pkd_jax.deploy.export import export_ensemble
+from pkd_jax.deploy.numpy_model import load_model
+from pkd_jax.deploy.settings import default_settings, settings_from_dvrk
+from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
+from pkd_jax.experiment.learners import CONFIRMED_BLIND, Learner, Profile, cell_spec, learner, learners, train_grid, uses_teacher
+from pkd_jax.experiment.plots import band_along, bars_per_joint, curves
+from pkd_jax.experiment.protocols import REAL
+from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
+from pkd_jax.experiment.runner import describe_timing, repeat
+from pkd_jax.experiment.store import (
+    CellStore,
+    atomic_write_bytes,
+    atomic_write_csv,
+    atomic_write_json,
+    cell_commits,
+    commit_comment,
+    progress,
+    provenance,
+    run_cells,
+    splits_digest,
+    write_table,
+)
+from pkd_jax.experiment.uncertainty import band, calibration_report, compare_bands, ensemble_spread, min_rows
+from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData, load_arm_dir, read_limits_config
+from pkd_jax.recordings.dvrk_session import (
+    SPLIT_RULE,
+    TEST_SPLIT,
+    DvrkSession,
+    check_session,
+    exclude_flagged,
+    read_session,
+    session_splits,
+)
+from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
+from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, training_split, validation_roles
+from pkd_jax.recordings.table import read_recordings
+from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
+from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, ptm_predict, sample_ptm
 
 ABLATION = {"none": (False, False), "input": (True, False), "output": (False, True)}
 """PKD with (normalise inputs, normalise outputs) switched off (Fig. 5b); "both" is PKD itself."""
@@ -310,10 +326,10 @@ def train_cell(st: RealStudy, ln: Learner, spec: tuple, out: Path) -> dict:
     and the two validation parts); the members kept beside the cell (:func:`members_path`)."""
     cfg, hp, grid = spec
     sets = {**st.tests, VALID: st.valid, SELECT: st.select}
-    err, verr, pred, res, t = train_grid(cfg, hp, grid, st.init_keys, repeat(st.train, st.rc.seeds), repeat(st.valid, st.rc.seeds),
-                                         sets, st.revolute, st.ptm_sets if uses_teacher(ln) else None,
-                                         st.theta if ln.residual else None, st.psi, chunk=st.rc.chunk,
-                                         group=st.rc.group)
+    err, verr, pred, res, t = train_grid(cfg, hp, grid, st.init_keys, repeat(st.train, st.rc.seeds),
+                                         repeat(st.valid, st.rc.seeds), sets, st.revolute,
+                                         st.ptm_sets if uses_teacher(ln) else None,
+                                         st.theta if ln.residual else None, st.psi, chunk=st.rc.chunk, group=st.rc.group)
     save_members(members_path(out, ln.name), res, pred)
     pick = choose_on_valid(verr)
     cell = {"rows": {k: grid_rows(err[k], verr, pred[k], s) for k, s in sets.items()}, "timing": t,

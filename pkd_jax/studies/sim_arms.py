@@ -82,7 +82,7 @@ def mjcf_arm(a: ArmChoice) -> tuple[sim.SimArm, DisturbanceRatios | None, object
 
 
 def _limits_record(lim) -> dict:
-    deg = lambda x: np.degrees(np.asarray(x, np.float64)).round(6).tolist()  # noqa: E731
+    deg = lambda x: np.degrees(np.asarray(x, np.float64)).round(6).tolist()
     rec = {"lower_deg": deg(lim.lower), "upper_deg": deg(lim.upper)}
     if lim.coupling is not None:
         rec["coupling"] = {"joints": list(lim.coupling), "lower_deg": float(np.degrees(lim.coupling_lower)),
@@ -193,4 +193,5 @@ def check_mjcf_options(ap, a) -> None:
 
 
 
-__all__ = ["ArmChoice", "add_mjcf_options", "arm_inputs", "check_mjcf_options", "DEFAULT_ARM", "NAMED", "RATIO_OPTIONS", "SimSetup", "mjcf_arm", "mjcf_setup", "setup"]
+__all__ = ["ArmChoice", "add_mjcf_options", "arm_inputs", "check_mjcf_options", "DEFAULT_ARM", "NAMED", "RATIO_OPTIONS",
+           "SimSetup", "mjcf_arm", "mjcf_setup", "setup"]

@@ -25,7 +25,7 @@ the vertical joint 1, e.g. link 1 of an arm whose first axis is vertical) are dr
 whose centre of mass is only seen in combination with the next link's): the least squares of
 ``teacher.identify`` is then rank deficient, and its small ridge (1e-9 on column-normalised
 regressors) picks one of the equivalent solutions: predictions are unaffected
-(``tests/test_arm7.py`` checks that pure gravity is reproduced to < 1e-3 RRMSE). Pass
+(``tests/arms/test_arm7.py`` checks that pure gravity is reproduced to < 1e-3 RRMSE). Pass
 ``independent=True`` to keep only a maximal independent subset of the columns (pivoted QR of
 the regressor at random configurations), i.e. a set of base parameters.
 """

@@ -132,7 +132,7 @@ def _forward_kinematics(links: tuple[_Link, ...], q):
     turns the frame by q - qpos0 about its axis through its anchor; unused joints at qpos0)."""
     xs, rs = [], []
     for link in links:
-        c = lambda a: jnp.asarray(a, q.dtype)  # noqa: E731
+        c = lambda a: jnp.asarray(a, q.dtype)
         xp, rp = (c(link.parent_pos), c(link.parent_mat)) if link.parent < 0 else (xs[link.parent], rs[link.parent])
         x, r = xp + rp @ c(link.pos), rp @ c(link.mat)
         for i, q0, axis, anchor in link.joints:

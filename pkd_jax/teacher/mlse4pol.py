@@ -41,7 +41,7 @@ def psi_mtm(q: jnp.ndarray, xp=jnp) -> jnp.ndarray:
 def gravity_regressor(q: jnp.ndarray, psi=psi_mtm) -> jnp.ndarray:
     """(..., n, 10): g * dpsi/dq, transposed so that tau_g = regressor @ theta_g."""
     jac = jax.jacfwd(psi)
-    f = lambda x: GRAVITY * jac(x).T  # noqa: E731  (K, n) -> (n, K)
+    f = lambda x: GRAVITY * jac(x).T  # K, n) -> (n, K
     flat = q.reshape(-1, q.shape[-1])
     return jax.vmap(f)(flat).reshape(q.shape + (-1,))
 
@@ -120,7 +120,7 @@ def identify(q, u, tau, mask=None, degrees=None, ridge: float = 1e-9, psi=psi_mt
     x = np.linalg.solve(lhs, an.T @ b) / scale
     tp = x[k:k + n * (DEGREE + 1)].reshape(n, DEGREE + 1)
     tn = x[k + n * (DEGREE + 1):].reshape(n, DEGREE + 1)
-    f32 = lambda z: jnp.asarray(z, jnp.float32)  # noqa: E731
+    f32 = lambda z: jnp.asarray(z, jnp.float32)
     return PTMParams(f32(x[:k]), f32(tp * cols), f32(tn * cols))
 
 
@@ -177,7 +177,7 @@ def from_dvrk_json(path: str | Path) -> PTMParams:
     pos, neg = vec["gc_dynamic_params_pos"], vec["gc_dynamic_params_neg"]
     if not np.allclose(pos[:N_GRAVITY], neg[:N_GRAVITY], rtol=1e-9, atol=1e-12):
         raise ValueError(f"{path}: the gravity parameters (first 10) of gc_dynamic_params_pos and _neg differ")
-    f32 = lambda z: jnp.asarray(z, jnp.float32)  # noqa: E731
+    f32 = lambda z: jnp.asarray(z, jnp.float32)
     return PTMParams(f32(pos[:N_GRAVITY]), f32(pos[N_GRAVITY:].reshape(6, DEGREE + 1)),
                      f32(neg[N_GRAVITY:].reshape(6, DEGREE + 1)))
 

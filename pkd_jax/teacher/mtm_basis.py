@@ -4,8 +4,6 @@ whose weighted sum is the arm's potential energy over g. Written once for any ar
 complex-step derivative), so this module imports numpy only."""
 from __future__ import annotations
 
-import numpy as np
-
 N_GRAVITY = 10
 """Number of lumped gravity parameters theta_g (columns of psi)."""
 

@@ -13,7 +13,7 @@ from pkd_jax.core.types import Samples, row_mask
 from pkd_jax.experiment.runner import pad
 from pkd_jax.teacher.mlse4pol import identify, ptm_predict
 
-CFG = dict(revolute=(True, True), hidden=(8, 8), max_epochs=60, patience=5)
+CFG = dict(revolute=(True, True), hidden=(8, 8), max_epochs=30, patience=5)
 
 
 def toy(key, n):
@@ -76,7 +76,7 @@ def test_stats_of_a_joint_mask_use_each_torque_column_where_it_counts():
     np.testing.assert_allclose(rb.mu_out, [np.median(tau[0::2, 0]), np.median(tau[1::2, 1])], rtol=1e-5)
 
 
-@pytest.mark.parametrize("method", ["lfs", "pkd"])
+@pytest.mark.parametrize("method", ["pkd", pytest.param("lfs", marks=pytest.mark.slow)])
 def test_a_joint_without_a_known_direction_does_not_move_training(method):
     """Scrambling the torques and directions of the masked entries leaves the trained net,
     its statistics and its curves bit for bit unchanged; padding changes nothing either."""

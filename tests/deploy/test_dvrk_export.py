@@ -11,8 +11,7 @@ import pytest
 
 from pkd_jax.core.sampling import make_limits, sample_q, sample_u
 from pkd_jax.core.types import Samples
-from pkd_jax.deploy.dvrk_json import (choose_export, fit_error, fit_mlse4pol, fit_towards, max_difference,
-                                      write_dvrk_json)
+from pkd_jax.deploy.dvrk_json import choose_export, fit_error, fit_mlse4pol, fit_towards, max_difference, write_dvrk_json
 from pkd_jax.teacher.mlse4pol import PTMParams, design_matrix, from_dvrk_json, gravity_regressor, identify
 
 # MTML_34863's dataCollection_config_customized.json (degrees)

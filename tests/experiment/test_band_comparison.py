@@ -118,10 +118,10 @@ def test_d_constant_bands_cover_the_level_on_exchangeable_data():
         assert lo <= 0.9 <= hi, (name, b["coverage_avg"], lo, hi)
         np.testing.assert_allclose(b["coverage_per_joint"], 0.9, atol=0.035)
         # the bootstrap interval has the binomial width: 2 * 1.96 * sqrt(.9 * .1 / 1000) = 0.037
-        widths = [h - l for l, h in b["coverage_per_joint_ci95"]]
+        widths = [hi - lo for lo, hi in b["coverage_per_joint_ci95"]]
         assert 0.025 < min(widths) and max(widths) < 0.05, widths
-        for (l, h), c in zip(b["coverage_per_joint_ci95"], b["coverage_per_joint"]):
-            assert l <= c <= h
+        for (lo, hi), c in zip(b["coverage_per_joint_ci95"], b["coverage_per_joint"]):
+            assert lo <= c <= hi
 
 
 def test_e_scrambling_the_test_torques_leaves_the_selection_scales_alone():

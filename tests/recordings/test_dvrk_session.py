@@ -9,13 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.io as sio
-from conftest import REPO
 
+from conftest import REPO
 from pkd_jax.recordings import dvrk_session as D
+from synthetic_session import POSES, RANGE, write_session
 
 SESSION = Path(os.environ.get("PKD_DATA", REPO.parent / "shared" / "data" / "dfnn4gcc")).parent / "dvrk-gc"
-
-from synthetic_session import POSES, RANGE, write_session
 
 
 def rewrite(path: Path, rel: str, **changes) -> Path:

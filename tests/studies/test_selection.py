@@ -8,12 +8,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax.studies import real_arm as realstudy
-from pkd_jax.studies import data_efficiency as simstudy
 from pkd_jax.arms import sim
+from pkd_jax.experiment.results import select_on_valid
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir
 from pkd_jax.recordings.splits import pick_splits
-from pkd_jax.experiment.results import select_on_valid
+from pkd_jax.studies import data_efficiency as simstudy
+from pkd_jax.studies import real_arm as realstudy
 from synthetic_arm import write_arm
 
 
@@ -41,6 +41,7 @@ def _selection_run(arm, tmp_path):
     return st, realstudy.assemble(st, cells, done, out=tmp_path)
 
 
+@pytest.mark.slow
 def test_real_arm_selection_ignores_the_test_splits(tmp_path):
     """Every test-split torque scrambled before the study runs: the same selection (row and
     scores), other test numbers."""
@@ -63,8 +64,8 @@ def test_real_arm_selection_ignores_the_test_splits(tmp_path):
 
 
 def test_the_two_validation_roles_partition_the_recording():
-    from pkd_jax.recordings.splits import validation_roles
     from pkd_jax.core.types import Samples
+    from pkd_jax.recordings.splits import validation_roles
     s = Samples(jnp.zeros((7, 2)), jnp.zeros((7, 2)), jnp.zeros((7, 2)), jnp.asarray([1, 1, 0, 1, 1, 1, 1.0]))
     early, select = validation_roles(s)
     assert np.asarray(early.mask).tolist() == [1, 0, 0, 0, 1, 0, 1]
@@ -73,6 +74,7 @@ def test_the_two_validation_roles_partition_the_recording():
         validation_roles(s._replace(mask=jnp.asarray([1, 0, 1, 0, 1, 0, 1.0])))
 
 
+@pytest.mark.slow
 def test_simulated_selection_ignores_the_test_set(tmp_path):
     sc = simstudy.StudyConfig(seeds=2, sizes=(5, 20), T_p=200, max_epochs=4, test=100, dense=400, pool=20,
                               beyond=True, chunk=None, learners=("LfS", "PKD", "residual"))

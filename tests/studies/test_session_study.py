@@ -62,7 +62,7 @@ def test_the_session_study_chooses_on_held_out_sweeps_only(session, tmp_path):
 
 
 def test_a_session_of_another_arm_is_refused(session, tmp_path):
-    from synthetic_arm import write_arm          # a DFNN4GCC folder of a synthetic arm
+    from synthetic_arm import write_arm  # a DFNN4GCC folder of a synthetic arm
     arm = write_arm(tmp_path / "data")
     with pytest.raises(ValueError, match="the session .* is of MTMR_12345, the arm folder of"):
         real_arm.run(arm, CFG, tmp_path / "out", session=session)

@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 
 from pkd_jax.core.sampling import make_limits, sample_q, sample_u
-from pkd_jax.experiment.protocols import PKD_PAPER, PKD_REF
+from pkd_jax.core.types import Samples
+from pkd_jax.experiment.protocols import PKD_PAPER
 from pkd_jax.studies.data_efficiency import n_valid, stack_runs
 from pkd_jax.teacher.bias import avg_rrmse, perturb, teacher_of_bias
 from pkd_jax.teacher.mlse4pol import PTMParams, ptm_predict
-from pkd_jax.core.types import Samples
-
 
 LIM = make_limits([-40, -14, -34, -80, -85, -40], [40, 45, 34, 190, 175, 40], (1, 2), -11, 41)
 
@@ -95,6 +94,7 @@ def test_teacher_of_bias_hits_the_target_and_zero_scale_is_identity():
     assert scale > 0 and abs(got - 0.25) < 1e-3 and abs(avg_rrmse(th2, ref) - got) < 1e-9
 
 
+@pytest.mark.slow
 def test_data_efficiency_smoke_and_resume(tmp_path, capsys, sweep):
     data_efficiency = sweep("data_efficiency")
     args = ["--out", str(tmp_path), "--seeds", "2", "--sizes", "5", "20", "--teacher-samples", "200",
@@ -143,13 +143,14 @@ def _file_rrmse(m, s) -> float:
     return 100 * np.sqrt(np.mean((pred - tau) ** 2, 0) / np.mean(tau ** 2, 0)).mean()
 
 
+@pytest.mark.slow
 def test_real_mtm_smoke(tmp_path, data_dir, sweep):
     real_mtm = sweep("real_mtm")
     res = real_mtm.main(["--arm-dir", str(data_dir / "MTML_34863"), "--out", str(tmp_path), "--seeds", "2",
                          "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation", "--draws", "200",
                          "--export", str(tmp_path / "model")])
-    from pkd_jax.recordings.dfnn4gcc import load_arm_dir
     from pkd_jax.deploy.numpy_model import load_model
+    from pkd_jax.recordings.dfnn4gcc import load_arm_dir
     for split in ("N40", "N400"):
         for m in ("PTM", "LfS", "PKD"):
             r = res["rrmse"][split][m]
@@ -172,12 +173,13 @@ def test_real_mtm_smoke(tmp_path, data_dir, sweep):
         assert abs(got - res["rrmse"]["N40"]["PTM"]["avg_mean"]) < 0.05
 
 
+@pytest.mark.slow
 def test_the_exported_file_reproduces_each_kind_of_row(tmp_path, data_dir):
     """export_selected for an ensemble on the PTM (residual-ensemble), a per-seed row (PKD: its
     seed best on the early-stopping rows) and the PTM itself: the numpy file's test RRMSE equals
     the row's figure (ensemble, PTM) or that seed's (per-seed row)."""
-    from pkd_jax.recordings.dfnn4gcc import load_arm_dir
     from pkd_jax.deploy.numpy_model import load_model
+    from pkd_jax.recordings.dfnn4gcc import load_arm_dir
     from pkd_jax.studies import real_arm
     arm = load_arm_dir(data_dir / "MTML_34863")
     rc = real_arm.RealConfig(seeds=2, T_p=300, max_epochs=3, ablation=False, beyond=True, chunk=None,
@@ -210,6 +212,7 @@ def test_the_exported_file_reproduces_each_kind_of_row(tmp_path, data_dir):
         assert row in res["selection"]["scores"] and row not in res["selection"]["fenced"]
 
 
+@pytest.mark.slow
 def test_data_efficiency_beyond_rows(tmp_path, sweep):
     data_efficiency = sweep("data_efficiency")
     res = data_efficiency.main(["--out", str(tmp_path), "--seeds", "2", "--sizes", "5", "20", "--teacher-samples",
@@ -231,12 +234,13 @@ def test_data_efficiency_beyond_rows(tmp_path, sweep):
     assert t["ensemble"]["avg_std"] == [0.0, 0.0]
 
 
+@pytest.mark.slow
 def test_a_changed_data_file_recomputes_the_cells_and_says_why(tmp_path, capsys):
     """The real-arm study on a synthetic arm, resumed: with the same files every cell is reused;
     after one training file changes, every cell is recomputed and the progress line names the
     input; results.json lists the commits of its cells."""
-    from synthetic_arm import TRAIN, write_arm
     from pkd_jax.studies import real_arm
+    from synthetic_arm import TRAIN, write_arm
     arm_dir = write_arm(tmp_path / "data")
     rc = real_arm.RealConfig(seeds=1, T_p=100, max_epochs=3, ablation=False, learners=("LfS",), draws=100)
     real_arm.run(arm_dir, rc, tmp_path / "out")

@@ -139,8 +139,8 @@ def stack_payloads(controllers: Sequence[Controller], dtype) -> tuple:
     architecture along their member axis); stacked on the host."""
     out = []
     dt = jnp.dtype(dtype)
-    host = lambda tree: jax.tree.map(lambda x: np.asarray(x, dt), tree)  # noqa: E731
-    dev = lambda tree: jax.tree.map(jnp.asarray, tree)  # noqa: E731
+    host = lambda tree: jax.tree.map(lambda x: np.asarray(x, dt), tree)
+    dev = lambda tree: jax.tree.map(jnp.asarray, tree)
     for (kind, _), idx in model_groups(controllers).items():
         if kind == KIND_PTM:
             out.append(dev(jax.tree.map(lambda *x: np.stack(x), *[host(controllers[i].params) for i in idx])))

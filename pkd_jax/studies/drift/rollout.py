@@ -30,17 +30,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax.core.jaxutil import compile_and_run
-from pkd_jax.deploy import controller
 from pkd_jax.arms import mjxutil
-from pkd_jax.studies.drift.controllers import Controller, controller_torques, stack_payloads
 from pkd_jax.arms.dynamics import Dynamics, make_dynamics, physics_step, terms
 from pkd_jax.arms.kinematics import tip_motion
 from pkd_jax.arms.mtm import MTM_DH
-from pkd_jax.core.sampling import make_limits, sample_q
 from pkd_jax.arms.sim import SimArm
-from pkd_jax.teacher.mlse4pol import psi_mtm
+from pkd_jax.core.jaxutil import compile_and_run
+from pkd_jax.core.sampling import make_limits, sample_q
 from pkd_jax.core.types import JointLimits
+from pkd_jax.deploy import controller
+from pkd_jax.studies.drift.controllers import Controller, controller_torques, stack_payloads
+from pkd_jax.teacher.mlse4pol import psi_mtm
 
 
 class DriftConfig(NamedTuple):
@@ -300,7 +300,7 @@ def run_drift(arm: SimArm, q_ready, q_test, controllers: Sequence[Controller], s
     p = q_test.shape[0]
     settings = controller.check_settings(settings, arm.n)
     reps = [c.members for c in controllers]
-    tile = lambda x: jnp.asarray(np.concatenate([np.tile(np.asarray(x, dt), (r, 1)) for r in reps]))  # noqa: E731
+    tile = lambda x: jnp.asarray(np.concatenate([np.tile(np.asarray(x, dt), (r, 1)) for r in reps]))
     run = _rollout_fn(dyn, cfg, controllers, p, settings, limits, tuple(revolute), env_batch, psi)
     args = (stack_payloads(controllers, dt), tile(q_ready), tile(q_test))
     outputs, timing = _compile_and_run(run, args, cfg, env_batch)
@@ -317,7 +317,7 @@ def summarise_drift(res: DriftResult, name: str, mask: np.ndarray | None = None)
     tmm = res.tip_mm[name][:, m].reshape(-1)
     tdg = res.tip_deg[name][:, m].reshape(-1)
     uns = res.unsafe[name][:, m].reshape(-1)
-    rnd = lambda x: round(float(x), 4)  # noqa: E731
+    rnd = lambda x: round(float(x), 4)
     return {
         "joint_drift_deg_mean": [rnd(x) for x in dd.mean(0)],
         "joint_drift_deg_std": [rnd(x) for x in dd.std(0)],

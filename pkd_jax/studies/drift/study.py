@@ -27,27 +27,34 @@ from pkd_jax.arms import registry, sim
 from pkd_jax.arms.dynamics import make_dynamics
 from pkd_jax.arms.kinematics import tip_pose_fn
 from pkd_jax.arms.mtm import MTM_DH, MTML_TO_SIM
-from pkd_jax.core.sampling import within
-from pkd_jax.deploy.numpy_model import load_model
-from pkd_jax.deploy.settings import CONTROL_PERIOD, default_settings, with_limits
-from pkd_jax.experiment.plots import bars_per_joint
-from pkd_jax.recordings.dfnn4gcc import load_drift_points
-from pkd_jax.studies.drift.controllers import exact_model, gravity_only, net_controller, ptm_controller
-from pkd_jax.studies.drift.rollout import (DriftConfig, DriftResult, random_drift_points, run_drift,
-                                           summarise_drift)
-from pkd_jax.studies.sim_arms import ArmChoice, arm_inputs, mjcf_setup
-from pkd_jax.deploy.export import export_model
-from pkd_jax.experiment.learners import cell_spec, learner, train_grid
-from pkd_jax.experiment.results import choose_on_valid
-from pkd_jax.experiment.runner import describe_timing, stack, train_many
-from pkd_jax.core.sampling import grid_configurations, sample_q, sample_u
-from pkd_jax.experiment.protocols import SIM
-from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
-from pkd_jax.experiment.store import (CellStore, atomic_write_csv, atomic_write_json, cell_commits, commit_comment,
-                                     progress, provenance, run_cells, write_table)
-from pkd_jax.teacher.mlse4pol import PTMParams, identify, psi_mtm, sample_ptm
+from pkd_jax.core.sampling import grid_configurations, sample_q, sample_u, within
 from pkd_jax.core.train import config_record, hyper
 from pkd_jax.core.types import Samples
+from pkd_jax.deploy.export import export_model
+from pkd_jax.deploy.numpy_model import load_model
+from pkd_jax.deploy.settings import CONTROL_PERIOD, default_settings, with_limits
+from pkd_jax.experiment.learners import cell_spec, learner, train_grid
+from pkd_jax.experiment.plots import bars_per_joint
+from pkd_jax.experiment.protocols import SIM
+from pkd_jax.experiment.results import choose_on_valid
+from pkd_jax.experiment.runner import describe_timing, stack, train_many
+from pkd_jax.experiment.store import (
+    CellStore,
+    atomic_write_csv,
+    atomic_write_json,
+    cell_commits,
+    commit_comment,
+    progress,
+    provenance,
+    run_cells,
+    write_table,
+)
+from pkd_jax.recordings.dfnn4gcc import load_drift_points
+from pkd_jax.studies.drift.controllers import exact_model, gravity_only, net_controller, ptm_controller
+from pkd_jax.studies.drift.rollout import DriftConfig, DriftResult, random_drift_points, run_drift, summarise_drift
+from pkd_jax.studies.sim_arms import ArmChoice, arm_inputs, mjcf_setup
+from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
+from pkd_jax.teacher.mlse4pol import PTMParams, identify, psi_mtm, sample_ptm
 
 REVOLUTE = (True,) * 6
 """The simulated MTM's encoding (every joint revolute); an --mjcf arm has (True,) * arm.n."""
@@ -97,7 +104,7 @@ def make_data(arm, key, ts: TrainSetup, grid):
     q_rest, u_rest = jnp.concatenate(qs), jnp.concatenate(us)
     tau_rest = jnp.asarray(np.asarray(sim.holding_torque(arm, q_rest, u_rest), np.float32))
     noise = ts.noise or sim.NoiseLevels()
-    ones = lambda m: jnp.ones((m,), jnp.float32)  # noqa: E731
+    ones = lambda m: jnp.ones((m,), jnp.float32)
     trains, valids = [], []
     for s in range(ts.seeds):
         k = jax.random.fold_in(jax.random.fold_in(key, 2), s)
@@ -201,13 +208,14 @@ def train_cell(name: str, spec, theta: PTMParams, data, key, ts: TrainSetup, arm
     settings0, _ = default_settings(arm.n)
     files = []
     for s in range(ts.seeds):
-        pick = lambda tree: jax.tree.map(lambda x: x[s], tree)  # noqa: E731
+        pick = lambda tree: jax.tree.map(lambda x: x[s], tree)
         extra = {} if choice is None else {"grid_entry": grid[int(choice[s])]}
         if learner(name).residual:
             extra["residual_of"] = "teacher PTM theta in OUT/cells (teacher), add PTM+- to the net's tau+-"
         f = export_model(out / "models" / f"{name}_seed{s}.npz", pick(res.params), pick(res.stats),
                          revolute_of(arm), arm.limits, settings0,
-                         {"arm": "simulated MTM" if ts.arm_id is None else ts.arm_id, "method": name, "seed": s, "cfg": cfg._asdict(), "hyper": hp,
+                         {"arm": "simulated MTM" if ts.arm_id is None else ts.arm_id, "method": name, "seed": s,
+                          "cfg": cfg._asdict(), "hyper": hp,
                           **extra, "best_epoch": int(res.best_epoch[s]), "stop_epoch": int(res.stop_epoch[s])})
         files.append(str(f))
     progress(f"{name}: {describe_timing(t)}, epochs "
@@ -245,7 +253,7 @@ def train_all(store: CellStore, arm, key, ts: TrainSetup, out: Path, timing: dic
         return train_cell(n, specs[n], theta, data(), key, ts, arm, out, psi)
 
     cells = [("teacher", t_conf)] + [(f"train_{n}", confs[n]) for n in specs]
-    what = lambda k: ("teacher" if k == "teacher" else  # noqa: E731
+    what = lambda k: ("teacher" if k == "teacher" else
                       f"{ts.seeds} seeds on the {2 * ts.grid_per_joint ** int(arm.n)}-point grid, one call")
     done = run_cells(store, cells, compute, what, recompute=recompute)
     return done["teacher"], {n: done[f"train_{n}"] for n in specs}
@@ -361,7 +369,7 @@ def rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a, psi=psi_mtm
 
 def result_of(cell: dict) -> DriftResult:
     """The DriftResult (without positions) of a stored rollout cell."""
-    arr = lambda f, dtype=None: {n: np.asarray(v, dtype) for n, v in cell[f].items()}  # noqa: E731
+    arr = lambda f, dtype=None: {n: np.asarray(v, dtype) for n, v in cell[f].items()}
     return DriftResult(
         q0={}, q_end={}, drift_deg=arr("drift_deg"), tip_mm=arr("tip_mm"), tip_deg=arr("tip_deg"),
         unsafe=arr("unsafe", bool), vmax=arr("vmax"),
@@ -426,7 +434,7 @@ def run(a: DriftStudyConfig, out: str | Path, argv=None, recompute: bool = False
               "settings": {k: np.asarray(v).tolist() for k, v in settings._asdict().items()}}
     if arm_id is not None:
         r_conf["arm_id"] = arm_id
-    roll = lambda _: rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a, psi, tip,  # noqa: E731
+    roll = lambda _: rollout_cell(arm, ready, q_test, controllers, settings, dcfg, a, psi, tip,
                                   choice.mjcf is not None)
     cell = run_cells(store, [("rollout", r_conf)], roll, recompute=recompute)["rollout"]
     timing["rollout"] = cell["timing"]

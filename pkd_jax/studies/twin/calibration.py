@@ -46,8 +46,7 @@ from pkd_jax.core.sampling import grid_configurations, sample_q, sample_u
 from pkd_jax.core.types import Samples
 from pkd_jax.recordings.dfnn4gcc import ArmData
 from pkd_jax.recordings.splits import pick_splits
-from pkd_jax.teacher.mlse4pol import (DEGREE, ORDERS, RIDGES, PTMParams, design_matrix, from_dvrk_json,
-                                      ptm_predict)
+from pkd_jax.teacher.mlse4pol import DEGREE, ORDERS, RIDGES, PTMParams, design_matrix, from_dvrk_json, ptm_predict
 
 PAIR_TOL_DEG = 3.0
 """Two grid rows are one configuration visited twice if they are mutual nearest neighbours in q
@@ -153,7 +152,7 @@ def to_params(x: np.ndarray, n: int) -> PTMParams:
     """The coefficient vector of :func:`fit_on_valid` as PTMParams (float32)."""
     p1 = DEGREE + 1
     k = x.size - 2 * n * p1
-    f32 = lambda z: jnp.asarray(z, jnp.float32)  # noqa: E731
+    f32 = lambda z: jnp.asarray(z, jnp.float32)
     return PTMParams(f32(x[:k]), f32(x[k:k + n * p1].reshape(n, p1)), f32(x[k + n * p1:].reshape(n, p1)))
 
 
@@ -277,7 +276,7 @@ def targets(real: dict, rule: str = "best") -> dict:
     big = [a for a in arms if real[a]["valid_rows"] >= VALID_MIN_ROWS]
     if not big:
         raise ValueError(f"no real arm has a validation split of >= {VALID_MIN_ROWS} rows: {arms}")
-    mean = lambda k, names: np.mean([real[a][k] for a in names], 0).tolist()  # noqa: E731
+    mean = lambda k, names: np.mean([real[a][k] for a in names], 0).tolist()
     per_arm = {a: beyond_target(real[a], rule) for a in big}
     return {"d_ratio": mean("d_ratio", arms), "visit_ratio": mean("visit_ratio", arms), "arms": arms,
             "beyond_basis_valid": np.mean(list(per_arm.values()), 0).tolist(), "beyond_basis_arms": big,

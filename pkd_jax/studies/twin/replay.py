@@ -22,10 +22,10 @@ import jax
 import numpy as np
 
 from pkd_jax.arms import recorded_grid
-from pkd_jax.experiment.learners import cell_spec, learner, train_grid, uses_teacher
-from pkd_jax.experiment.runner import repeat
 from pkd_jax.core.metrics import rrmse
+from pkd_jax.experiment.learners import cell_spec, learner, train_grid, uses_teacher
 from pkd_jax.experiment.protocols import REAL
+from pkd_jax.experiment.runner import repeat
 from pkd_jax.experiment.store import progress
 from pkd_jax.recordings.dfnn4gcc import REVOLUTE
 from pkd_jax.studies.twin import calibration as cal
@@ -151,7 +151,7 @@ def compare(rp: dict | None, fig: dict, tolerance: float = TOLERANCE) -> dict:
         ratio = None if r is None or f is None else r["mean"] / f["mean"]
         out[m] = {"replay": r, "real": f, "ratio": ratio,
                   "within": None if ratio is None else bool(abs(ratio - 1) <= tolerance)}
-    below = lambda a, b: None if a is None or b is None else bool(a["mean"] < b["mean"])  # noqa: E731
+    below = lambda a, b: None if a is None or b is None else bool(a["mean"] < b["mean"])
     out["PKD_below_LfS"] = {"replay": below(out["PKD"]["replay"], out["LfS"]["replay"]),
                             "real": below(out["PKD"]["real"], out["LfS"]["real"])}
     out["tolerance"] = tolerance

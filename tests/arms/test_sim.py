@@ -109,6 +109,7 @@ def test_disturbance_couples_joints(arm):
         assert abs(d[i, j] - d[0, j]) > 1e-5, f"d of joint {j + 1} ignores joint {k + 1}"
 
 
+@pytest.mark.slow
 def test_gravity_cached_not_recompiled(arm, q64):
     with jax.enable_x64(True):
         sim.gravity(arm, jnp.asarray(q64[:50]))
@@ -124,6 +125,7 @@ def test_gravity_cached_not_recompiled(arm, q64):
         assert sim._terms_fn(changed, jnp.float64) is not fn
 
 
+@pytest.mark.slow
 def test_make_samples(arm):
     key = jax.random.key(7)
     s1 = sim.make_samples(arm, key, 100)
@@ -216,6 +218,7 @@ def test_bad_q(arm):
         sim.holding_torque(arm, q, np.zeros((3, 5)))
 
 
+@pytest.mark.slow
 def test_named_arms_ideal_is_the_packaged_mtm(arm):
     """``load_named("ideal")`` is bit-identical to ``load_arm()``; the twin keeps the gravity."""
     q = sample_q(jax.random.PRNGKey(11), 40, MTM_LIMITS)

@@ -2,32 +2,28 @@
 pkd_jax.arms.twin / registry, sweeps/calibrate_sim.py)."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.io as sio
 
-from pkd_jax.arms import recorded_grid
-from pkd_jax.studies.twin import calibration as cal
-from pkd_jax.studies.twin import replay as rpl
-from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
+from conftest import REPO
+from pkd_jax.arms import recorded_grid, twin
 from pkd_jax.arms.mtm import ARMS, MTM_LIMITS
-from pkd_jax.arms import twin
 from pkd_jax.arms.registry import load_named
 from pkd_jax.core.sampling import sample_q, sample_u
-from pkd_jax.teacher.mlse4pol import identify, ptm_predict
 from pkd_jax.core.types import Samples
+from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
+from pkd_jax.studies.twin import calibration as cal
+from pkd_jax.studies.twin import replay as rpl
+from pkd_jax.teacher.mlse4pol import identify, ptm_predict
 
-import jax
-
-REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data" / "dfnn4gcc"
 SCRIPT = REPO / "sweeps" / "calibrate_sim.py"
 
 
@@ -110,6 +106,7 @@ def test_grid_pattern_maps_rows_to_the_sim_grid():
         recorded_grid.grid_pattern(_fake_arm("MTMR_1", rng.uniform(-1, 1, (4 * len(g), 6)), np.ones((4 * len(g), 6))))
 
 
+@pytest.mark.slow
 def test_named_arms():
     assert ARMS == ("ideal", "twin")
     with pytest.raises(ValueError, match="unknown simulated arm 'nope'.*ideal"):
@@ -152,18 +149,8 @@ def test_beyond_basis_target_rules():
         cal.targets(real, "json")
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("calibrate_sim", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-needs_data = pytest.mark.skipif(not (DATA / "MTML_34863").is_dir(), reason="shared real data absent")
-
-
-@needs_data
-def test_packaged_twin_measures_as_its_derivation_expects():
+@pytest.mark.slow
+def test_packaged_twin_measures_as_its_derivation_expects(data_dir):
     """The packaged twin, simulated by MJX (pkd_jax.arms.registry -> sim) and measured like a real
     arm, has the rms_d / rms_tau that its twin.json's derivation computed in numpy from the ideal
     arm's terms (expected_d_ratio), within 3 % per joint, and the real arms' per-visit std /
@@ -171,7 +158,7 @@ def test_packaged_twin_measures_as_its_derivation_expects():
     the friction scale, the coupled term or the per-visit noise. The ideal arm, measured the same
     way, is off the d ratio by > 1.5x on J1-J3."""
     c = twin.constants()
-    idx, u = recorded_grid.grid_pattern(load_arm_dir(DATA / c["pattern_arm"]))
+    idx, u = recorded_grid.grid_pattern(load_arm_dir(data_dir / c["pattern_arm"]))
     got = {}
     for name in ("twin", "ideal"):
         named = load_named(name)
@@ -195,14 +182,14 @@ def _scrambled(arm: ArmData, names, seed: int = 0) -> ArmData:
     return arm._replace(splits=splits)
 
 
-@needs_data
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:MTMR_28002. no dataCollection")
-def test_derivation_never_reads_a_test_split():
+def test_derivation_never_reads_a_test_split(data_dir, sweep):
     """Every test-split torque of every real arm scrambled: the measurement's test-split numbers
     change, the derived twin (twin.json's dict) stays identical. The validation split scrambled
     instead: the twin's targets change (the derivation does read it). --quick sizes."""
-    quick = _script().QUICK
-    arms = [load_arm_dir(p) for p in cal.real_arm_dirs(DATA)]
+    quick = sweep("calibrate_sim").QUICK
+    arms = [load_arm_dir(p) for p in cal.real_arm_dirs(data_dir)]
     idx, u = recorded_grid.grid_pattern(arms[0])
     ideal = load_named("ideal").arm
 
@@ -258,7 +245,8 @@ def _cli(*args, timeout=600):
                           cwd=REPO)
 
 
-def test_cli_bad_input(tmp_path):
+@pytest.mark.slow
+def test_cli_bad_input(tmp_path, sweep):
     r = _cli("--data", str(tmp_path), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "no arm folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     arm = tmp_path / "MTML_1" / "real" / "random" / "N40" / "D6_SinCosInput" / "data"
@@ -270,7 +258,7 @@ def test_cli_bad_input(tmp_path):
     assert r.returncode == 2 and "'MTMX_9'" in r.stderr and "MTML_1" in r.stderr
     r = _cli("--data", str(tmp_path), "--out", str(tmp_path / "o"), "--sim", "robot")
     assert r.returncode == 2 and "'robot'" in r.stderr
-    main = _script().main          # the same errors in-process (run_cli makes each one line, exit 2)
+    main = sweep("calibrate_sim").main        # the same errors in-process (run_cli makes each one line, exit 2)
     for args, msg in ((("--leave-out", "MTMX_9"), "--leave-out 'MTMX_9' is not among"),
                       (("--leave-out", "MTML_1"), "leaves no real arm"),
                       (("--real-results", "MTML_1"), "expected ARM=FILE"),
@@ -280,8 +268,8 @@ def test_cli_bad_input(tmp_path):
             main(["--data", str(tmp_path), "--out", str(tmp_path / "o"), *args])
 
 
-@needs_data
-def test_quick_leave_out_run(tmp_path):
+@pytest.mark.slow
+def test_quick_leave_out_run(tmp_path, data_dir):
     """--quick --leave-out MTML_34863 on the two MTMLs: the twin is derived from MTML_41878 alone
     (its grid pattern too), the replay is compared with MTML_34863's own test splits: its json
     PTM measured from its recordings (README: 30.2 % on N400, 30.9 % on N40), LfS / PKD from the
@@ -292,7 +280,7 @@ def test_quick_leave_out_run(tmp_path):
     ref = tmp_path / "results.json"
     ref.write_text(json.dumps(fake))
     out = tmp_path / "o"
-    r = _cli("--data", str(DATA), "--out", str(out), "--quick", "--arm", "MTML_34863", "MTML_41878",
+    r = _cli("--data", str(data_dir), "--out", str(out), "--quick", "--arm", "MTML_34863", "MTML_41878",
              "--leave-out", "MTML_34863", "--real-results", f"MTML_34863={ref}")
     assert r.returncode == 0, r.stderr[-2000:]
     res = json.loads((out / "calibration.json").read_text())

@@ -7,8 +7,16 @@ import pytest
 
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.sampling import make_limits, sample_q, within
-from pkd_jax.teacher.mlse4pol import (PTMParams, from_dvrk_json, gravity_regressor, identify, psi_mtm,
-                             ptm_both, ptm_predict, sample_ptm)
+from pkd_jax.teacher.mlse4pol import (
+    PTMParams,
+    from_dvrk_json,
+    gravity_regressor,
+    identify,
+    psi_mtm,
+    ptm_both,
+    ptm_predict,
+    sample_ptm,
+)
 
 LIM = make_limits([-40, -14, -34, -80, -85, -40], [40, 45, 34, 190, 175, 40], (1, 2), -11, 41)
 

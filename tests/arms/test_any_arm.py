@@ -2,34 +2,40 @@
 --disturbance modes of pkd_jax.arms.mjcf.load_mjcf_arm and ``sweeps/data_efficiency.py --mjcf``.
 
 The built-in MTM and 7-DOF arm are rewritten as Menagerie-style files (absent meshes and
-textures, a floating mount, extras to ignore: the converter of tests/test_mjcf.py) and then
+textures, a floating mount, extras to ignore: the converter of tests/arms/test_mjcf.py) and then
 stripped of their own springs and cables ("plain inertial MJCFs"). Every MJX call stays in one
 256-row bucket, so each model compiles its ground-truth program once."""
 from __future__ import annotations
 
-import sys
 import xml.etree.ElementTree as ET
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from pkd_jax.arms import sim
-from pkd_jax.experiment.cli import run_cli
-from pkd_jax.arms.disturbance import (CABLE_PREFIX, DisturbanceRatios, add_disturbance, check_ratios, generated_tendons,
-                                 magnitude_lines, magnitudes, plan_disturbance, relative_noise, samples_in_limits)
-from pkd_jax.arms.mjcf import clean_mjcf, load_mjcf_arm, packaged_arm_facts, strip_passive
-from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
-from pkd_jax.arms.mtm import mtm_xml_path
-from pkd_jax.arms.arm7 import ARM7_FRICTION, arm7_xml_path, load_arm7
-from pkd_jax.studies.data_efficiency import prepare_study
-from pkd_jax.teacher.mlse4pol import identify, ptm_predict
-from conftest import REPO
 from test_mjcf import _menagerie_style
 
-sys.path.insert(0, str(REPO / "sweeps"))
-import data_efficiency  # noqa: E402
+from conftest import load_sweep
+from pkd_jax.arms import sim
+from pkd_jax.arms.arm7 import ARM7_FRICTION, arm7_xml_path, load_arm7
+from pkd_jax.arms.disturbance import (
+    CABLE_PREFIX,
+    DisturbanceRatios,
+    add_disturbance,
+    check_ratios,
+    generated_tendons,
+    magnitude_lines,
+    magnitudes,
+    plan_disturbance,
+    relative_noise,
+    samples_in_limits,
+)
+from pkd_jax.arms.mjcf import clean_mjcf, load_mjcf_arm, packaged_arm_facts, strip_passive
+from pkd_jax.arms.mtm import mtm_xml_path
+from pkd_jax.experiment.cli import run_cli
+from pkd_jax.studies.data_efficiency import prepare_study
+from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
+from pkd_jax.teacher.mlse4pol import identify, ptm_predict
 
 R = DisturbanceRatios()
 
@@ -85,6 +91,7 @@ def test_generated_disturbance_is_sized_and_couples_joints(files, name):
     assert np.all(np.abs(delta) > 1e-3 * mags["cables"][i])
 
 
+@pytest.mark.slow
 def test_mjx_computes_the_generated_passive_forces_and_the_basis_gravity(files):
     """MJX in float32 (the study's precision) = plain MuJoCo for the generated tendons; the
     study's least squares (teacher.identify, the model's basis) on MJX's pure gravity of the
@@ -153,13 +160,15 @@ TINY = ["--seeds", "1", "--sizes", "5", "--pool", "5", "--valid-min", "5", "--ma
 
 def _handed_over(monkeypatch, args) -> dict:
     """What the script's main hands to run_study for ``args`` (run_study itself is run end to
-    end by tests/test_studies.py and the measured --quick runs of docs/any-arm.md)."""
+    end by tests/studies/test_studies.py and the measured --quick runs of docs/any-arm.md)."""
     seen = {}
+    data_efficiency = load_sweep("data_efficiency")
     monkeypatch.setattr(data_efficiency, "run_study", lambda arm, sc, out, **kw: seen.update(arm=arm, sc=sc, **kw))
     data_efficiency.main(args)
     return seen
 
 
+@pytest.mark.slow
 def test_mjcf_study_on_pure_gravity(files, tmp_path, monkeypatch):
     """--mjcf on the plain MTM, --disturbance none, joints 2-6 (joint 1 is vertical: no torque):
     the arm record, and the study's best least-squares teacher (prepare_study: MJX ground truth,
@@ -195,7 +204,8 @@ def test_mjcf_generated_options_reach_the_study(files, tmp_path, monkeypatch):
     assert info["friction"]["f0"] == np.round(arm.friction.f0, 6).tolist()
 
 
-def test_quick_with_mjcf_has_the_mjcf_sizes():
+def test_quick_with_mjcf_has_the_mjcf_sizes(sweep):
+    data_efficiency = sweep("data_efficiency")
     a = data_efficiency.parse(["--out", "x", "--mjcf", "arm.xml", "--quick"], mjcf=True)
     assert (a.test, a.dense, a.seeds, a.sizes) == (1000, 3000, 2, (10, 100, 1000)) and a.disturbance == "generated"
     b = data_efficiency.parse(["--out", "x", "--quick"], mjcf=True)
@@ -205,7 +215,7 @@ def test_quick_with_mjcf_has_the_mjcf_sizes():
 def _error_line(capsys, args) -> str:
     """The last stderr line of the script's main on ``args`` (exit status 2 asserted)."""
     try:
-        code = run_cli(data_efficiency.main, args)
+        code = run_cli(load_sweep("data_efficiency").main, args)
     except SystemExit as e:   # argparse
         code = e.code
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
@@ -280,11 +290,12 @@ def test_tip_pose_of_an_mjcf_arm_is_its_last_body(arm3):
     np.testing.assert_allclose(deg, [30.0, 30.0], rtol=1e-9)
 
 
-def test_drift_study_on_an_mjcf_arm(arm3, tmp_path):
+@pytest.mark.slow
+def test_drift_study_on_an_mjcf_arm(arm3, tmp_path, sweep):
     """sweeps/drift_study.py --mjcf on the 3-joint arm (generated disturbance, a 3-per-joint grid,
     short training): the arm record, no real poses, every joint's column; the exact model holds
     every pose (< 0.05 deg) while "gravity only" drifts more, and a rerun reuses every cell."""
-    import drift_study
+    drift_study = sweep("drift_study")
     args = ["--mjcf", str(arm3), "--out", str(tmp_path), "--quick", "--points", "3", "--grid-per-joint", "3",
             "--teacher-samples", "300", "--max-epochs", "20", "--dense", "200", "--test", "200", "--valid", "30",
             "--duration", "0.4"]
@@ -302,8 +313,8 @@ def test_drift_study_on_an_mjcf_arm(arm3, tmp_path):
     assert again["controllers"] == c and again["timing"]["rollout"] == res["timing"]["rollout"]
 
 
-def test_drift_study_mjcf_bad_input(arm3, tmp_path, capsys):
-    import drift_study
+def test_drift_study_mjcf_bad_input(arm3, tmp_path, capsys, sweep):
+    drift_study = sweep("drift_study")
     for args, needle in [(["--mjcf", str(arm3), "--arm", "twin"], "--arm twin and --mjcf exclude each other"),
                          (["--mjcf", str(arm3), "--grid-per-joint", "0"], "--grid-per-joint must be >= 1"),
                          (["--joints", "j1"], "--joints needs --mjcf"),
@@ -316,12 +327,13 @@ def test_drift_study_mjcf_bad_input(arm3, tmp_path, capsys):
         assert code == 2 and needle in err[-1], err
 
 
-def test_recordings_of_a_3_joint_arm_run_the_real_arm_study_end_to_end(arm3, tmp_path, capsys):
+@pytest.mark.slow
+def test_recordings_of_a_3_joint_arm_run_the_real_arm_study_end_to_end(arm3, tmp_path, capsys, sweep):
     """Simulated holding torques of the 3-joint arm written as a CSV table (train / valid / test)
     go through sweeps/real_mtm.py --recordings --mjcf: the teacher identified on the training
     split with the basis of the MJCF, every row per joint, selection from the selection rows;
     a malformed table gives one line naming file, row and column, and exit 2."""
-    import real_mtm
+    real_mtm = sweep("real_mtm")
     from pkd_jax.arms import sim
     from pkd_jax.recordings.dfnn4gcc import ArmData
     from pkd_jax.recordings.table import write_recordings

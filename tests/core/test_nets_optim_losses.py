@@ -86,7 +86,7 @@ def test_loss_gradient_matches_finite_differences():
         x = jax.random.normal(k, (9, 4), jnp.float64)
         y = jax.random.normal(jax.random.PRNGKey(4), (9, 2), jnp.float64)
         u = (jax.random.uniform(k, (9, 2)) > 0.5).astype(jnp.float64)
-        f = lambda pp: masked_loss("smooth_l1", dual_apply(pp, x, u), y, jnp.ones(9)) + 1e-3 * l2_norm(pp)  # noqa: E731
+        f = lambda pp: masked_loss("smooth_l1", dual_apply(pp, x, u), y, jnp.ones(9)) + 1e-3 * l2_norm(pp)
         g = jax.grad(f)(p)
         flat, unravel = ravel_pytree(p)
         gflat = ravel_pytree(g)[0]

@@ -8,11 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax.deploy import controller as gc
 from pkd_jax.core.encoding import encode, encoded_dim
 from pkd_jax.core.model import predict_both
 from pkd_jax.core.nets import dual_both, dual_init
 from pkd_jax.core.normalisation import Stats, normalise_in
+from pkd_jax.deploy import controller as gc
 from pkd_jax.teacher.mlse4pol import PTMParams, ptm_both
 
 REV = (True,) * 6

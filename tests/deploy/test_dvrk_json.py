@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from pkd_jax.core.sampling import make_limits, sample_q
-from pkd_jax.deploy.dvrk_json import (ORIGIN_FIELD, dvrk_json_name, fit_error, fit_mlse4pol, template_degrees,
-                                      write_dvrk_json)
+from pkd_jax.deploy.dvrk_json import ORIGIN_FIELD, dvrk_json_name, fit_error, fit_mlse4pol, template_degrees, write_dvrk_json
 from pkd_jax.teacher.mlse4pol import PTMParams, from_dvrk_json, ptm_both, ptm_predict
 
 # MTML_34863's dataCollection_config_customized.json (degrees)
@@ -22,7 +21,7 @@ def synthetic_theta(seed=0, degrees=DEGREES) -> PTMParams:
     """A PTM with float32 parameters of MTM-like size, zeros above each joint's order."""
     r = np.random.default_rng(seed)
     cols = np.arange(5)[None, :] <= np.asarray(degrees)[:, None]
-    f = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    f = lambda a: jnp.asarray(a, jnp.float32)
     return PTMParams(f(r.normal(0, 0.05, 10)), f(r.normal(0, 0.02, (6, 5)) * cols),
                      f(r.normal(0, 0.02, (6, 5)) * cols))
 
@@ -134,7 +133,7 @@ def test_fit_recovers_a_ptm_and_updates_fit_methods(tmp_path):
     """Known value: the MLSE4POL fit of a PTM's own torques is that PTM (up to float32). With
     4th-order polynomials everywhere the template's 1POL joint becomes 4POL in the output."""
     target = synthetic_theta(1)
-    both = lambda q: ptm_both(target, q)  # noqa: E731
+    both = lambda q: ptm_both(target, q)
     fit = fit_mlse4pol(both, LIM, n_poses=N_FIT)
     _assert_same_predictions(fit, target, atol=2e-5)
     err = fit_error(fit, both, LIM, n_poses=N_FIT)
@@ -205,7 +204,7 @@ def test_template_and_theta_errors(tmp_path):
 
 
 def test_fit_errors():
-    nan_model = lambda q: (jnp.full(q.shape, jnp.nan), jnp.zeros(q.shape))  # noqa: E731
+    nan_model = lambda q: (jnp.full(q.shape, jnp.nan), jnp.zeros(q.shape))
     with pytest.raises(ValueError, match="NaN or inf in tau_pos at 1000 of 1000 poses"):
         fit_mlse4pol(nan_model, LIM, n_poses=N_FIT)
     with pytest.raises(ValueError, match=r"tau_neg of shape \(1000, 5\)"):

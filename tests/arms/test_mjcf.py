@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 
 from pkd_jax.arms import sim
-from pkd_jax.arms.mjcf import clean_mjcf, load_mjcf_arm
-from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis, mjcf_true_parameters
-from pkd_jax.teacher.dh_basis import dh_potential_basis
-from pkd_jax.arms.mtm import MTM_DH, mtm_xml_path
 from pkd_jax.arms.arm7 import ARM7_DH, arm7_xml_path, load_arm7
+from pkd_jax.arms.mjcf import clean_mjcf, load_mjcf_arm
+from pkd_jax.arms.mtm import MTM_DH, mtm_xml_path
 from pkd_jax.core.sampling import make_limits, sample_q
+from pkd_jax.teacher.dh_basis import dh_potential_basis
+from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis, mjcf_true_parameters
 from pkd_jax.teacher.mlse4pol import gravity_regressor, identify, psi_mtm, ptm_predict
 
 N = 128  # fit and held-out configurations: 2 N rows, one 256-row MJX bucket
@@ -102,6 +102,7 @@ def psi(case):
 
 
 # ------------------------------------------------------------------------------- the loader
+@pytest.mark.slow
 def test_converted_arm_equals_builtin(case):
     arm, builtin = case["arm"], case["builtin"]
     assert arm.joint_names == builtin.joint_names
@@ -123,12 +124,14 @@ def test_converted_arm_equals_builtin(case):
     assert np.all(arm.friction.f0 == 0)
 
 
+@pytest.mark.slow
 def test_clean_text_has_no_file_references(case):
     text = clean_mjcf(case["path"])
     assert 'file="' not in text and "<mesh" not in text and "freejoint" not in text
     assert 'inertiafromgeom="false"' in text and "gravcomp" not in text
 
 
+@pytest.mark.slow
 def test_model_basis_identifies_gravity(case, psi):
     """Least squares (teacher.identify) with the model-derived basis on noiseless gravity
     reproduces held-out gravity; the basis times the model's parameters is gravity itself."""
@@ -154,6 +157,7 @@ def test_model_basis_identifies_gravity(case, psi):
                                atol=1e-6 * np.abs(mjcf_true_parameters(psi)).max())
 
 
+@pytest.mark.slow
 def test_builtin_bases_lie_in_the_model_basis_span(case, psi):
     q = case["q"][:N]
     others = [psi_mtm, dh_potential_basis(MTM_DH, independent=True)] if case["name"] == "mtm" else \
@@ -168,6 +172,7 @@ def test_builtin_bases_lie_in_the_model_basis_span(case, psi):
             assert b.shape[1] == a.shape[1] and _rel(b @ back, a) < 1e-9  # and span all of it
 
 
+@pytest.mark.slow
 def test_basis_kinematics_is_mujocos(case, psi):
     """psi's body poses are MuJoCo's xpos / xmat, its columns their z / third rows."""
     arm = case["arm"]

@@ -5,10 +5,11 @@ spike, the default exclusion keeps PKD within 1 point of the clean run, keeping 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import scipy.io as sio
 
-from pkd_jax.studies import real_arm as realstudy
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+from pkd_jax.studies import real_arm as realstudy
 from synthetic_arm import TRAIN, write_arm
 
 SPIKE_ROWS = np.arange(5, 1458, 47)[:31]   # 31 rows spread over the grid
@@ -23,6 +24,7 @@ def _study(arm_dir, keep: bool) -> dict:
     return realstudy.assemble(st, cells, done)
 
 
+@pytest.mark.slow
 def test_exclusion_keeps_pkd_near_the_clean_run_and_keeping_the_rows_does_not(tmp_path):
     clean_dir = write_arm(tmp_path / "clean", per_joint=3, sizes=(160, 40, 400))
     dirty_dir = write_arm(tmp_path / "dirty", per_joint=3, sizes=(160, 40, 400))

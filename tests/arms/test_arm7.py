@@ -6,7 +6,6 @@ dtype (float64 here, float32 in the smoke run)."""
 from __future__ import annotations
 
 import json
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -15,17 +14,12 @@ import numpy as np
 import pytest
 
 from pkd_jax.arms import sim
-from pkd_jax.core.metrics import rrmse
-from pkd_jax.teacher.dh_basis import basis_columns, dh_potential_basis, lumped_parameters
+from pkd_jax.arms.arm7 import ARM7_COMS, ARM7_DH, ARM7_JOINTS, ARM7_LIMITS, ARM7_MASSES, arm7_xml_path, load_arm7
 from pkd_jax.arms.mtm import MTM_COMS, MTM_DH, MTM_LIMITS, MTM_MASSES
-from pkd_jax.arms.arm7 import (ARM7_COMS, ARM7_DH, ARM7_JOINTS, ARM7_LIMITS, ARM7_MASSES, arm7_xml_path,
-                                 load_arm7)
+from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.sampling import sample_q, within
+from pkd_jax.teacher.dh_basis import basis_columns, dh_potential_basis, lumped_parameters
 from pkd_jax.teacher.mlse4pol import gravity_regressor, identify, ptm_predict
-from conftest import REPO
-
-sys.path.insert(0, str(REPO / "sweeps"))
-import data_efficiency  # noqa: E402
 
 N = 200  # configurations per check (one 256-row bucket)
 
@@ -59,6 +53,7 @@ def test_arm_facts(arm):
     assert ARM7_LIMITS.coupling is None
 
 
+@pytest.mark.slow
 def test_gravity_mjx_equals_dh(terms):
     with jax.enable_x64(True):
         g_dh = np.asarray(sim.gravity_dh(jnp.asarray(terms["q"]), ARM7_DH, ARM7_MASSES, ARM7_COMS))
@@ -68,14 +63,16 @@ def test_gravity_mjx_equals_dh(terms):
     assert np.all(np.sqrt((terms["g"][:, 1:] ** 2).mean(0)) > 0.05)  # every other joint carries gravity
 
 
+@pytest.mark.slow
 def test_mjx_equals_plain_mujoco(arm, terms):
     q = terms["q"][:20]
     np.testing.assert_allclose(terms["g"][:20], sim.gravity_mujoco(arm, q), atol=1e-5, rtol=0)
     np.testing.assert_allclose(terms["eps_c"][:20], sim.passive_mujoco(arm, q), atol=1e-8, rtol=0)
 
 
+@pytest.mark.slow
 def test_disturbance_size_cables_taut_and_coupling(arm, terms):
-    rms = lambda x: np.sqrt((x ** 2).mean(0))  # noqa: E731
+    rms = lambda x: np.sqrt((x ** 2).mean(0))
     ratio = rms(terms["eps_c"])[1:] / rms(terms["g"])[1:]
     assert np.all(ratio[3:] > 0.1) and np.all(ratio[3:] < 0.5), ratio  # joints 5-7: 10-50 % of gravity
     assert np.all(ratio > 0.03), ratio
@@ -116,6 +113,7 @@ def _fit_and_test(psi, q, u, tau, q2, u2, tau2) -> np.ndarray:
         return np.asarray(rrmse(ptm_predict(th, jnp.asarray(q2), jnp.asarray(u2), psi), jnp.asarray(tau2)))
 
 
+@pytest.mark.slow
 def test_basis_structure_and_lumped_parameters(terms, mtm_gravity):
     # psi . [m_i, m_i c_i] is the DH potential: its regressor times the true lumped parameters
     # is the gravity torque exactly
@@ -132,6 +130,7 @@ def test_basis_structure_and_lumped_parameters(terms, mtm_gravity):
     assert len(psi.names) == len(psi.columns) == 12 and "PotentialBasis" in repr(psi)
 
 
+@pytest.mark.slow
 def test_generic_teacher_identifies_pure_gravity(terms, mtm_gravity):
     """Noiseless gravity-only data: the least squares reproduces gravity on held-out
     configurations, for the 7-DOF arm (rank-deficient basis, only constant columns dropped:
@@ -147,6 +146,7 @@ def test_generic_teacher_identifies_pure_gravity(terms, mtm_gravity):
     assert np.all(err[1:] < 1e-3), err
 
 
+@pytest.mark.slow
 def test_disturbance_is_not_representable(terms):
     """The best LSQ teacher on the full holding torque keeps a structural error > 1 %."""
     psi = dh_potential_basis(ARM7_DH, independent=True)
@@ -155,7 +155,8 @@ def test_disturbance_is_not_representable(terms):
     assert err.mean() < 0.3, err  # but it is a good teacher
 
 
-def test_cli_rejects_impossible_configs(capsys):
+def test_cli_rejects_impossible_configs(capsys, sweep):
+    data_efficiency = sweep("data_efficiency")
     with pytest.raises(SystemExit):
         data_efficiency.parse(["--arm", "arm7", "--out", "x", "--sizes", "10", "100", "--pool", "50"], mjcf=True)
     assert "larger than the pool" in capsys.readouterr().err
@@ -163,9 +164,10 @@ def test_cli_rejects_impossible_configs(capsys):
         data_efficiency.parse(["--arm", "arm7", "--out", "x", "--low-bias", "60", "--high-bias", "50"], mjcf=True)
 
 
-def test_arm7_is_the_mjcf_study_of_the_packaged_file(capsys):
+def test_arm7_is_the_mjcf_study_of_the_packaged_file(capsys, sweep):
     """--arm arm7 is data_efficiency.py --mjcf arm7.xml --disturbance file --facts arm7 --basis dh
     (its --quick sizes: MJCF_QUICK); with --mjcf too: one line, exit 2."""
+    data_efficiency = sweep("data_efficiency")
     from pkd_jax.studies.sim_arms import ArmChoice
     a = data_efficiency.parse(["--arm", "arm7", "--out", "x", "--quick"], mjcf=True)
     c = ArmChoice(**{f: getattr(a, f) for f in ArmChoice._fields}).resolved()
@@ -177,8 +179,10 @@ def test_arm7_is_the_mjcf_study_of_the_packaged_file(capsys):
     assert "exclude each other" in capsys.readouterr().err
 
 
-def test_arm7_smoke(tmp_path):
+@pytest.mark.slow
+def test_arm7_smoke(tmp_path, sweep):
     # 2 x (20 + 10) + 90 + 100 = 250 rows: one 256-row MJX bucket
+    data_efficiency = sweep("data_efficiency")
     args = ["--arm", "arm7", "--out", str(tmp_path), "--seeds", "2", "--sizes", "5", "20", "--teacher-samples", "200",
             "--max-epochs", "5", "--test", "100", "--dense", "90"]
     res = data_efficiency.main(args)

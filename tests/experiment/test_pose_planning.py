@@ -5,7 +5,6 @@ a short permutation, and the outputs (CSV in degrees, PNG, JSON) are written."""
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import time
 
@@ -14,7 +13,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import REPO
 from pkd_jax.core.sampling import make_limits, within
 from pkd_jax.core.types import DualNet, Stats
 from pkd_jax.experiment import pose_planning as pp
@@ -213,19 +211,12 @@ def test_write_plan_and_plot_plan(limits, pool, tmp_path):
         pp.write_plan(tmp_path / "x.csv", q, u + 0.5)
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("plan_poses_script", REPO / "sweeps" / "plan_poses.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_the_script_writes_the_plan_and_reports_bad_input(tmp_path, capsys):
+def test_the_script_writes_the_plan_and_reports_bad_input(tmp_path, capsys, sweep):
     from pkd_jax.experiment.cli import run_cli
 
     cfg = tmp_path / "dataCollection_config_customized.json"
     cfg.write_text(json.dumps(CONFIG))
-    mod = _script()
+    mod = sweep("plan_poses")
     res = mod.main(["--limits-json", str(cfg), "--k", "6", "--pool", "3000", "--out", str(tmp_path / "out")])
     assert res["criterion"] == "d-optimal" and len(res["q_deg"]) == 6 and res["cpu"]
     for f in ("plan.csv", "plan.png", "plan.json"):
@@ -255,7 +246,7 @@ def _arm_folder(root, sizes=(40, 20)):
         (arm / rel).parent.mkdir(parents=True, exist_ok=True)
         sio.savemat(str(arm / rel), {"input_mat": np.concatenate([np.sin(q), np.cos(q), u], 1), "output_mat": tau})
 
-    ok = lambda q: q[(q[:, 1] + q[:, 2] >= np.radians(-11)) & (q[:, 1] + q[:, 2] <= np.radians(9))]  # noqa: E731
+    ok = lambda q: q[(q[:, 1] + q[:, 2] >= np.radians(-11)) & (q[:, 1] + q[:, 2] <= np.radians(9))]
     grid = np.array(list(itertools.product(*[np.linspace(a + 0.1 * (b - a), b - 0.1 * (b - a), 2)
                                               for a, b in zip(lo, hi)])))
     grid[:, 2] = -grid[:, 1] + np.where(grid[:, 2] > 0, 1, -1) * np.radians(5.0)   # q2 + q3 = +-5 deg
@@ -272,7 +263,7 @@ def _arm_folder(root, sizes=(40, 20)):
     return arm, len(grid)
 
 
-def test_the_script_scores_with_an_exported_ensemble_and_calibrates_on_selection(tmp_path):
+def test_the_script_scores_with_an_exported_ensemble_and_calibrates_on_selection(tmp_path, sweep):
     from pkd_jax.deploy.controller import settings_from_dvrk
     from pkd_jax.deploy.export import export_ensemble
     from pkd_jax.recordings.dfnn4gcc import load_arm_dir
@@ -282,7 +273,7 @@ def test_the_script_scores_with_an_exported_ensemble_and_calibrates_on_selection
     params, stats = _ensemble(10)     # the shapes (and pool) of the test above: its compiled programs
     settings, _ = settings_from_dvrk(arm.gc_controller)
     model = export_ensemble(tmp_path / "ens.npz", params, stats, (True,) * 6, arm.limits, settings, base=_theta())
-    res = _script().main(["--arm-dir", str(arm_dir), "--model", str(model), "--k", "5", "--pool", "3000",
+    res = sweep("plan_poses").main(["--arm-dir", str(arm_dir), "--model", str(model), "--k", "5", "--pool", "3000",
                           "--out", str(tmp_path / "out")])
     assert res["criterion"] == "ensemble-spread" and res["recorded"] == 2 * n_grid
     assert res["model"]["members"] == 10 and res["model"]["gap_teacher"] == "the model's PTM base"

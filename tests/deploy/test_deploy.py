@@ -9,16 +9,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pkd_jax.deploy import controller as gc
-from pkd_jax.deploy.export import FORMAT_VERSION, ModelFileError, export_model, load_model
+from model_files import rewrite_npz
+from pkd_jax.arms.mtm import MTM_LIMITS
 from pkd_jax.core.encoding import encoded_dim
 from pkd_jax.core.model import predict_both
 from pkd_jax.core.nets import dual_init
 from pkd_jax.core.normalisation import Stats
-from pkd_jax.core.types import DualNet
-from pkd_jax.arms.mtm import MTM_LIMITS
 from pkd_jax.core.sampling import sample_q
-from model_files import rewrite_npz
+from pkd_jax.core.types import DualNet
+from pkd_jax.deploy import controller as gc
+from pkd_jax.deploy.export import FORMAT_VERSION, ModelFileError, export_model, load_model
 
 REV = (True,) * 6
 
@@ -166,7 +166,7 @@ def test_ensemble_with_ptm_base_equals_jax(tmp_path):
     assert m.members == 3 and m.ptm is not None and m.meta == {"method": "residual-ensemble"}
     q = np.asarray(sample_q(jax.random.PRNGKey(21), 16, MTM_LIMITS), np.float64)
     with jax.enable_x64(True):
-        f64 = lambda t: jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), t)  # noqa: E731
+        f64 = lambda t: jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), t)
         outs = [predict_both(f64(p), f64(s), jnp.asarray(q), REV) for p, s in members]
         bp, bn = ptm_both(f64(theta), jnp.asarray(q))
         want_p = np.asarray(sum(o[0] for o in outs) / 3 + bp)
@@ -294,6 +294,7 @@ def _jax_members(params, stats, q, u, base=None):
     """(K, N, n) every member's tau(q, u), pkd_jax.experiment.results.predict_runs in float64, plus a
     residual model's PTM base."""
     from types import SimpleNamespace
+
     from pkd_jax.experiment.results import predict_runs
     with jax.enable_x64(True):
         offset = None if base is None else _ptm_predict(_f64(base), jnp.asarray(q), jnp.asarray(u))

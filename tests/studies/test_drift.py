@@ -1,9 +1,9 @@
-"""Tests of the simulated drift test (pkd_jax.studies.drift.rollout, dynamics, drift_controllers, sweeps/drift_study.py). Small sizes: one
-MJX compile of the per-configuration terms and one rollout compile (the script smoke run)."""
+"""Tests of the simulated drift test (pkd_jax.studies.drift.rollout, dynamics, drift_controllers,
+sweeps/drift_study.py). Small sizes: one MJX compile of the per-configuration terms and one rollout
+compile (the script smoke run)."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import jax
@@ -12,22 +12,20 @@ import mujoco
 import numpy as np
 import pytest
 
-from pkd_jax.deploy import controller as gc
-from pkd_jax.studies.drift import rollout as drift
-from pkd_jax.arms import dynamics
-from pkd_jax.arms import sim
-from pkd_jax.studies.drift import controllers as dc
+from conftest import DATA
+from pkd_jax.arms import dynamics, sim
 from pkd_jax.arms.kinematics import forward_kinematics, tip_motion
-from pkd_jax.deploy.export import export_model
+from pkd_jax.arms.mtm import MTM_ARMATURE, MTM_DH, MTM_LIMITS, MTML_TO_SIM
 from pkd_jax.core.encoding import encoded_dim
 from pkd_jax.core.nets import dual_init
 from pkd_jax.core.normalisation import Stats
 from pkd_jax.core.potential import potential_init
-from pkd_jax.arms.mtm import MTM_ARMATURE, MTM_DH, MTM_LIMITS, MTML_TO_SIM
 from pkd_jax.core.sampling import grid_configurations, sample_q, within
+from pkd_jax.deploy import controller as gc
+from pkd_jax.deploy.export import export_model
+from pkd_jax.studies.drift import controllers as dc
+from pkd_jax.studies.drift import rollout as drift
 from pkd_jax.teacher.mlse4pol import PTMParams
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +73,7 @@ def test_grid_and_points():
     assert not within(left, MTM_LIMITS).any() and within(left * MTML_TO_SIM, MTM_LIMITS).all()
 
 
+@pytest.mark.slow
 def test_terms_match_mujoco_and_the_study(arm, dyn):
     q = np.asarray(sample_q(jax.random.PRNGKey(1), 3, arm.limits), np.float64)
     one = jax.jit(lambda x: dynamics.terms(dyn, x, jnp.zeros(6)))  # unbatched: the cheapest compile
@@ -142,10 +141,10 @@ def test_tip_motion():
 def _write_cells(out: Path, a, mod):
     """Pre-populate the script's cells (teacher, trained members) so the smoke run only does the
     rollout: random nets stand in for trained ones."""
-    from pkd_jax.studies.drift.study import theta_json
-    from pkd_jax.experiment.store import CellStore
     from pkd_jax.arms import registry
+    from pkd_jax.experiment.store import CellStore
     from pkd_jax.studies.drift import study
+    from pkd_jax.studies.drift.study import theta_json
     from pkd_jax.studies.sim_arms import arm_inputs
     store = CellStore(out, arm_inputs(registry.load_named("ideal").arm))   # the cells of the run's arm
     t_conf, cfgs, confs = study.cell_configs(study.train_setup(mod.config(a)))
@@ -164,15 +163,12 @@ def _write_cells(out: Path, a, mod):
                                    "stop_epoch": [1], "best_epoch": [0]}, confs[name])
 
 
-def test_drift_script_smoke(tmp_path):
+@pytest.mark.slow
+@pytest.mark.needs_data
+def test_drift_script_smoke(tmp_path, sweep):
     """Tiny run of sweeps/drift_study.py (2 random poses + 1 per real arm if the data are here)."""
-    import os
-    sys.path.insert(0, str(REPO / "sweeps"))
-    import drift_study as mod
-
-    data_dir = Path(os.environ.get("PKD_DATA", REPO.parent / "shared" / "data" / "dfnn4gcc"))
-    if not data_dir.is_dir():
-        data_dir = tmp_path / "no_data"
+    mod = sweep("drift_study")
+    data_dir = DATA if DATA.is_dir() else tmp_path / "no_data"
 
     out = tmp_path / "drift"
     argv = ["--out", str(out), "--points", "2", "--real-points", "1", "--data-dir", str(data_dir), "--seeds", "1",
@@ -223,7 +219,7 @@ def test_controller_torques_map_each_member_to_its_rows():
     def nets(key, r):
         ps = [dual_init(kk, (12, 5, 6)) for kk in jax.random.split(key, r)]
         st = [Stats(jnp.zeros(12), jnp.ones(12), 0.1 * jnp.arange(6.0) + j, jnp.ones(6)) for j in range(r)]
-        stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+        stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)
         return stack(ps), stack(st)
 
     n1, n2 = nets(k[6], 2), nets(k[7], 3)
@@ -255,7 +251,7 @@ def check_rows(ctrls, tp, tn, q, P, revolute=(True,) * 6):
             if c.kind == "ptm":
                 want = ptm(c.params, q[sl])
             elif c.kind == "net":
-                one = lambda m: net(*jax.tree.map(lambda x: x[m], (c.params, c.stats)), q[sl])  # noqa: E731
+                one = lambda m: net(*jax.tree.map(lambda x: x[m], (c.params, c.stats)), q[sl])
                 if c.combine == "mean":   # the ensemble: mean over all models at the same points
                     outs = [one(m) for m in range(c.models)]
                     want = tuple(sum(o[j] for o in outs) / c.models for j in (0, 1))
@@ -288,7 +284,7 @@ def potential_nets(key, r, revolute=(True,) * 6, free=False, hidden=(5,)):
     ps = [potential_init(ks[2 * i], revolute, hidden, free=free) for i in range(r)]
     st = [Stats(0.1 * jax.random.normal(ks[2 * i + 1], (e,)), jnp.ones(e), 0.1 * jnp.arange(n) - 0.2 * i,
                 0.5 + 0.1 * jnp.arange(n)) for i in range(r)]
-    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)
     return stack(ps), stack(st)
 
 
@@ -332,7 +328,7 @@ def test_dual_and_potential_nets_with_equal_leaf_shapes_form_two_groups():
     dual = jax.tree.map(lambda *a: jnp.stack(a), *[dual_init(kk, (2, 4, 1)) for kk in jax.random.split(
         jax.random.PRNGKey(2), 2)])
     ctrls = [dc.net_controller(dual, pot[1], "D"), dc.net_controller(*pot, "P"), dc.net_controller(dual, pot[1], "D2")]
-    shapes = lambda c: [np.shape(x) for x in jax.tree.leaves(c.params)]  # noqa: E731
+    shapes = lambda c: [np.shape(x) for x in jax.tree.leaves(c.params)]
     assert shapes(ctrls[0]) == shapes(ctrls[1])
     assert list(dc.model_groups(ctrls).values()) == [[0, 2], [1]]
     e = 6 * P
@@ -342,6 +338,7 @@ def test_dual_and_potential_nets_with_equal_leaf_shapes_form_two_groups():
     check_rows(ctrls, tp, tn, q, P, rev)
 
 
+@pytest.mark.slow
 def test_per_joint_static_factor(arm, dyn):
     """A per-joint static friction factor (the twin MTM's) widens each joint's band separately."""
     drift.check_config(drift.DriftConfig(static_factor=(1.0, 2.0, 3.0, 1.0, 1.0, 1.0)))
@@ -351,7 +348,7 @@ def test_per_joint_static_factor(arm, dyn):
     T = dynamics.terms(dyn, q, jnp.zeros(6))
     hold = T.g + T.eps_c
     tau = hold + jnp.asarray([0, 1.5, 0, 0, 0, 0], jnp.float32) * T.d      # 1.5 d on joint 2 only
-    step = lambda f: dynamics.physics_step(dyn, T, q, jnp.zeros(6), tau, 0.001, f)[1]  # noqa: E731
+    step = lambda f: dynamics.physics_step(dyn, T, q, jnp.zeros(6), tau, 0.001, f)[1]
     assert float(jnp.abs(step(1.0))[1]) > 0                                # slides at the sliding level
     assert np.all(np.asarray(step((1.0, 2.0, 1.0, 1.0, 1.0, 1.0))) == 0)   # sticks with twice the band
     np.testing.assert_array_equal(np.asarray(step(1.0)), np.asarray(step((1.0,) * 6)))

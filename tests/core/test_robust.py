@@ -47,7 +47,7 @@ def test_robust_loss_gradients_match_finite_differences(kind):
     tgt = np.zeros((7, 3))
     mask = np.array([1, 1, 0, 1, 1, 0, 1], float)
     with jax.enable_x64(True):
-        f = lambda p: masked_loss(kind, p, jnp.asarray(tgt), jnp.asarray(mask))  # noqa: E731
+        f = lambda p: masked_loss(kind, p, jnp.asarray(tgt), jnp.asarray(mask))
         g = np.asarray(jax.grad(f)(jnp.asarray(pred)))
         h = 1e-6
         fd = np.zeros_like(pred)

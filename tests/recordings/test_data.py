@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import scipy.io as sio
 
-from pkd_jax.recordings.dfnn4gcc import load_arm_dir, load_drift_points
 from pkd_jax.core.encoding import encode
+from pkd_jax.recordings.dfnn4gcc import load_arm_dir, load_drift_points
 from pkd_jax.recordings.splits import pick_splits
 from synthetic_arm import TRAIN, write_arm
 

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from pkd_jax.experiment.uncertainty import (band, calibrate, calibration_report, coverage, ensemble_spread,
-                                            min_rows, sharpness)
+from pkd_jax.experiment.uncertainty import band, calibrate, calibration_report, coverage, ensemble_spread, min_rows, sharpness
 
 
 def _ensemble(rng, m, n_rows, n):

@@ -1,15 +1,10 @@
 """sweeps/benchmark.py's comparison of a mode's validation curves with the loop's."""
-import sys
 
 import numpy as np
 
-from conftest import REPO
 
-sys.path.insert(0, str(REPO / "sweeps"))
-import benchmark  # noqa: E402
-
-
-def test_divergence_known_values():
+def test_divergence_known_values(sweep):
+    benchmark = sweep("benchmark")
     ref = np.array([[1.0, 1.0, 1.0, 1.0], [2.0, 2.0, 2.0, np.nan]])
     cur = np.array([[1.0, 1.0005, 1.01, 1.1], [2.0, 2.0, 2.0, np.nan]])
     g = benchmark._divergence(cur, ref)
@@ -19,7 +14,8 @@ def test_divergence_known_values():
     assert g["first_epoch_over_1e-3"] == [3, None]              # 1-based; member 2 never differs
 
 
-def test_divergence_ignores_epochs_after_a_stop():
+def test_divergence_ignores_epochs_after_a_stop(sweep):
+    benchmark = sweep("benchmark")
     ref = np.array([[1.0, 1.0, np.nan]])
     cur = np.array([[1.0, 1.0, 5.0]])   # after the loop's stop: not compared
     g = benchmark._divergence(cur, ref)

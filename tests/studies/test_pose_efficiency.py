@@ -1,0 +1,302 @@
+"""The pose-efficiency study (pkd_jax.studies.pose_efficiency) on a small synthetic pool: every
+member of a cell trains on the same rows, as many distinct rows as the budget; every training row
+is a pool row and never a test pose; random replicates differ and are nested over budgets; the
+rows teacher sees the cell's rows only; the space-filling design is nested, balanced and inside
+the limits; the planner's rows are distinct and ignore the test split (scrambled test torques,
+identical choices); a finished study resumes without training; the targets read the curves as
+stated."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pkd_jax.arms.mtm import MTM_LIMITS
+from pkd_jax.core.sampling import grid_configurations, make_limits, sample_q, sample_u, within
+from pkd_jax.core.types import Samples
+from pkd_jax.experiment.digests import array_digest
+from pkd_jax.experiment.pose_planning import space_filling
+from pkd_jax.studies import pose_efficiency as pe
+from pkd_jax.teacher.mlse4pol import PTMParams, ptm_predict
+
+PC = pe.PoseConfig(seeds=2, budgets=(8, 16), policies=("random", "planned"), teachers=("json", "rows"), replicates=2,
+                   T_p=200, max_epochs=12, draws=100)
+
+
+def _rows(key, n, theta, noise=0.02):
+    kq, ku, kn = jax.random.split(key, 3)
+    q = sample_q(kq, n, MTM_LIMITS)
+    u = sample_u(ku, n, 6)
+    tau = ptm_predict(theta, q, u) + noise * jax.random.normal(kn, (n, 6))
+    return Samples(q, u, tau, jnp.ones((n,), jnp.float32))
+
+
+@pytest.fixture(scope="module")
+def source():
+    rng = np.random.default_rng(0)
+    theta = PTMParams(jnp.asarray(rng.normal(0, 0.3, 10), jnp.float32),
+                      jnp.asarray(rng.normal(0, 0.05, (6, 5)), jnp.float32),
+                      jnp.asarray(rng.normal(0, 0.05, (6, 5)), jnp.float32))
+    k = jax.random.PRNGKey(3)
+    grid = _rows(jax.random.fold_in(k, 0), 64, theta)
+    grid = grid._replace(mask=grid.mask.at[5].set(0.0))          # a flagged row: never a candidate
+    valid = _rows(jax.random.fold_in(k, 1), 20, theta)
+    test = _rows(jax.random.fold_in(k, 2), 30, theta)
+    return pe.Source("SYN_1", "pool", grid, valid, {"test": test}, theta, {"source": "synthetic"}, MTM_LIMITS,
+                     {"data": array_digest(*(np.asarray(x) for s in (grid, valid, test) for x in s))})
+
+
+@pytest.fixture(scope="module")
+def sim_source(source):
+    """The same arm simulated: any pose inside the limits can be measured (the teacher plus noise)."""
+
+    def measure(q, u, key):
+        q, u = jnp.asarray(np.asarray(q, np.float32)), jnp.asarray(np.asarray(u, np.float32))
+        tau = ptm_predict(source.theta, q, u) + 0.02 * jax.random.normal(key, q.shape)
+        return Samples(q, u, tau, jnp.ones((q.shape[0],), jnp.float32))
+
+    return source._replace(name="SIM_1", kind="sim", measure=measure, candidates=np.asarray(source.grid.q, np.float64))
+
+
+@pytest.fixture(scope="module")
+def study(source, tmp_path_factory):
+    """The study's cells, with the rows every computed cell was trained on (train_grid's sys)."""
+    out = tmp_path_factory.mktemp("pose")
+    pp = pe.prepare(source, PC)
+    seen, train_grid = [], pe.train_grid
+
+    def spy(cfg, hp, grid, keys, sys, *a, **k):
+        seen.append(Samples(*(np.asarray(x) for x in sys)))
+        return train_grid(cfg, hp, grid, keys, sys, *a, **k)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(pe, "train_grid", spy)
+        done, order, planned = pe.cells(pp, out)
+    return out, pp, done, order, planned, seen
+
+
+@pytest.mark.slow
+def test_every_member_of_a_cell_trains_on_the_same_distinct_rows(source, study):
+    _, _, done, order, _, seen = study
+    assert len(seen) == len(order)
+    for key, sys in zip(order, seen):
+        for x in sys:                                             # (seeds, rows, ...): identical across seeds
+            np.testing.assert_array_equal(x, np.broadcast_to(x[:1], x.shape), err_msg=key)
+        live = np.asarray(sys.mask[0]) > 0
+        b = done[key]["budget"]
+        assert live.sum() == b == done[key]["distinct_rows"] == done[key]["rows"], key
+        qu = np.concatenate([sys.q[0][live], sys.u[0][live]], axis=1)
+        assert len(np.unique(qu, axis=0)) == b, key
+        np.testing.assert_array_equal(sys.q[0][live], np.asarray(source.grid.q)[done[key]["index"]], err_msg=key)
+
+
+@pytest.mark.slow
+def test_every_training_row_is_a_pool_row_and_never_a_test_pose(source, study):
+    _, _, done, order, planned, _ = study
+    cells = [f"random_{t}_r{r}_{b}" for r in range(2) for t in ("json", "rows") for b in (8, 16)]
+    assert order == ["full_json", "full_rows", *cells, "planned_json_r0_8", "planned_json_r0_16",
+                     "planned_rows_r0_8", "planned_rows_r0_16"]
+    ok = set(np.flatnonzero(np.asarray(source.grid.mask) > 0).tolist())
+    test_q = {tuple(r) for r in np.asarray(source.tests["test"].q).round(6).tolist()}
+    grid_q = np.asarray(source.grid.q)
+    fill = pe.spacefill_rows(source, 16, 0)                       # the space-filling rows, as a cell would take them
+    assert pe.distinct_rows(fill) == 16
+    for key, idx in [(k, done[k]["index"]) for k in order] + [("spacefill", fill.index.tolist())]:
+        assert set(idx) <= ok, key                                # usable pool rows only (row 5 is flagged)
+        assert len(set(idx)) == len(idx) == (done[key]["rows"] if key in done else 16)
+        assert not {tuple(r) for r in grid_q[idx].round(6).tolist()} & test_q
+    for t in ("json", "rows"):
+        for b, rec in planned[t].items():
+            assert len(set(rec["index"])) == b and set(rec["index"]) <= ok
+            assert within(grid_q[rec["index"]], MTM_LIMITS).all()
+        assert set(planned[t][8]["index"]) < set(planned[t][16]["index"])   # a round adds rows to the last one's
+    assert planned["json"][8] == planned["rows"][8]               # the D-optimal start needs no teacher parameters
+    assert done["random_json_r0_8"]["index"] == done["random_rows_r0_8"]["index"]   # both teachers, the same rows
+
+
+@pytest.mark.slow
+def test_replicates_differ_and_are_nested_over_budgets(source, sim_source):
+    ok = np.flatnonzero(np.asarray(source.grid.mask) > 0)
+    r0 = pe.random_rows(source, 8, 0, 0, 16)
+    np.testing.assert_array_equal(r0.index, np.random.default_rng([0, 0]).permutation(ok)[:8])
+    np.testing.assert_array_equal(pe.random_rows(source, 16, 0, 0, 16).index[:8], r0.index)
+    assert set(pe.random_rows(source, 8, 1, 0, 16).index.tolist()) != set(r0.index.tolist())
+    fill = pe.spacefill_rows(source, 16, 0, 0, 16).index          # a pool's k-centre: nested, one replicate
+    np.testing.assert_array_equal(pe.spacefill_rows(source, 8, 1, 0, 16).index, fill[:8])
+    for rows in (pe.random_rows, pe.spacefill_rows):              # a simulated arm: poses anywhere inside the limits
+        a, a16, b = rows(sim_source, 8, 0, 0, 16), rows(sim_source, 16, 0, 0, 16), rows(sim_source, 8, 1, 0, 16)
+        for x, y in zip(a.sys, a16.sys):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y)[:8])
+        assert not np.isin(np.asarray(a.sys.q), np.asarray(b.sys.q)).all()
+        assert within(np.asarray(a16.sys.q), MTM_LIMITS, tol=1e-5).all() and pe.distinct_rows(a16) == 16
+    assert pe.replicates_of(sim_source, PC, "spacefill") == 2 and pe.replicates_of(source, PC, "spacefill") == 1
+    assert pe.replicates_of(source, PC, "random") == 2 and pe.replicates_of(source, PC, "planned") == 1
+
+
+@pytest.mark.slow
+def test_the_rows_teacher_sees_only_the_cells_rows(source, study, monkeypatch):
+    _, _, done, _, _, _ = study
+    monkeypatch.setattr(pe, "_ROWS_TEACHERS", {})                # every fit below computed afresh
+    rows = pe.random_rows(source, 8, 0, 0, 16)
+    theta, info = pe.cell_teacher(source, rows, "rows")
+    assert done["random_rows_r0_8"]["teacher_info"] == info
+    assert pe.cell_teacher(source, rows, "json")[0] is source.theta
+    tau = np.asarray(source.grid.tau).copy()
+    outside = np.setdiff1d(np.arange(len(tau)), rows.index)
+    tau[outside] = -3.0 * tau[outside][::-1]                      # every pool row not in the cell scrambled
+    src2 = source._replace(grid=source.grid._replace(tau=jnp.asarray(tau)))
+    rows2 = pe.random_rows(src2, 8, 0, 0, 16)
+    np.testing.assert_array_equal(rows2.index, rows.index)
+    pe._ROWS_TEACHERS.clear()
+    theta2, info2 = pe.cell_teacher(src2, rows2, "rows")
+    assert info2 == info
+    for x, y in zip(theta, theta2):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    inside = np.asarray(source.grid.tau).copy()
+    inside[rows.index[0]] += 1.0                                  # a row of the cell does change it
+    theta3, _ = pe.cell_teacher(source, pe.grid_index_rows(source._replace(
+        grid=source.grid._replace(tau=jnp.asarray(inside))), rows.index), "rows")
+    assert any(not np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(theta3, theta))
+
+
+@pytest.mark.slow
+def test_every_choice_ignores_the_test_split(source, study, tmp_path, monkeypatch):
+    _, _, done, _, planned, _ = study
+    monkeypatch.setattr(pe, "_ROWS_TEACHERS", {})                # the teachers fitted afresh
+    scrambled = source.tests["test"]._replace(tau=source.tests["test"].tau[::-1] * 3.0)
+    src2 = source._replace(tests={"test": scrambled})
+    for rows in (pe.random_rows, pe.spacefill_rows):
+        np.testing.assert_array_equal(rows(src2, 16, 1, 0, 16).index, rows(source, 16, 1, 0, 16).index)
+    again, _, planned2 = pe.cells(pe.prepare(src2, PC._replace(policies=("planned",), teachers=("rows",))), tmp_path)
+    assert planned2["rows"] == planned["rows"]
+    for key in ("full_rows", "planned_rows_r0_8", "planned_rows_r0_16"):
+        for f in ("teacher_info", "stop_epoch", "rows_digest", "index"):
+            assert again[key][f] == done[key][f], (key, f)
+
+
+def test_k_centre_takes_the_middle_then_the_ends_then_the_halves():
+    q = np.linspace(-1.0, 1.0, 9)[:, None]
+    f = space_filling(5, cand=q, cand_u=np.zeros_like(q))
+    np.testing.assert_allclose(f.q.ravel(), [0.0, -1.0, 1.0, -0.5, 0.5])
+    np.testing.assert_array_equal(space_filling(9, cand=q, cand_u=np.zeros_like(q)).index[:5], f.index)   # nested
+    assert f.index.tolist() == [4, 0, 8, 2, 6]
+
+
+def test_k_centre_balances_the_directions_of_poses_recorded_twice():
+    """A grid walked out (u = 1) and back (u = 0), the back poses 0.01 rad off: every
+    configuration is taken once before any twice and, while there is a choice (up to one row per
+    configuration), each joint's count of u = 1 stays within 1 of half the rows."""
+    limits = make_limits([-60, -40, -30], [60, 40, 30])
+    g = grid_configurations(limits, 4)
+    cand = np.concatenate([g, g[::-1] + 0.01])
+    cand_u = np.concatenate([np.ones_like(g), np.zeros_like(g)])
+    f = space_filling(len(cand), limits, cand, cand_u)
+    assert sorted(f.index.tolist()) == list(range(len(cand)))
+    config = f.index % len(g)
+    config[f.index >= len(g)] = len(g) - 1 - config[f.index >= len(g)]
+    assert len(set(config[:len(g)].tolist())) == len(g)
+    for m in range(1, len(g) + 1):
+        assert np.abs(f.u[:m].sum(0) - m / 2).max() <= 1.0, m
+    with pytest.raises(ValueError, match="exceeds the 128 candidates"):
+        space_filling(129, limits, cand, cand_u)
+
+
+def test_the_sobol_design_is_nested_balanced_and_inside_the_limits():
+    f = space_filling(300, MTM_LIMITS, seed=[0, 1])
+    assert f.index is None and within(f.q, MTM_LIMITS).all()
+    small = space_filling(50, MTM_LIMITS, seed=[0, 1])
+    np.testing.assert_array_equal(small.q, f.q[:50])
+    np.testing.assert_array_equal(small.u, f.u[:50])
+    for m in range(1, 301):
+        assert np.abs(f.u[:m].sum(0) - m / 2).max() <= 1.0, m
+    assert not np.array_equal(space_filling(50, MTM_LIMITS, seed=[0, 2]).q, small.q)   # another replicate
+
+
+@pytest.mark.slow
+def test_a_finished_study_resumes_without_training(study, monkeypatch):
+    out, pp, done, order, _, _ = study
+
+    def no_training(*a, **k):
+        raise AssertionError("a finished cell was trained again")
+
+    monkeypatch.setattr(pe, "train_cell", no_training)
+    again, order2, _ = pe.cells(pp, out)
+    assert order2 == order
+    assert {k: v["rrmse"] for k, v in again.items()} == {k: v["rrmse"] for k, v in done.items()}
+    path = pe.members_path(out, "random_json_r0_8")
+    kept = path.read_bytes()
+    path.write_bytes(b"broken")                                   # a damaged members file: that cell retrains
+    try:
+        with pytest.raises(AssertionError, match="trained again"):
+            pe.cells(pp, out)
+    finally:
+        path.write_bytes(kept)
+
+
+@pytest.mark.slow
+def test_intervals_and_targets_read_the_cells(source, study):
+    out, pp, done, _, _, _ = study
+    both = pe.assemble(pp, done, out)["test"]
+    res = both["json"]
+    ens = np.asarray(done["planned_json_r0_16"]["rrmse"]["test"]["ensemble"]).mean()
+    assert res["curves"]["planned"]["16"]["ensemble"]["value"] == pytest.approx(ens, abs=2e-3)
+    lo, hi = res["curves"]["planned"]["16"]["ensemble"]["ci95"]
+    assert lo <= ens <= hi
+    ens_r = np.mean([np.asarray(done[f"random_json_r{r}_16"]["rrmse"]["test"]["ensemble"]).mean() for r in (0, 1)])
+    assert res["curves"]["random"]["16"]["ensemble"]["value"] == pytest.approx(ens_r, abs=2e-3)
+    assert res["curves"]["random"]["16"]["ensemble"]["replicates"] == 2
+    per = np.mean([np.asarray(done[f"random_json_r{r}_16"]["rrmse"]["test"]["per_seed"]).mean() for r in (0, 1)])
+    assert res["curves"]["random"]["16"]["PKD"]["value"] == pytest.approx(per, abs=2e-3)
+    full = res["differences"]["random - full grid"]["16"]["PKD"]["value"]
+    assert full == pytest.approx(res["curves"]["random"]["16"]["PKD"]["value"] - res["lines"]["full-grid PKD"]["value"],
+                                 abs=2e-3)
+    d = res["differences"]["planned - random"]["8"]["ensemble"]
+    assert d["value"] == pytest.approx(res["curves"]["planned"]["8"]["ensemble"]["value"]
+                                       - res["curves"]["random"]["8"]["ensemble"]["value"], abs=2e-3)
+    rows = both["rows"]
+    teacher = np.mean([np.asarray(done[f"random_rows_r{r}_8"]["rrmse"]["test"]["teacher"]).mean() for r in (0, 1)])
+    assert rows["curves"]["random"]["8"]["PTM"]["value"] == pytest.approx(teacher, abs=2e-3)
+    assert "PTM" not in res["curves"]["random"]["8"]
+    d = rows["differences"]["random: rows - json teacher"]["8"]["ensemble"]["value"]
+    assert d == pytest.approx(rows["curves"]["random"]["8"]["ensemble"]["value"]
+                              - res["curves"]["random"]["8"]["ensemble"]["value"], abs=2e-3)
+
+
+def test_targets_state_what_the_numbers_show():
+    cur = lambda v: {"PKD": {"value": v + 1, "ci95": [v, v + 2]}, "ensemble": {"value": v, "ci95": [v - 1, v + 1]}}
+    diff = lambda v, lo, hi: {"PKD": {}, "ensemble": {"value": v, "ci95": [lo, hi]}}
+    res = {"lines": {"PTM": {"value": 30.0}, "full-grid PKD ensemble": {"value": 27.0}},
+           "curves": {"planned": {"32": cur(28.0), "128": cur(27.4), "512": cur(26.0)},
+                      "random": {"32": cur(29.0), "128": cur(27.6), "512": cur(27.2)}},
+           "differences": {"planned - random": {"32": diff(-0.5, -1.0, -0.1), "128": diff(0.2, -0.3, 0.7),
+                                                "512": diff(-2.0, -3.0, -1.0)}}}
+    t = pe.targets(res)
+    assert t["reference"] == "full-grid PKD ensemble"
+    assert t["planned_within"] == {"budget": 128, "value": 27.4, "minus_reference": 0.4, "met": True}
+    assert t["planned_vs_random"]["no_worse_everywhere"] is False          # +0.2 at 128 rows
+    assert t["planned_vs_random"]["better_with_interval_at"] == [32]       # 512 is beyond 256
+    assert t["smallest_budget_within"] == {"planned": 128, "random": 512}
+    res["lines"]["full-grid selected"] = {"value": 26.5}
+    assert pe.targets(res)["planned_within"]["met"] is False               # 27.4 - 26.5 > 0.5
+
+
+def test_a_reference_file_is_read_or_refused_by_name(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="bad.json: not valid JSON"):
+        pe.reference_from_results(bad, "MTML_1")
+    with pytest.raises(FileNotFoundError, match="none.json: no such file"):
+        pe.reference_from_results(tmp_path / "none.json", "MTML_1")
+    other = tmp_path / "other.json"
+    other.write_text('{"arm": "MTML_2"}')
+    with pytest.raises(ValueError, match="results of 'MTML_2', not of 'MTML_1'"):
+        pe.reference_from_results(other, "MTML_1")
+    good = tmp_path / "good.json"
+    good.write_text('{"arm": "MTML_1", "selection": {"chosen": "ensemble"}, "provenance": {"commit": "abc"},'
+                    ' "rrmse": {"N400": {"selected": {"avg_mean": 26.9}}, "N40": {"PTM": {"avg_mean": 30.0}}}}')
+    assert pe.reference_from_results(good, "MTML_1") == {
+        "N400": {"value": 26.9, "row": "ensemble", "source": str(good), "commit": "abc"}}
+    good.write_text('{"arm": "MTML_1", "rrmse": {}}')
+    with pytest.raises(ValueError, match="not a real-arm study's results.json"):
+        pe.reference_from_results(good, "MTML_1")
