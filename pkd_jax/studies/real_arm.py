@@ -493,7 +493,10 @@ def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, cho
                     uncertainty: dict | None = None) -> Path:
     """Write the ``selected`` row's model as ``<export>/<arm>_selected.npz``: a per-seed row as
     its seed best on the early-stopping rows, an ensemble row as all its members, a residual
-    row with the PTM as its base, the PTM itself as a file whose nets are zero on the PTM.
+    row with the PTM as its base, the PTM itself as a file whose nets are zero on the PTM, and the
+    combination :data:`COMBINED` (the mean of the ``ensemble`` and ``residual-ensemble``
+    predictions) as the members of both with half the PTM as the base: the mean over the 2 x
+    seeds members plus PTM(theta / 2) is exactly that mean, eq. 20 being linear in theta.
 
     The :data:`BAND_ROW` row also carries the study's PTM as the gap teacher of its spread and,
     given the study's ``uncertainty`` (:func:`uncertainty`), the calibrated band's scale and
@@ -505,8 +508,8 @@ def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, cho
     meta = {"arm": arm.name, "row": chosen, "reason": selection["rule"], "selection_scores": selection["scores"],
             "valid_split": st.valid_name, "controller_defaulted": defaulted, "ptm": st.ptm_info}
     path = Path(st.rc.export) / f"{arm.name}_selected.npz"
-    src = None if chosen == "PTM" else _row_source(st, cells, chosen)
-    needs_base = chosen == "PTM" or (src is not None and src[0].learner.residual)
+    src = None if chosen in ("PTM", COMBINED) else _row_source(st, cells, chosen)
+    needs_base = chosen in ("PTM", COMBINED) or (src is not None and src[0].learner.residual)
     if needs_base and st.basis is None:
         raise ValueError(f"{arm.name}: the selected row {chosen} needs its teacher in the model file, and the numpy "
                          f"predictor runs only the MTM's basis; this arm's teacher cannot be exported")
@@ -517,6 +520,21 @@ def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, cho
         export_ensemble(path, zero, unit, st.revolute, arm.limits, settings,
                         {**meta, "method": "PTM", "note": "zero nets on the PTM base: the file is the teacher"},
                         base=st.theta)
+    elif chosen == COMBINED:
+        parts = []
+        for row in ("ensemble", "residual-ensemble"):
+            c, rk = _row_source(st, cells, row)
+            params, stats = load_members(members_path(out, c.key), c.spec[0])
+            runs, _ = _runs_of(rk, done[c.key]["valid_rrmse_runs"])
+            parts.append((jax.tree.map(lambda x: np.asarray(x)[runs], (params, stats)), c.key, runs.tolist()))
+        (p0, s0), (p1, s1) = parts[0][0], parts[1][0]
+        both = jax.tree.map(lambda a, b: np.concatenate([a, b]), (p0, s0), (p1, s1))
+        half = type(st.theta)(*(0.5 * np.asarray(t, np.float64) for t in st.theta))
+        export_ensemble(path, both[0], both[1], st.revolute, arm.limits, settings,
+                        {**meta, "method": chosen, "learners": [k for _, k, _ in parts],
+                         "runs": [r for _, _, r in parts], "members": int(sum(len(r) for _, _, r in parts)),
+                         "note": "the members of ensemble and residual-ensemble on half the PTM as the base"},
+                        base=half)
     else:
         c, rk = src
         params, stats = load_members(members_path(out, c.key), c.spec[0])

@@ -189,7 +189,7 @@ def test_the_exported_file_reproduces_each_kind_of_row(tmp_path, data_dir):
     done = {c.key: real_arm.train_cell(st, c.learner, c.spec, tmp_path) for c in cells}
     res = real_arm.assemble(st, cells, done, out=tmp_path)
     test = arm.splits["random/N40"]
-    for row in ("residual-ensemble", "PTM", "PKD"):
+    for row in ("residual-ensemble", "PTM", "PKD", real_arm.COMBINED):
         path = real_arm.export_selected(st, cells, done, tmp_path, row, res["selection"])
         m = load_model(path)
         got = _file_rrmse(m, test)
