@@ -20,6 +20,8 @@ def _run(*args):
 @pytest.mark.parametrize("script,args,needle", [
     ("sweeps/real_mtm.py", ["--arm-dir", "no/such/arm", "--out", "{out}"], "no 'real/' folder"),
     ("sweeps/real_mtm.py", ["--arm-dir", "{bad}", "--out", "{out}"], "split 'uniform/N4' is missing"),
+    ("sweeps/real_mtm.py", ["--dvrk-session", "{bad}", "--out", "{out}"], "dataCollection_info.json: not found"),
+    ("sweeps/real_mtm.py", ["--out", "{out}"], "give --arm-dir, --recordings or --dvrk-session"),
     ("sweeps/data_efficiency.py", ["--out", "{out}", "--seeds", "0"], "--seeds must be >= 1"),
     ("sweeps/pose_efficiency.py", ["--out", "{out}", "--arms", "MTML_1", "--data-dir", "{bad}"], "--arms MTML_1: no folder"),
 ])
