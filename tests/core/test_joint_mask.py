@@ -12,17 +12,9 @@ from pkd_jax.core.train import TrainConfig, check_samples, hyper, make_train
 from pkd_jax.core.types import Samples, row_mask
 from pkd_jax.experiment.runner import pad
 from pkd_jax.teacher.mlse4pol import identify, ptm_predict
+from toy_arm import toy
 
 CFG = dict(revolute=(True, True), hidden=(8, 8), max_epochs=30, patience=5)
-
-
-def toy(key, n):
-    kq, ku = jax.random.split(key)
-    q = jax.random.uniform(kq, (n, 2), minval=-1.5, maxval=1.5)
-    u = (jax.random.uniform(ku, (n, 2)) > 0.5).astype(jnp.float32)
-    tau = jnp.stack([jnp.sin(q[:, 0]) + 0.5 * jnp.cos(q[:, 0] + q[:, 1]),
-                     0.5 * jnp.cos(q[:, 0] + q[:, 1])], -1) + 0.2 * (2 * u - 1)
-    return Samples(q, u, tau, jnp.ones(n))
 
 
 def sweeps(s: Samples) -> Samples:

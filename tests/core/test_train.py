@@ -6,20 +6,8 @@ import pytest
 from pkd_jax.core.metrics import rms, rrmse
 from pkd_jax.core.model import predict
 from pkd_jax.core.train import TrainConfig, hyper, init_params, make_train, validate_hyper
-from pkd_jax.core.types import Samples
 from pkd_jax.experiment.runner import pad, train_many
-
-CFG = dict(revolute=(True, True), hidden=(8, 8), max_epochs=200, patience=5)
-
-
-def toy(key, n):
-    """A 2-joint arm-like function with a direction offset."""
-    kq, ku = jax.random.split(key)
-    q = jax.random.uniform(kq, (n, 2), minval=-1.5, maxval=1.5)
-    u = (jax.random.uniform(ku, (n, 2)) > 0.5).astype(jnp.float32)
-    tau = jnp.stack([jnp.sin(q[:, 0]) + 0.5 * jnp.cos(q[:, 0] + q[:, 1]),
-                     0.5 * jnp.cos(q[:, 0] + q[:, 1])], -1) + 0.2 * (2 * u - 1)
-    return Samples(q, u, tau, jnp.ones(n))
+from toy_arm import CFG, toy
 
 
 @pytest.fixture(scope="module")
