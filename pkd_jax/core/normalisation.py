@@ -19,8 +19,12 @@ def masked_mean_std(x: jnp.ndarray, mask: jnp.ndarray) -> tuple[jnp.ndarray, jnp
 
     A column with (near) zero spread gets sigma = 1, so it maps to 0 instead of inf.
     """
-    w = (mask if mask.ndim == 2 else mask[:, None]).astype(x.dtype)
-    n = jnp.maximum(w.sum(0), 1.0)
+    if mask.ndim == 2:
+        w = mask.astype(x.dtype)
+        n = jnp.maximum(w.sum(0), 1.0)
+    else:
+        w = mask.astype(x.dtype)[:, None]
+        n = jnp.maximum(w.sum(), 1.0)
     mu = (w * x).sum(0) / n
     var = (w * (x - mu) ** 2).sum(0) / n
     sd = jnp.sqrt(var)

@@ -200,11 +200,16 @@ def test_the_exported_file_reproduces_each_kind_of_row(tmp_path, data_dir):
             assert m.members == 1 and abs(got - want) < 0.05
         else:
             assert abs(got - res["rrmse"]["N40"][row]["avg_mean"]) < 0.05
-        if row == "PTM":   # the teacher's file as a gc json: the MLSE4POL fit gives the dVRK tool's json back
-            ex = real_arm.export_dvrk(st, path, n_poses=3000)
-            sc = ex["test_avg_rrmse"]["N40"]
-            assert abs(sc["exported_json"] - sc["dvrk_tool_json"]) < 0.05 and abs(sc["selected_model"] - got) < 0.05
-            assert json.loads(Path(ex["path"]).read_text())["pkd_jax"]["row"] == "PTM"
+        if row == "PTM":   # the teacher's file as a gc json: chosen on the selection rows, never worse there
+            ex = real_arm.export_dvrk(st, path, n_poses=3000, draws=200)
+            sc, ch = ex["test_avg_rrmse"]["N40"], ex["choice"]
+            assert abs(sc["selected_model"] - got) < 0.05 and abs(sc["dvrk_tool_json"] - got) < 0.05
+            assert ch["final"]["select_avg_rrmse"] <= ch["tool"]["select_avg_rrmse"]
+            assert ch["candidates"][0]["lam"] == "inf"          # the tool's json is a candidate
+            written = json.loads(Path(ex["path"]).read_text())["pkd_jax"]
+            assert written["row"] == "PTM" and written["choice"]["chosen"] == ch["chosen"]
+            d = ex["intervals"]["N40"]["exported - tool"]
+            assert d["value"] == pytest.approx(sc["exported_json"] - sc["dvrk_tool_json"], abs=2e-3)
     # test-informed but confirmed on independent arms: reported with both reasons, and candidates
     for row in ("residual", "residual-ensemble", "PKD+residual-ensemble"):
         rec = res["test_informed"][row]
