@@ -21,6 +21,7 @@ from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.sampling import sample_q, sample_u
 from pkd_jax.core.train import config_record
 from pkd_jax.core.types import Samples
+from pkd_jax.experiment.config import RUN_OPTIONS, Opt, check_positive, check_run_fields, require
 from pkd_jax.experiment.learners import Learner, Profile, cell_spec, learners, train_grid, uses_teacher
 from pkd_jax.experiment.plots import curves, data_efficiency
 from pkd_jax.experiment.protocols import SIM
@@ -37,7 +38,7 @@ from pkd_jax.experiment.store import (
     run_cells,
     write_table,
 )
-from pkd_jax.studies.sim_arms import arm_inputs
+from pkd_jax.studies.sim_arms import ArmChoice, arm_inputs, setup
 from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
 from pkd_jax.teacher.mlse4pol import identify, psi_mtm, ptm_predict, sample_ptm
 
@@ -108,21 +109,26 @@ def stack_runs(pools: Sequence[Samples], valids: Sequence[Samples], t_s: Sequenc
 
 
 # --------------------------------------------------------------------- the whole study
-class StudyConfig(NamedTuple):
-    """One simulated data-efficiency study (the options of ``sweeps/data_efficiency.py``)."""
+DEFAULT_SIZES = (10, 50, 100, 500, 1000, 5000)
 
+
+class StudyConfig(NamedTuple):
+    """One simulated data-efficiency study: the arm and every setting, each default written here
+    once (the options of ``sweeps/data_efficiency.py``, :mod:`pkd_jax.experiment.config`)."""
+
+    arm: ArmChoice = ArmChoice()        # the simulated arm (the twin MTM by default)
     seeds: int = 10
-    sizes: tuple = (10, 50, 100, 500, 1000, 5000)
+    sizes: tuple = DEFAULT_SIZES
     T_p: int = 30000
     max_epochs: int = 2000
     test: int = 20000
     dense: int = 20000
-    pool: int = 5000
+    pool: int | None = None             # samples drawn per seed (None: the largest T^s)
     valid_frac: float = 0.2
     valid_min: int = 10
     low_bias: float = 9.0               # avg RRMSE (%) of the strong teacher
     high_bias: float = 50.0             # ... of the weak teacher
-    noise: object = sim.NoiseLevels()   # None: noiseless training and validation data
+    noise: object = True                # True: the arm's noise levels; None / False: noiseless; or sim.NoiseLevels
     seed: int = 0
     beyond: bool = False                # PKD-val, seed ensembles, the residual student
     chunk: int | None = None            # compaction every `chunk` epochs of one vmapped call (train_many)
@@ -130,7 +136,52 @@ class StudyConfig(NamedTuple):
     teacher_batch: int = 0              # teacher minibatches of PKD (TrainConfig.teacher_batch); 0: full batch
     choose_tp: tuple = ()               # --beyond: T^p values (< T_p) crossed with the grids, chosen on validation
     learners: tuple = ()                # names of the registry's learners to run (default: all of the study)
-    quick: bool = False                 # recorded only
+    preset: str = "default"             # "quick" from quick(); recorded only
+
+    OPTIONS = {
+        "seeds": Opt("seeds (a seed drives data sampling, noise, teacher samples and initialisation)"),
+        "sizes": Opt("T^s values", type=int),
+        "pool": Opt("samples drawn per seed (default: the largest T^s)", type=int),
+        "T_p": Opt("teacher samples T^p", flags=("--teacher-samples",)),
+        "max_epochs": Opt("epochs at most"),
+        "test": Opt("noiseless test configurations"),
+        "dense": Opt("noiseless samples to identify the teacher"),
+        "valid_frac": Opt("validation size = max(valid-min, frac * T^s)"),
+        "valid_min": Opt("the smallest validation set"),
+        "low_bias": Opt("avg RRMSE (%%) of the strong teacher"),
+        "high_bias": Opt("avg RRMSE (%%) of the weak teacher"),
+        "noise": Opt("noiseless training and validation data", flags=("--no-noise",), negate=True),
+        "seed": Opt("master seed"),
+        "beyond": Opt("also PKD-val (lambda chosen on validation), seed ensembles and the residual student"),
+        "learners": Opt("run only these learners of the registry (pkd_jax.experiment.learners.LEARNERS; default: "
+                        "all)", type=str, metavar="NAME"),
+        **RUN_OPTIONS,
+    }
+
+    @classmethod
+    def quick(cls, **kw) -> "StudyConfig":
+        """The smoke-run preset: 2 seeds, T^s 10 100 1000, T^p 5000, at most 300 epochs, 2000 test
+        and 5000 dense configurations (1000 and 3000 on an MJCF arm, which costs more per row)."""
+        mjcf = kw.get("arm", ArmChoice()).is_mjcf()
+        return cls(**{**dict(seeds=2, sizes=(10, 100, 1000), T_p=5000, max_epochs=300, test=1000 if mjcf else 2000,
+                             dense=3000 if mjcf else 5000, preset="quick"), **kw})
+
+    def validate(self) -> "StudyConfig":
+        """The checked config (sizes sorted, ``pool`` resolved, the run options parsed);
+        ValueError naming the option."""
+        c = check_run_fields(self)._replace(arm=self.arm.validate())
+        check_positive(c, "seeds", "T_p", "max_epochs", "test", "dense", "valid_min")
+        sizes = tuple(c.sizes)
+        require(len(sizes) > 0 and min(sizes) >= 1 and len(set(sizes)) == len(sizes),
+                f"--sizes must be distinct positive integers, got {sizes}")
+        c = c._replace(sizes=tuple(sorted(sizes)), pool=max(sizes) if c.pool is None else c.pool)
+        check_positive(c, "pool")
+        require(max(c.sizes) <= c.pool,
+                f"T^s = {max(c.sizes)} is larger than the pool of {c.pool} samples per seed (--pool)")
+        require(0 <= c.valid_frac <= 10, f"--valid-frac must be in [0, 10], got {c.valid_frac}")
+        require(0 < c.low_bias < c.high_bias, f"need 0 < --low-bias < --high-bias, got {c.low_bias}, {c.high_bias}")
+        learners(c.beyond, c.learners)   # ValueError naming an unknown learner
+        return c
 
 
 FRESH_TEST_SEED = 20261217
@@ -164,6 +215,8 @@ def prepare_study(arm: sim.SimArm, sc: StudyConfig, psi=psi_mtm, label: str = "s
     and a high-bias teacher -> the stacked training and validation sets of all runs."""
     if sc.choose_tp and not sc.beyond:
         raise ValueError("StudyConfig.choose_tp needs beyond=True (T^p is chosen on validation with the grid)")
+    sc = sc._replace(noise=sim.NoiseLevels() if sc.noise is True else (sc.noise or None),
+                     pool=max(sc.sizes) if sc.pool is None else sc.pool)
     k_data, k_pert, k_runs = jax.random.split(jax.random.PRNGKey(sc.seed), 3)
     nv_max = n_valid(max(sc.sizes), sc.valid_frac, sc.valid_min)
     progress(f"{label}: simulating {sc.seeds} seeds x ({sc.pool} + {nv_max}) noisy samples, {sc.dense} dense and "
@@ -329,7 +382,7 @@ def assemble(st: Study, cells: list, done: dict, prof: Profile = SIM) -> dict:
     config = {**st.base, **{ln: {"cfg": prof.cfg[ln]._replace(revolute=(True,) * n_j)._asdict(), "hyper": prof.hp[ln]}
                             for ln in prof.cfg},
               "grids": {k: v for k, v in prof.grid.items()}, "beyond": st.sc.beyond, "chunk": st.sc.chunk, "group": st.sc.group,
-              "quick": st.sc.quick, "device": str(jax.devices()[0])}
+              "quick": st.sc.preset == "quick", "device": str(jax.devices()[0])}
     return {"teachers": res_t, "timing": {k: done[k]["timing"] for k in done} | {"data_s": st.t_data},
             "best_ptm_avg_rrmse": round(100 * float(st.best_joint.mean()), 3),
             "best_ptm_per_joint": (100 * st.best_joint).round(3).tolist(), "config": config}
@@ -404,3 +457,14 @@ def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm,
     results["provenance"] = provenance(argv, inputs)
     report(results, out, label, sc.seeds)
     return results
+
+
+def run(cfg: StudyConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
+    """The study of a Config (validated here): its arm (:func:`pkd_jax.studies.sim_arms.setup`,
+    the arm's noise levels unless ``cfg.noise`` says otherwise), then :func:`run_study`.
+    ``run(StudyConfig.quick(), "results/sim_quick")``. Returns the results dict."""
+    cfg = cfg.validate()
+    su = setup(cfg.arm._replace(seed=cfg.seed))
+    sc = cfg._replace(noise=su.noise if cfg.noise is True else cfg.noise)
+    return run_study(su.arm, sc, out, psi=su.psi, label=su.label, config_extra=su.config_extra or None,
+                     results_extra=su.results_extra or None, recompute=recompute, argv=argv)

@@ -16,6 +16,7 @@ from pkd_jax.arms.mjcf import DISTURBANCES, PACKAGED, load_mjcf_arm, packaged_ar
 from pkd_jax.arms.mjxutil import model_digest
 from pkd_jax.arms.mtm import ARMS
 from pkd_jax.core.sampling import make_limits
+from pkd_jax.experiment.config import Opt, flag, require
 from pkd_jax.experiment.store import json_digest, progress
 from pkd_jax.teacher.dh_basis import dh_potential_basis
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
@@ -29,9 +30,10 @@ RATIO_OPTIONS = {"spring_ratio": "spring", "cable_ratio": "cable", "friction_rat
 
 
 class ArmChoice(NamedTuple):
-    """Which simulated arm (the fields of the studies' arm options)."""
+    """Which simulated arm: a name of :data:`NAMED` or any MJCF file with its options (a study
+    Config, :mod:`pkd_jax.experiment.config`; its options join every simulated study's)."""
 
-    arm: str = DEFAULT_ARM              # a name of NAMED (ignored with mjcf)
+    arm: str | None = None              # a name of NAMED (None: DEFAULT_ARM); excludes mjcf
     mjcf: Path | None = None            # any MJCF file instead
     joints: tuple | None = None         # with mjcf: the joints used, in column order
     limits: tuple | None = None         # with mjcf: 2n numbers, lower then upper limits, degrees
@@ -43,11 +45,74 @@ class ArmChoice(NamedTuple):
     friction_ratio: float | None = None
     seed: int = 0
 
+    GROUP = "the simulated arm (docs/twin.md, docs/other-arm.md, docs/any-arm.md)"
+    OPTIONS = {
+        "arm": Opt(f"the simulated arm (default {DEFAULT_ARM}): 'twin' (the MTM calibrated on the real arms, "
+                   f"docs/twin.md), 'ideal' (the MTM as modelled, far easier) or 'arm7' (the packaged 7-DOF arm, "
+                   f"docs/other-arm.md)", choices=NAMED),
+        "mjcf": Opt("run on this MJCF file instead of a named arm", type=Path),
+        "joints": Opt("with --mjcf: the joints used, in column order (default every joint; others stay at qpos0)",
+                      type=str, metavar="NAME", many=True),
+        "limits": Opt("with --mjcf: 2n numbers in degrees, the n lower limits, then the n upper limits (default the "
+                      "joint ranges)", type=float, metavar="DEG", many=True),
+        "disturbance": Opt("with --mjcf: generated (default): the file's springs / tendons plus springs, cables and "
+                           "friction sized relative to the arm's gravity; file: only what the MJCF itself has (no "
+                           "friction); none: pure gravity", choices=DISTURBANCES),
+        "facts": Opt("with --mjcf: a packaged arm's joints, limits, friction and noise (its friction replaces the "
+                     "generated one; none with --disturbance none), e.g. --mjcf pkd_jax/arms/models/arm7.xml "
+                     "--facts arm7", choices=PACKAGED),
+        "basis": Opt("with --mjcf: the teacher's gravity basis, derived from the model or the packaged DH table "
+                     "(--facts)", choices=("model", "dh")),
+        **{opt: Opt(f"with --disturbance generated: {what} per joint / its scale max(g_rms, "
+                    f"{DisturbanceRatios().floor} mean g_rms) (default {getattr(DisturbanceRatios(), field)})",
+                    type=float)
+           for opt, field, what in (("spring_ratio", "spring", "RMS joint-spring torque"),
+                                    ("cable_ratio", "cable", "RMS cable torque"),
+                                    ("friction_ratio", "friction", "Coulomb friction level f0"))},
+    }
+
+    @classmethod
+    def quick(cls, **kw) -> "ArmChoice":
+        return cls(**kw)
+
+    def validate(self) -> "ArmChoice":
+        """The checked choice (an MJCF's disturbance defaults to "generated"); ValueError naming
+        an option that does not fit the others."""
+        given = [o for o in ("joints", "limits", "disturbance", "facts", *RATIO_OPTIONS) if getattr(self, o) is not None]
+        if self.mjcf is None:
+            require(not given and self.basis == "model",
+                    f"{flag(ArmChoice, (given or ['basis'])[0])} needs --mjcf")
+            require(self.arm is None or self.arm in NAMED, f"unknown simulated arm {self.arm!r}; known: {list(NAMED)}")
+            return self
+        require(self.arm is None, f"--arm {self.arm} and --mjcf exclude each other (--arm names a packaged simulated arm)")
+        c = self._replace(disturbance=self.disturbance or "generated")
+        ratios = [o for o in RATIO_OPTIONS if getattr(c, o) is not None]
+        require(not ratios or c.disturbance == "generated",
+                f"{flag(ArmChoice, (ratios or ['x'])[0])} needs --disturbance generated")
+        require(not (c.facts and c.friction_ratio is not None),
+                "--friction-ratio and --facts: the packaged arm's friction replaces the generated one")
+        for o in ratios:
+            require(getattr(c, o) >= 0, f"{flag(ArmChoice, o)} must be >= 0, got {getattr(c, o)}")
+        require(c.basis != "dh" or bool(c.facts), "--basis dh needs --facts (the DH table of a packaged arm)")
+        require(c.limits is None or len(c.limits) % 2 == 0,
+                f"--limits takes 2n numbers (n lower, then n upper limits in degrees), got {len(c.limits or ())}")
+        return c
+
+    @property
+    def name(self) -> str:
+        """The named arm (DEFAULT_ARM where none is named)."""
+        return self.arm or DEFAULT_ARM
+
+    def is_mjcf(self) -> bool:
+        """Whether the arm is an MJCF one (an --mjcf file or the packaged arm7)."""
+        return self.mjcf is not None or self.name == "arm7"
+
     def resolved(self) -> "ArmChoice":
-        """A named MJCF arm ("arm7") as the mjcf options it stands for."""
-        if self.mjcf is None and self.arm == "arm7":
-            return self._replace(mjcf=arm7_xml_path(), disturbance="file", facts="arm7", basis="dh")
-        return self
+        """A named MJCF arm ("arm7") as the mjcf options it stands for; the default name filled in."""
+        if self.mjcf is None and self.name == "arm7":
+            return self._replace(arm=None, mjcf=arm7_xml_path(), disturbance="file", facts="arm7", basis="dh")
+        return self._replace(arm=self.name) if self.mjcf is None else self._replace(
+            disturbance=self.disturbance or "generated")
 
 
 class SimSetup(NamedTuple):

@@ -8,6 +8,7 @@ stripped of their own springs and cables ("plain inertial MJCFs"). Every MJX cal
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -33,7 +34,10 @@ from pkd_jax.arms.disturbance import (
 from pkd_jax.arms.mjcf import clean_mjcf, load_mjcf_arm, packaged_arm_facts, strip_passive
 from pkd_jax.arms.mtm import mtm_xml_path
 from pkd_jax.experiment.cli import run_cli
+from pkd_jax.experiment.config import config_from_args, study_parser
+from pkd_jax.studies import data_efficiency as study
 from pkd_jax.studies.data_efficiency import prepare_study
+from pkd_jax.studies.sim_arms import ArmChoice
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
 from pkd_jax.teacher.mlse4pol import identify, ptm_predict
 
@@ -162,9 +166,8 @@ def _handed_over(monkeypatch, args) -> dict:
     """What the script's main hands to run_study for ``args`` (run_study itself is run end to
     end by tests/studies/test_studies.py and the measured --quick runs of docs/any-arm.md)."""
     seen = {}
-    data_efficiency = load_sweep("data_efficiency")
-    monkeypatch.setattr(data_efficiency, "run_study", lambda arm, sc, out, **kw: seen.update(arm=arm, sc=sc, **kw))
-    data_efficiency.main(args)
+    monkeypatch.setattr(study, "run_study", lambda arm, sc, out, **kw: seen.update(arm=arm, sc=sc, **kw))
+    load_sweep("data_efficiency").main(args)
     return seen
 
 
@@ -204,12 +207,16 @@ def test_mjcf_generated_options_reach_the_study(files, tmp_path, monkeypatch):
     assert info["friction"]["f0"] == np.round(arm.friction.f0, 6).tolist()
 
 
-def test_quick_with_mjcf_has_the_mjcf_sizes(sweep):
-    data_efficiency = sweep("data_efficiency")
-    a = data_efficiency.parse(["--out", "x", "--mjcf", "arm.xml", "--quick"], mjcf=True)
-    assert (a.test, a.dense, a.seeds, a.sizes) == (1000, 3000, 2, (10, 100, 1000)) and a.disturbance == "generated"
-    b = data_efficiency.parse(["--out", "x", "--quick"], mjcf=True)
-    assert (b.test, b.dense, b.disturbance) == (2000, 5000, None)
+def test_quick_with_mjcf_has_the_mjcf_sizes():
+    a = study.StudyConfig.quick(arm=ArmChoice(mjcf="arm.xml")).validate()
+    assert (a.test, a.dense, a.seeds, a.sizes) == (1000, 3000, 2, (10, 100, 1000)) and a.arm.disturbance == "generated"
+    b = study.StudyConfig.quick().validate()
+    assert (b.test, b.dense, b.arm.disturbance) == (2000, 5000, None)
+    # the command line builds the same configs
+    ap = study_parser(study.StudyConfig, "")
+    assert config_from_args(study.StudyConfig, ap.parse_args(["--out", "x", "--mjcf", "arm.xml", "--quick"])) == a._replace(
+        arm=a.arm._replace(mjcf=Path("arm.xml")))
+    assert config_from_args(study.StudyConfig, ap.parse_args(["--out", "x", "--quick"])) == b
 
 
 def _error_line(capsys, args) -> str:

@@ -18,6 +18,8 @@ from pkd_jax.arms.arm7 import ARM7_COMS, ARM7_DH, ARM7_JOINTS, ARM7_LIMITS, ARM7
 from pkd_jax.arms.mtm import MTM_COMS, MTM_DH, MTM_LIMITS, MTM_MASSES
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.sampling import sample_q, within
+from pkd_jax.studies.data_efficiency import StudyConfig
+from pkd_jax.studies.sim_arms import ArmChoice
 from pkd_jax.teacher.dh_basis import basis_columns, dh_potential_basis, lumped_parameters
 from pkd_jax.teacher.mlse4pol import gravity_regressor, identify, ptm_predict
 
@@ -155,25 +157,21 @@ def test_disturbance_is_not_representable(terms):
     assert err.mean() < 0.3, err  # but it is a good teacher
 
 
-def test_cli_rejects_impossible_configs(capsys, sweep):
-    data_efficiency = sweep("data_efficiency")
-    with pytest.raises(SystemExit):
-        data_efficiency.parse(["--arm", "arm7", "--out", "x", "--sizes", "10", "100", "--pool", "50"], mjcf=True)
-    assert "larger than the pool" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        data_efficiency.parse(["--arm", "arm7", "--out", "x", "--low-bias", "60", "--high-bias", "50"], mjcf=True)
+def test_cli_rejects_impossible_configs():
+    with pytest.raises(ValueError, match="larger than the pool"):
+        StudyConfig(arm=ArmChoice("arm7"), sizes=(10, 100), pool=50).validate()
+    with pytest.raises(ValueError, match="need 0 < --low-bias < --high-bias"):
+        StudyConfig(arm=ArmChoice("arm7"), low_bias=60.0, high_bias=50.0).validate()
 
 
 def test_arm7_is_the_mjcf_study_of_the_packaged_file(capsys, sweep):
     """--arm arm7 is data_efficiency.py --mjcf arm7.xml --disturbance file --facts arm7 --basis dh
-    (its --quick sizes: MJCF_QUICK); with --mjcf too: one line, exit 2."""
+    (its --quick sizes: those of an MJCF arm); with --mjcf too: one line, exit 2."""
     data_efficiency = sweep("data_efficiency")
-    from pkd_jax.studies.sim_arms import ArmChoice
-    a = data_efficiency.parse(["--arm", "arm7", "--out", "x", "--quick"], mjcf=True)
-    c = ArmChoice(**{f: getattr(a, f) for f in ArmChoice._fields}).resolved()
+    a = StudyConfig.quick(arm=ArmChoice("arm7")).validate()
+    c = a.arm.resolved()
     assert c.mjcf == arm7_xml_path() and (c.disturbance, c.facts, c.basis) == ("file", "arm7", "dh")
-    assert (a.seeds, a.sizes, a.test, a.dense, a.teacher_samples, a.max_epochs) == (2, (10, 100, 1000), 1000, 3000,
-                                                                                   5000, 300)
+    assert (a.seeds, a.sizes, a.test, a.dense, a.T_p, a.max_epochs) == (2, (10, 100, 1000), 1000, 3000, 5000, 300)
     from pkd_jax.experiment.cli import run_cli
     assert run_cli(data_efficiency.main, ["--arm", "arm7", "--out", "x", "--mjcf", "mine.xml"]) == 2
     assert "exclude each other" in capsys.readouterr().err

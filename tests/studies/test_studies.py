@@ -12,7 +12,7 @@ import pytest
 from pkd_jax.core.sampling import make_limits, sample_q, sample_u
 from pkd_jax.core.types import Samples
 from pkd_jax.experiment.protocols import PKD_PAPER
-from pkd_jax.studies.data_efficiency import n_valid, stack_runs
+from pkd_jax.studies.data_efficiency import StudyConfig, n_valid, stack_runs
 from pkd_jax.teacher.bias import avg_rrmse, perturb, teacher_of_bias
 from pkd_jax.teacher.mlse4pol import PTMParams, ptm_predict
 
@@ -47,37 +47,34 @@ def test_stack_runs_rejects_a_training_size_larger_than_the_pool():
         stack_runs(pools, pools, (10, 100), 0.2, 3)
 
 
-def test_cli_rejects_impossible_configs(capsys, sweep):
+def test_config_rejects_impossible_settings(capsys, sweep):
+    """StudyConfig.validate makes every check of the command line (a Python caller gets them
+    too); the script reports the same message as one line, exit 2."""
+    bad = {"larger than the pool": dict(sizes=(10, 100), pool=50),
+           "need 0 < --low-bias < --high-bias": dict(low_bias=60.0, high_bias=50.0),
+           "--seeds must be >= 1, got 0": dict(seeds=0),
+           "--choose-tp needs --beyond": dict(choose_tp=(100,)),
+           "--choose-tp values must be in [1, --teacher-samples = 30000]": dict(beyond=True, choose_tp=(40000,)),
+           "--chunk must be >= 0": dict(chunk=-1),
+           "--group must be 'auto', 'all' or an integer >= 1, got '0'": dict(group="0"),
+           "--group must be 'auto', 'all' or an integer >= 1, got 'two'": dict(group="two"),
+           "cannot be combined with --group 2": dict(chunk=5, group=2),
+           "--teacher-batch must be >= 0": dict(teacher_batch=-3),
+           "unknown learner(s) ['PKD-val']": dict(learners=("PKD-val",)),
+           "--sizes must be distinct": dict(sizes=(10, 10))}
+    for msg, kw in bad.items():
+        with pytest.raises(ValueError) as e:
+            StudyConfig(**kw).validate()
+        assert msg in str(e.value), (msg, str(e.value))
+    from pkd_jax.experiment.cli import run_cli
     data_efficiency = sweep("data_efficiency")
-    with pytest.raises(SystemExit):
-        data_efficiency.parse(["--out", "x", "--sizes", "10", "100", "--pool", "50"])
-    assert "larger than the pool" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        data_efficiency.parse(["--out", "x", "--low-bias", "60", "--high-bias", "50"])
-    with pytest.raises(SystemExit):
-        data_efficiency.parse(["--out", "x", "--seeds", "0"])
-    with pytest.raises(SystemExit):
-        data_efficiency.parse(["--out", "x", "--choose-tp", "100"])
-    assert "--choose-tp needs --beyond" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        data_efficiency.parse(["--out", "x", "--beyond", "--choose-tp", "40000"])
-    assert "--choose-tp values must be in [1, --teacher-samples = 30000]" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        data_efficiency.parse(["--out", "x", "--chunk", "-1"])
-    assert "--chunk must be >= 0" in capsys.readouterr().err
-    for bad in ("0", "two"):
-        with pytest.raises(SystemExit):
-            data_efficiency.parse(["--out", "x", "--group", bad])
-        assert f"--group must be 'auto', 'all' or an integer >= 1, got '{bad}'" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        data_efficiency.parse(["--out", "x", "--chunk", "5", "--group", "2"])
-    assert "cannot be combined with --group 2" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        data_efficiency.parse(["--out", "x", "--teacher-batch", "-3"])
-    assert "--teacher-batch must be >= 0" in capsys.readouterr().err
-    a = data_efficiency.parse(["--out", "x", "--group", "all", "--teacher-batch", "4096"])
-    assert a.group is None and data_efficiency.study_config(a).teacher_batch == 4096
-    assert data_efficiency.parse(["--out", "x"]).group == "auto"
+    assert run_cli(data_efficiency.main, ["--out", "x", "--sizes", "10", "100", "--pool", "50"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "larger than the pool of 50 samples" in err[0]
+    c = StudyConfig(group="all", teacher_batch=4096).validate()
+    assert c.group is None and c.teacher_batch == 4096 and c.pool == 5000 and StudyConfig().validate().group == "auto"
+    c = StudyConfig(sizes=(100, 10), chunk=0).validate()
+    assert (c.sizes, c.pool, c.chunk) == ((10, 100), 100, None)
 
 
 def test_teacher_of_bias_hits_the_target_and_zero_scale_is_identity():
