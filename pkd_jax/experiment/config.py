@@ -11,7 +11,8 @@ A study's Config carries, beside its fields and their defaults,
   Python caller gets the same defaults and the same checks as the CLI.
 
 A field whose default is itself such a Config (the simulated arm's choice, say) contributes its
-own options; :func:`config_from_args` rebuilds it and its ``validate`` runs first.
+own options; :func:`config_from_args` rebuilds it from that default, and the outer ``validate``
+validates it.
 :func:`study_parser` / :func:`study_main` make a script of a study a few lines.
 """
 from __future__ import annotations
@@ -153,20 +154,25 @@ def add_config_options(ap, cls, group: str | None = None) -> None:
         g.add_argument(*flags, **kw)
 
 
-def config_from_args(cls, a: argparse.Namespace):
-    """The validated Config of parsed options: its nested Configs first, then ``cls.quick(**nested)``
-    with ``--quick`` (else ``cls(**nested)``) with every given option replaced (lists become
-    tuples). Raises ValueError (a user error) from ``validate``."""
+def config_from_args(cls, a: argparse.Namespace, default=None):
+    """The validated Config of parsed options: its nested Configs first (each from its default in
+    ``cls()``), then ``cls.quick(**nested)`` with ``--quick`` (else ``cls(**nested)``) with every
+    given option replaced (lists become tuples). ``default``: the instance a nested Config starts
+    from. Raises ValueError (a user error) from ``validate``."""
     d = cls()
-    nested = {name: config_from_args(type(getattr(d, name)), a) for name in cls._fields if is_config(getattr(d, name))}
-    base = cls.quick(**nested) if getattr(a, "quick", False) and hasattr(cls, "quick") else cls(**nested)
+    nested = {name: config_from_args(type(getattr(d, name)), a, getattr(d, name))
+              for name in cls._fields if is_config(getattr(d, name))}
+    if default is not None:
+        base = default._replace(**nested)
+    else:
+        base = cls.quick(**nested) if getattr(a, "quick", False) and hasattr(cls, "quick") else cls(**nested)
     given = {}
     for name in cls._fields:
         if name in cls.OPTIONS and name not in nested and getattr(a, name, None) is not None:
             v = getattr(a, name)
             given[name] = tuple(v) if isinstance(v, list) else v
     cfg = base._replace(**given)
-    return cfg.validate() if hasattr(cfg, "validate") else cfg
+    return cfg.validate() if hasattr(cfg, "validate") and default is None else cfg
 
 
 def study_parser(cls, description: str, *, out: bool = True) -> argparse.ArgumentParser:
