@@ -1,6 +1,6 @@
 """The real arms' recording protocol on a simulated arm: the 4-per-joint grid visited in the
 order and from the directions a real ``uniform/N4`` file records (:func:`grid_pattern`), and
-measured poses of a simulated arm (:func:`measure_poses`: the ground truth of paper eq. 4-6,
+measured poses of a simulated arm (:func:`pkd_jax.arms.sim.measure_poses`: the ground truth of paper eq. 4-6,
 then the measurement noise), from which :func:`sim_sets` builds the real-arm protocol's splits.
 
 A real arm's data enter only through its ``uniform/N4`` split's q and u (an object with
@@ -71,7 +71,8 @@ def sim_sets(arm: sim.SimArm, noise: sim.NoiseLevels, key: jax.Array, idx, u, n_
     u_rest = sample_u(kt, n_valid + n_test, arm.n)
     q_all = jnp.concatenate([q_tr, q_rest])
     u_all = jnp.concatenate([jnp.asarray(u, jnp.float32), u_rest])
-    tau = jnp.asarray(np.asarray(sim.holding_torque(arm, q_all, u_all), np.float32))
+    clean = sim.measure_poses(arm, None, kn, q_all, u_all)
+    q_all, tau = clean.q, clean.tau
     qn, tn = sim.add_noise(kn, q_all, tau, noise.q_std, noise.tau_std)
     m, v = len(q_tr), len(q_tr) + n_valid
     part = lambda a, b, q=qn, t=tn: Samples(q[a:b], u_all[a:b], t[a:b], _ones(b - a))
@@ -79,18 +80,7 @@ def sim_sets(arm: sim.SimArm, noise: sim.NoiseLevels, key: jax.Array, idx, u, n_
 
 
 
-def measure_poses(arm: sim.SimArm, noise: sim.NoiseLevels | None, key: jax.Array, q, u) -> Samples:
-    """Poses (q, u) (N, n) of a simulated arm measured as a recording would measure them: the
-    ground truth tau(q, u) (eq. 4-6, one MJX call), then ``noise`` on the recorded q and tau
-    (:func:`pkd_jax.arms.sim.add_noise` with ``key``; None: noiseless). Float32, mask 1."""
-    q = jnp.asarray(np.asarray(q, np.float32))
-    u = jnp.asarray(np.asarray(u, np.float32))
-    if q.ndim != 2 or q.shape != u.shape or q.shape[1] != arm.n:
-        raise ValueError(f"measure_poses: q {tuple(q.shape)} and u {tuple(u.shape)} must both be (N, {arm.n})")
-    tau = jnp.asarray(np.asarray(sim.holding_torque(arm, q, u), np.float32))
-    if noise is not None:
-        q, tau = sim.add_noise(key, q, tau, noise.q_std, noise.tau_std)
-    return Samples(q, u, tau, _ones(q.shape[0]))
-
+measure_poses = sim.measure_poses
+"""A pose set measured (:func:`pkd_jax.arms.sim.measure_poses`, named here beside the grid)."""
 
 __all__ = ["SimSets", "grid_pattern", "measure_poses", "sim_sets"]

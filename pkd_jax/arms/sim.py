@@ -372,11 +372,43 @@ def add_noise(key: jax.Array, q, tau, q_std, tau_std):
     return qn, tn
 
 
+def measure_sets(arm: SimArm, poses, noise: NoiseLevels | None = None, keys=None) -> list[Samples]:
+    """Pose sets ``[(q, u), ...]`` (each (N_i, n)) of a simulated arm measured as recordings would
+    measure them: the ground truth tau(q, u) of paper eq. 4-6 for all sets in ONE MJX call, then
+    ``noise`` on each set's recorded q and tau with that set's key (:func:`add_noise`; a set
+    whose key is None, or every set with ``noise`` None, stays noiseless). Float32, mask 1.
+    The one home of a simulated data set: the studies' builders draw poses and keys, this
+    measures them."""
+    qs = [jnp.asarray(np.asarray(q, np.float32)) for q, _ in poses]
+    us = [jnp.asarray(np.asarray(u, np.float32)) for _, u in poses]
+    for q, u in zip(qs, us):
+        if q.ndim != 2 or q.shape != u.shape or q.shape[1] != arm.n:
+            raise ValueError(f"measure_sets: q {tuple(q.shape)} and u {tuple(u.shape)} must both be (N, {arm.n})")
+    keys = [None] * len(qs) if keys is None else list(keys)
+    if len(keys) != len(qs):
+        raise ValueError(f"measure_sets: {len(keys)} noise keys for {len(qs)} pose sets")
+    tau = np.asarray(holding_torque(arm, jnp.concatenate(qs), jnp.concatenate(us)), np.float32) if qs else None
+    out, start = [], 0
+    for q, u, k in zip(qs, us, keys):
+        n = q.shape[0]
+        t = jnp.asarray(tau[start:start + n])
+        start += n
+        if noise is not None and k is not None:
+            q, t = add_noise(k, q, t, noise.q_std, noise.tau_std)
+        out.append(Samples(q, u, t, jnp.ones((n,), jnp.float32)))
+    return out
+
+
+def measure_poses(arm: SimArm, noise: NoiseLevels | None, key: jax.Array, q, u) -> Samples:
+    """One pose set (q, u) measured: :func:`measure_sets` of that set with ``key``."""
+    return measure_sets(arm, [(q, u)], noise, [key])[0]
+
+
 def make_samples(arm: SimArm, key: jax.Array, n: int, noise: NoiseLevels | None = None) -> Samples:
     """n simulated measurements: q uniform in the arm's limits, random u, tau(q, u), noise.
 
     tau is the ground truth of paper eq. 4-6 at the true q; ``noise`` (if given) is then added
-    to the recorded q and tau (:func:`add_noise`). Outputs are float32; mask is all ones.
+    to the recorded q and tau (:func:`measure_sets`). Outputs are float32; mask is all ones.
     Deterministic in key.
     """
     n = int(n)
@@ -385,14 +417,11 @@ def make_samples(arm: SimArm, key: jax.Array, n: int, noise: NoiseLevels | None 
     kq, ku, kn = jax.random.split(key, 3)
     q = sample_q(kq, n, arm.limits, dtype=jnp.float32)
     u = sample_u(ku, n, arm.n, dtype=jnp.float32)
-    tau = holding_torque(arm, q, u).astype(jnp.float32)
-    if noise is not None:
-        q, tau = add_noise(kn, q, tau, noise.q_std, noise.tau_std)
-    return Samples(q=q, u=u, tau=tau, mask=jnp.ones((n,), jnp.float32))
+    return measure_poses(arm, noise, kn, q, u)
 
 
 __all__ = [
     "FrictionParams", "NoiseLevels", "SimArm", "add_noise", "friction_magnitude", "gravity", "gravity_dh",
-    "gravity_mujoco", "holding_torque", "load_arm", "make_samples", "passive", "passive_mujoco",
+    "gravity_mujoco", "holding_torque", "load_arm", "make_samples", "measure_poses", "measure_sets", "passive", "passive_mujoco",
     "potential_dh", "static_terms",
 ]

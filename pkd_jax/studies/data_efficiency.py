@@ -70,19 +70,12 @@ def make_study_sets(arm: sim.SimArm, key: jax.Array, seeds: int, pool: int, vali
     sizes = [pool, valid] * seeds + [n_dense, n_test]
     keys = [jax.random.fold_in(jax.random.fold_in(key, s), i) for s in range(seeds) for i in range(2)]
     keys += [jax.random.fold_in(key, 1_000_001), jax.random.fold_in(key, 1_000_002)]
-    qs, us = [], []
+    poses = []
     for k, n in zip(keys, sizes):
         kq, ku = jax.random.split(k)
-        qs.append(sample_q(kq, n, arm.limits))
-        us.append(sample_u(ku, n, arm.n))
-    tau = np.asarray(sim.holding_torque(arm, jnp.concatenate(qs), jnp.concatenate(us)), np.float32)
-    out, start = [], 0
-    for i, (k, n, q, u) in enumerate(zip(keys, sizes, qs, us)):
-        t = jnp.asarray(tau[start:start + n])
-        start += n
-        if noise is not None and i < 2 * seeds:
-            q, t = sim.add_noise(jax.random.fold_in(k, 7), q, t, noise.q_std, noise.tau_std)
-        out.append(Samples(q, u, t, jnp.ones((n,), jnp.float32)))
+        poses.append((sample_q(kq, n, arm.limits), sample_u(ku, n, arm.n)))
+    noise_keys = [jax.random.fold_in(k, 7) if i < 2 * seeds else None for i, k in enumerate(keys)]
+    out = sim.measure_sets(arm, poses, noise, noise_keys)
     return StudySets(out[0:2 * seeds:2], out[1:2 * seeds:2], out[-2], out[-1])
 
 
