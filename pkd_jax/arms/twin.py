@@ -27,7 +27,6 @@ copied here; :func:`pkd_jax.studies.twin.calibration.derive_twin`). Nothing is r
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import NamedTuple
 
@@ -36,6 +35,7 @@ import numpy as np
 
 from pkd_jax.arms.friction import FrictionParams
 from pkd_jax.arms.mtm import MTM_FRICTION, MTM_Q_STD, MTM_TAU_STD
+from pkd_jax.core.files import read_json
 
 COUPLING_SEED = 15
 COUPLING_FREQ = 2.0
@@ -53,7 +53,7 @@ def constants(path: str | Path | None = None) -> dict:
     path = twin_json_path() if path is None else Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"the twin's calibration is missing: {path} (run sweeps/calibrate_sim.py)")
-    c = json.loads(path.read_text())
+    c = read_json(path)
     for k in ("friction_scale", "coupling_amp", "visit_std", "rms_d_true"):
         v = np.asarray(c.get(k, []), np.float64)
         if v.shape != (6,) or not np.all(np.isfinite(v)) or np.any(v < 0):

@@ -6,7 +6,6 @@ Angles are recovered with atan2 and unwrapped into each joint's range (eq. 9-10 
 """
 from __future__ import annotations
 
-import json
 import warnings
 from pathlib import Path
 from typing import NamedTuple
@@ -16,6 +15,7 @@ import numpy as np
 import scipy.io as sio
 
 from pkd_jax.core.encoding import decode
+from pkd_jax.core.files import read_json
 from pkd_jax.core.sampling import check_within, make_limits
 from pkd_jax.core.types import JointLimits, Samples
 
@@ -117,12 +117,9 @@ def read_limits_config(path: str | Path) -> JointLimits:
     """Joint limits (radians) of a dVRK ``dataCollection_config_customized.json``; ValueError
     naming the file and the missing or malformed field."""
     path = Path(path)
-    try:
-        cfg = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"limits config not found: {path}") from None
-    except ValueError as e:
-        raise ValueError(f"{path}: not a JSON file ({e})") from None
+    if not path.is_file():
+        raise FileNotFoundError(f"limits config not found: {path}")
+    cfg = read_json(path)
     if not isinstance(cfg, dict):
         raise ValueError(f"{path}: expected a JSON object")
     for k in ("joint_pos_lower_limit", "joint_pos_upper_limit"):
@@ -198,7 +195,8 @@ def load_arm_dir(arm_dir: str | Path, require: tuple[str, ...] = ("uniform/N4",)
     gc_json = next(iter(sorted(real.glob("gc-*.json"))), None)
     gc_controller = None
     if gc_json is not None:
-        gc_controller = json.loads(gc_json.read_text()).get("GC_controller")
+        gc = read_json(gc_json)
+        gc_controller = gc.get("GC_controller") if isinstance(gc, dict) else None
     return ArmData(name, splits, limits, source, gc_json, gc_controller, split_files)
 
 

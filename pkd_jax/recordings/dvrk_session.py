@@ -21,7 +21,6 @@ thresholds below, measured on the shared MTMR_28002 session: 122 files, 6718 pos
 """
 from __future__ import annotations
 
-import json
 import re
 from datetime import datetime
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.io as sio
 
+from pkd_jax.core.files import read_json
 from pkd_jax.core.types import JointLimits, Samples
 
 DOF = 6                       # joints modelled (joint 7 of the MTM is not)
@@ -138,12 +138,9 @@ def thresholds() -> dict:
 
 # ---------------------------------------------------------------- reading
 def _read_info(path: Path) -> dict:
-    try:
-        info = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: not found (a dVRK tool session folder holds {INFO_NAME})") from None
-    except ValueError as e:
-        raise ValueError(f"{path}: not a JSON file ({e})") from None
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found (a dVRK tool session folder holds {INFO_NAME})")
+    info = read_json(path)
     if not isinstance(info, dict):
         raise ValueError(f"{path}: expected a JSON object")
     for k in ("data_collection", "ARM_NAME", "SN"):

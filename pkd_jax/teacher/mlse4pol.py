@@ -7,7 +7,6 @@
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import NamedTuple
 
@@ -16,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.core.constants import GRAVITY
+from pkd_jax.core.files import read_json
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.nets import select
 from pkd_jax.core.sampling import sample_q, sample_u
@@ -155,12 +155,11 @@ def from_dvrk_json(path: str | Path) -> PTMParams:
     6 joints x 5 coefficients (joint-major, constant first); theta_g is shared.
     """
     path = Path(path)
-    try:
-        d = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"PTM json not found: {path}") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if not path.is_file():
+        raise FileNotFoundError(f"PTM json not found: {path}")
+    d = read_json(path)
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: expected a JSON object")
     gc = d.get("GC_controller")
     if not isinstance(gc, dict):
         raise ValueError(f"{path}: missing field 'GC_controller'")
