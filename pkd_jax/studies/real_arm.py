@@ -11,7 +11,8 @@ intervals); the normalisation ablation (Fig. 5b) adds PKD with each normalisatio
 Rows whose design saw test numbers are reported, marked, and are no ``selected`` candidates.
 
     from pkd_jax.studies import real_arm
-    results = real_arm.run("../shared/data/dfnn4gcc/MTML_34863", real_arm.RealConfig(), "results/real/MTML_34863")
+    results = real_arm.run(real_arm.RealConfig(arm_dir="../shared/data/dfnn4gcc/MTML_34863"), "results/real/MTML_34863")
+    results = real_arm.run_arm(arm_data, real_arm.RealConfig.quick(), "results/real_quick")   # an ArmData in hand
 """
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ from pkd_jax.deploy.dvrk_json import choose_export, dvrk_json_name, fit_error, m
 from pkd_jax.deploy.export import export_ensemble
 from pkd_jax.deploy.numpy_model import load_model
 from pkd_jax.deploy.settings import default_settings, settings_from_dvrk
+from pkd_jax.experiment.config import RUN_OPTIONS, Opt, check_positive, check_run_fields, require
 from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
 from pkd_jax.experiment.learners import CONFIRMED_BLIND, Learner, Profile, cell_spec, learner, learners, train_grid, uses_teacher
 from pkd_jax.experiment.plots import band_along, bars_per_joint, curves
@@ -76,8 +78,15 @@ ABLATION = {"none": (False, False), "input": (True, False), "output": (False, Tr
 
 
 class RealConfig(NamedTuple):
-    """One real-arm study (the options of ``sweeps/real_mtm.py``); every default written here once."""
+    """One real-arm study: its data source and every setting, each default written here once (the
+    options of ``sweeps/real_arm.py``, :mod:`pkd_jax.experiment.config`). The source fields name
+    what :func:`run` loads; a cell's stored configuration holds the data's digests, not these."""
 
+    arm_dir: str | Path | None = None       # an <ARM>_<SN> folder (pkd_jax.recordings.dfnn4gcc.load_arm_dir)
+    recordings: str | Path | None = None    # recordings of any arm in the table format (excludes arm_dir)
+    dvrk_session: str | Path | None = None  # a dVRK tool session trained on (arm_dir then only tests)
+    mjcf: str | Path | None = None          # with recordings: the arm's MJCF (the teacher's basis)
+    limits_json: str | Path | None = None   # with recordings: a dVRK collection config with the joint limits
     seeds: int = 10
     T_p: int = 30000
     max_epochs: int = 2000
@@ -93,10 +102,68 @@ class RealConfig(NamedTuple):
     learners: tuple = ()          # names of the registry's learners to run (default: all of the study)
     draws: int = DEFAULT_DRAWS    # bootstrap replicates of the test intervals (pkd_jax.experiment.intervals)
 
+    OPTIONS = {
+        "arm_dir": Opt("an <ARM>_<SN> folder of the DFNN4GCC layout (holds real/); with --dvrk-session its random "
+                       "splits are the tests"),
+        "recordings": Opt("recordings of any arm as CSV or .npz (docs/interchange.md): q1..qn (rad), u1..un, "
+                          "tau1..taun (N m), split = train / valid / test...", type=Path, metavar="FILE"),
+        "dvrk_session": Opt("a session folder of the dVRK gravity-compensation tool (dataCollection_info.json, "
+                            "gc-<ARM>-<SN>.json, Train_Joint<k>/data_pos|data_neg/*.mat): train on its sweeps "
+                            "(pkd_jax.recordings.dvrk_session)", type=Path, metavar="DIR"),
+        "mjcf": Opt("with --recordings: the arm's MJCF (hinge joints in the recordings' order); the teacher's "
+                    "gravity basis is derived from it (default: the MTM's basis, for 6 joints)", type=Path),
+        "limits_json": Opt("with --recordings: a dVRK dataCollection_config_customized.json with the joint limits "
+                           "(default: the MJCF's joint ranges, else read off the data)", type=Path),
+        "seeds": Opt("seeds, each drawing its own initialisation and teacher samples"),
+        "T_p": Opt("T^p", flags=("--teacher-samples",)),
+        "max_epochs": Opt("epochs at most"),
+        "ablation": Opt("skip the normalisation ablation", flags=("--no-ablation",), negate=True),
+        "export": Opt("write the selected row's model as DIR/<arm>_selected.npz (pkd_jax.deploy.export; its metadata "
+                      "names the row, the rule and the selection scores)", metavar="DIR"),
+        "export_dvrk_json": Opt("with --export: also the selected model as DIR/gc-<ARM>-<SN>.json, its MLSE4POL fit "
+                                "written into a copy of the arm's own gc json, which the dVRK console loads "
+                                "(pkd_jax.deploy.dvrk_json)"),
+        "beyond": Opt("also PKD-val (lambda chosen on validation), seed ensembles and the residual student"),
+        "keep_outliers": Opt("train and validate on the rows the plausibility checks flag (pkd_jax.recordings.quality; "
+                             "default: they are excluded and listed in results.json under data_quality)"),
+        "learners": Opt("run only these learners of the registry (pkd_jax.experiment.learners.LEARNERS; default: all)",
+                        type=str, metavar="NAME"),
+        "draws": Opt("bootstrap replicates of the test intervals"),
+        **RUN_OPTIONS,
+    }
+
     @classmethod
-    def quick(cls) -> "RealConfig":
+    def quick(cls, **kw) -> "RealConfig":
         """The smoke-run preset: 2 seeds, 2000 teacher samples, at most 150 epochs, no ablation."""
-        return cls(seeds=2, T_p=2000, max_epochs=150, ablation=False)
+        return cls(**{**dict(seeds=2, T_p=2000, max_epochs=150, ablation=False), **kw})
+
+    def validate(self) -> "RealConfig":
+        """The checked config (:meth:`checked_settings`, the source's paths as Paths); ValueError
+        naming the option where the settings or the data source do not fit together."""
+        require(self.arm_dir is None or self.recordings is None,
+                "--arm-dir and --recordings exclude each other (an arm folder or recordings of any arm)")
+        c = self.checked_settings()
+        require(c.arm_dir is not None or c.recordings is not None or c.dvrk_session is not None,
+                "give --arm-dir, --recordings or --dvrk-session")
+        require(c.dvrk_session is None or c.recordings is None,
+                "--dvrk-session trains on the session; --recordings cannot go with it (--arm-dir may, for tests)")
+        require(c.recordings is not None or (c.mjcf is None and c.limits_json is None),
+                "--mjcf and --limits-json go with --recordings")
+        return c._replace(**{f: Path(getattr(c, f)) for f in SOURCE_FIELDS if getattr(c, f) is not None})
+
+    def checked_settings(self) -> "RealConfig":
+        """The checked settings whatever the source (``chunk`` 0 -> None, ``group`` parsed;
+        :func:`run_arm` takes its data apart from the Config); ValueError naming the option."""
+        check_positive(self, "seeds", "T_p", "max_epochs")
+        require(self.draws >= 100, f"--draws must be >= 100, got {self.draws}")
+        c = check_run_fields(self)
+        require(not c.export_dvrk_json or c.export is not None, "--export-dvrk-json needs --export DIR")
+        learners(c.beyond, c.learners)   # ValueError naming an unknown learner
+        return c._replace(learners=tuple(c.learners))
+
+
+SOURCE_FIELDS = ("arm_dir", "recordings", "dvrk_session", "mjcf", "limits_json")
+"""The fields of :class:`RealConfig` that name its data (what :func:`run` loads)."""
 
 
 class RealStudy(NamedTuple):
@@ -700,14 +767,31 @@ def recordings_arm(path: str | Path, mjcf: str | Path | None = None, limits_json
     return arm, psi, record
 
 
-def run(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, argv=None, recompute: bool = False,
-        psi=None, arm_record: dict | None = None, session: DvrkSession | str | Path | None = None) -> dict:
-    """The whole study on one arm (an :class:`ArmData` or its ``<ARM>_<SN>`` folder): prepare ->
-    cells (resumable, ``out/cells``; a cell of other data files is recomputed, ``recompute``
-    recomputes all) -> assemble -> report; with ``rc.export`` also the selected row's model.
-    ``session``: train on a dVRK tool session instead (:func:`prepare_session`; ``arm``, if
-    given, only tests). Returns the results dict (also ``out/results.json``)."""
+def run(cfg: RealConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
+    """The study of a Config (validated here) on the data it names: its arm folder
+    (``arm_dir``), recordings of any arm (``recordings``, :func:`recordings_arm` with ``mjcf``
+    and ``limits_json``) or a dVRK tool session (``dvrk_session``, with ``arm_dir`` as the
+    tests), then :func:`run_arm`. ``argv``: the command line, for the provenance only.
+    ``run(RealConfig.quick(arm_dir="../shared/data/dfnn4gcc/MTML_34863"), "results/real_quick")``.
+    Returns the results dict (also ``out/results.json``)."""
+    cfg = cfg.validate()
+    if cfg.recordings is not None:
+        arm, psi, record = recordings_arm(cfg.recordings, cfg.mjcf, cfg.limits_json)
+        return run_arm(arm, cfg, out, argv, recompute=recompute, psi=psi, arm_record=record)
+    return run_arm(cfg.arm_dir, cfg, out, argv, recompute=recompute, session=cfg.dvrk_session)
+
+
+def run_arm(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, argv=None, recompute: bool = False,
+            psi=None, arm_record: dict | None = None, session: DvrkSession | str | Path | None = None) -> dict:
+    """The whole study on one arm (an :class:`ArmData` or its ``<ARM>_<SN>`` folder; the
+    source fields of ``rc`` are not read): prepare -> cells (resumable, ``out/cells``; a cell of
+    other data files is recomputed, ``recompute`` recomputes all) -> assemble -> report; with
+    ``rc.export`` also the selected row's model. ``session``: train on a dVRK tool session
+    instead (:func:`prepare_session`; ``arm``, if given, only tests). ``rc``'s settings are
+    checked first (:meth:`RealConfig.checked_settings`). Returns the results dict (also
+    ``out/results.json``)."""
     t0 = time.time()
+    rc = rc.checked_settings()
     out = Path(out)
     if arm is not None and not isinstance(arm, ArmData):
         arm = load_arm_dir(arm, require=() if session is not None else ("uniform/N4",))
@@ -716,7 +800,7 @@ def run(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, argv=
         st = prepare_session(session, arm, rc)
         arm = st.arm
     if arm is None:
-        raise ValueError("real_arm.run: give an arm (folder or ArmData) or a dVRK session")
+        raise ValueError("real_arm.run_arm: give an arm (folder or ArmData) or a dVRK session")
     if rc.export_dvrk_json and arm.gc_json is None:
         raise ValueError(f"{arm.name}: --export-dvrk-json needs the arm's gc-*.json as the template (none found)")
     inputs = {"data": splits_digest(arm.split_files)} if arm.split_files else {}

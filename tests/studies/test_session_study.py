@@ -1,4 +1,4 @@
-"""The real-arm study trained on a dVRK tool session (real_arm.run(..., session=...)): the
+"""The real-arm study trained on a dVRK tool session (``RealConfig(dvrk_session=...)``): the
 selection sees the session's held-out sweeps only, the exported json is chosen on them, a
 session of another arm than the arm folder is refused."""
 import json
@@ -47,8 +47,8 @@ def scramble_test_sweeps(path):
 
 @pytest.mark.slow
 def test_the_session_study_chooses_on_held_out_sweeps_only(session, tmp_path):
-    cfg = CFG._replace(export=str(tmp_path / "models"), export_dvrk_json=True)
-    a = real_arm.run(None, cfg, tmp_path / "out_a", session=session)
+    cfg = CFG._replace(dvrk_session=session, export=str(tmp_path / "models"), export_dvrk_json=True)
+    a = real_arm.run(cfg, tmp_path / "out_a")
     assert list(a["rrmse"]) == ["session-test"]
     assert "session/select" in a["selection"]["rule"]
     assert a["selection"]["select_avg_rrmse"] == min(a["selection"]["scores"].values())
@@ -56,7 +56,7 @@ def test_the_session_study_chooses_on_held_out_sweeps_only(session, tmp_path):
     assert ex["choice"]["final"]["select_avg_rrmse"] <= ex["choice"]["tool"]["select_avg_rrmse"]
     assert ex["path"].endswith("gc-MTMR-12345.json")
     scramble_test_sweeps(session)
-    b = real_arm.run(None, CFG, tmp_path / "out_b", session=session)
+    b = real_arm.run_arm(None, CFG, tmp_path / "out_b", session=session)   # the session in hand, no Config source
     assert a["selection"] == b["selection"]                                 # the choice never saw the test sweeps
     assert a["rrmse"]["session-test"]["PTM"] != b["rrmse"]["session-test"]["PTM"]   # the scramble reached them
 
@@ -65,4 +65,4 @@ def test_a_session_of_another_arm_is_refused(session, tmp_path):
     from synthetic_arm import write_arm  # a DFNN4GCC folder of a synthetic arm
     arm = write_arm(tmp_path / "data")
     with pytest.raises(ValueError, match="the session .* is of MTMR_12345, the arm folder of"):
-        real_arm.run(arm, CFG, tmp_path / "out", session=session)
+        real_arm.run(CFG._replace(arm_dir=arm, dvrk_session=session), tmp_path / "out")

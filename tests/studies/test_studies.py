@@ -142,10 +142,9 @@ def _file_rrmse(m, s) -> float:
 
 @pytest.mark.slow
 def test_real_mtm_smoke(tmp_path, data_dir, sweep):
-    real_mtm = sweep("real_mtm")
-    res = real_mtm.main(["--arm-dir", str(data_dir / "MTML_34863"), "--out", str(tmp_path), "--seeds", "2",
-                         "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation", "--draws", "200",
-                         "--export", str(tmp_path / "model")])
+    res = sweep("real_arm").main(["--arm-dir", str(data_dir / "MTML_34863"), "--out", str(tmp_path), "--seeds", "2",
+                                  "--max-epochs", "3", "--teacher-samples", "300", "--no-ablation", "--draws", "200",
+                                  "--export", str(tmp_path / "model")])
     from pkd_jax.deploy.numpy_model import load_model
     from pkd_jax.recordings.dfnn4gcc import load_arm_dir
     for split in ("N40", "N400"):
@@ -168,6 +167,106 @@ def test_real_mtm_smoke(tmp_path, data_dir, sweep):
     if chosen == "PTM":
         got = _file_rrmse(m, load_arm_dir(data_dir / "MTML_34863").splits["random/N40"])
         assert abs(got - res["rrmse"]["N40"]["PTM"]["avg_mean"]) < 0.05
+
+
+REAL_BAD = [
+    ("give --arm-dir, --recordings or --dvrk-session", dict(arm_dir=None)),
+    ("--arm-dir and --recordings exclude each other", dict(recordings="arm.csv")),
+    ("--dvrk-session trains on the session; --recordings cannot go with it",
+     dict(arm_dir=None, recordings="arm.csv", dvrk_session="SESSION")),
+    ("--mjcf and --limits-json go with --recordings", dict(mjcf="arm.xml")),
+    ("--mjcf and --limits-json go with --recordings", dict(dvrk_session="SESSION", limits_json="limits.json")),
+    ("--export-dvrk-json needs --export DIR", dict(export_dvrk_json=True)),
+    ("--seeds must be >= 1, got 0", dict(seeds=0)),
+    ("--teacher-samples must be >= 1, got 0", dict(T_p=0)),
+    ("--max-epochs must be >= 1, got -2", dict(max_epochs=-2)),
+    ("--draws must be >= 100, got 99", dict(draws=99)),
+    ("--choose-tp needs --beyond", dict(choose_tp=(100,))),
+    ("--choose-tp values must be in [1, --teacher-samples = 2000], got [3000]", dict(beyond=True, T_p=2000, choose_tp=(3000,))),
+    ("--chunk must be >= 0", dict(chunk=-1)),
+    ("--group must be 'auto', 'all' or an integer >= 1, got 'two'", dict(group="two")),
+    ("--chunk 5 drops members from one vmapped batch; it cannot be combined with --group 2", dict(chunk=5, group=2)),
+    ("--teacher-batch must be >= 0", dict(teacher_batch=-3)),
+    ("unknown learner(s) ['PKD-val']", dict(learners=("PKD-val",))),
+]
+"""Bad RealConfigs (changes of ``RealConfig(arm_dir="ARM")``) and the start of each message."""
+
+
+def test_real_config_rejects_impossible_settings(capsys, sweep, tmp_path):
+    """RealConfig.validate makes every check of the command line (a Python caller gets them
+    too); run_arm checks the settings of its Config before reading the data; the script and
+    its former name report the same message as one line, exit 2."""
+    from pkd_jax.experiment.cli import run_cli
+    from pkd_jax.studies import real_arm
+    for msg, kw in REAL_BAD:
+        with pytest.raises(ValueError) as e:
+            real_arm.RealConfig(**{"arm_dir": "ARM", **kw}).validate()
+        assert str(e.value).startswith(msg), (msg, str(e.value))
+    with pytest.raises(ValueError, match="--draws must be >= 100, got 99"):
+        real_arm.run_arm(tmp_path / "no_arm", real_arm.RealConfig(draws=99), tmp_path / "out")
+    with pytest.raises(ValueError, match="give --arm-dir, --recordings or --dvrk-session"):
+        real_arm.run(real_arm.RealConfig.quick(), tmp_path / "out")
+    for script, args, needle in [("real_arm", ["--arm-dir", "A", "--recordings", "r.csv"], "--arm-dir and --recordings exclude"),
+                                 ("real_arm", ["--arm-dir", "A", "--draws", "99"], "--draws must be >= 100, got 99"),
+                                 ("real_mtm", ["--arm-dir", "A", "--mjcf", "m.xml"], "--mjcf and --limits-json go with")]:
+        assert run_cli(sweep(script).main, ["--out", str(tmp_path / "out"), *args]) == 2
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(err) == 1 and f": error: {needle}" in err[0], err
+    assert not (tmp_path / "out").exists()
+    c = real_arm.RealConfig(chunk=0, group="all", learners=["LfS"]).checked_settings()   # no source needed
+    assert (c.chunk, c.group, c.learners) == (None, None, ("LfS",))
+
+
+def test_the_real_arm_command_line_builds_the_python_config(sweep, monkeypatch):
+    """The script (and its former name) hands run the Config a Python caller builds: the
+    defaults of the paper's study, the quick preset, and every option set."""
+    from pkd_jax.studies import real_arm
+    seen = []
+    fake = lambda cfg, out, recompute=False, argv=None: seen.append((cfg, out, recompute))  # noqa: E731
+    monkeypatch.setattr(sweep("real_arm"), "run", fake)
+    monkeypatch.setattr(real_arm, "run", fake)
+
+    def cli(*args, script="real_arm"):
+        sweep(script).main(["--out", "OUT", *args])
+        return seen.pop()[0]
+
+    d = cli("--arm-dir", "ARM")
+    assert d == real_arm.RealConfig(arm_dir="ARM").validate()
+    assert (d.arm_dir, d.seeds, d.T_p, d.max_epochs, d.ablation, d.draws, d.group) == (Path("ARM"), 10, 30000, 2000,
+                                                                                       True, 2000, "auto")
+    q = cli("--quick", "--arm-dir", "ARM")
+    assert q == real_arm.RealConfig.quick(arm_dir="ARM").validate()
+    assert (q.seeds, q.T_p, q.max_epochs, q.ablation) == (2, 2000, 150, False)
+    args = ["--recordings", "arm.csv", "--mjcf", "arm.xml", "--limits-json", "limits.json", "--seeds", "3",
+            "--teacher-samples", "500", "--max-epochs", "7", "--no-ablation", "--export", "models", "--beyond",
+            "--keep-outliers", "--learners", "LfS", "PKD", "--draws", "300", "--chunk", "0", "--group", "all",
+            "--teacher-batch", "64", "--choose-tp", "100", "200"]
+    py = real_arm.RealConfig(recordings="arm.csv", mjcf="arm.xml", limits_json="limits.json", seeds=3, T_p=500,
+                             max_epochs=7, ablation=False, export="models", beyond=True, keep_outliers=True,
+                             learners=("LfS", "PKD"), draws=300, chunk=0, group="all", teacher_batch=64,
+                             choose_tp=(100, 200)).validate()
+    assert cli(*args) == cli(*args, script="real_mtm") == py
+    assert (py.recordings, py.chunk, py.group) == (Path("arm.csv"), None, None)
+    s = cli("--dvrk-session", "SESSION", "--arm-dir", "ARM", "--export", "models", "--export-dvrk-json", "--group", "3")
+    assert s == real_arm.RealConfig(dvrk_session="SESSION", arm_dir="ARM", export="models", export_dvrk_json=True,
+                                    group=3).validate()
+    sweep("real_arm").main(["--out", "OUT", "--arm-dir", "ARM", "--recompute"])
+    assert seen.pop()[1:] == ("OUT", True)
+
+
+@pytest.mark.slow
+def test_run_of_a_config_gives_the_rows_of_run_arm(tmp_path):
+    """run(RealConfig(arm_dir=...)) and run_arm(the folder, the same settings) give the same
+    results.json rows (a synthetic arm, one seed, a few epochs of LfS)."""
+    from pkd_jax.studies import real_arm
+    from synthetic_arm import write_arm
+    arm_dir = write_arm(tmp_path / "data")
+    rc = real_arm.RealConfig(seeds=1, T_p=100, max_epochs=3, ablation=False, learners=("LfS",), draws=100)
+    real_arm.run(rc._replace(arm_dir=arm_dir), tmp_path / "a")
+    real_arm.run_arm(arm_dir, rc, tmp_path / "b")
+    a, b = (json.loads((tmp_path / k / "results.json").read_text()) for k in "ab")
+    assert a["rrmse"] == b["rrmse"] and a["selection"] == b["selection"] and a["intervals"] == b["intervals"]
+    assert set(a["rrmse"]["N40"]) == {"PTM", "LfS", "selected"}
 
 
 @pytest.mark.slow
@@ -245,15 +344,15 @@ def test_a_changed_data_file_recomputes_the_cells_and_says_why(tmp_path, capsys)
     from synthetic_arm import TRAIN, write_arm
     arm_dir = write_arm(tmp_path / "data")
     rc = real_arm.RealConfig(seeds=1, T_p=100, max_epochs=3, ablation=False, learners=("LfS",), draws=100)
-    real_arm.run(arm_dir, rc, tmp_path / "out")
+    first = real_arm.run(rc._replace(arm_dir=arm_dir), tmp_path / "out")
     capsys.readouterr()
-    again = real_arm.run(arm_dir, rc, tmp_path / "out")
+    again = real_arm.run_arm(arm_dir, rc, tmp_path / "out")   # the cells of run(cfg) are run_arm's
     assert "finished earlier" in capsys.readouterr().out
-    assert not again["cell_commits"]["mixed"]
+    assert not again["cell_commits"]["mixed"] and again["rrmse"] == first["rrmse"]
     import scipy.io as sio
     d = sio.loadmat(str(arm_dir / TRAIN))
     sio.savemat(str(arm_dir / TRAIN), {"input_mat": d["input_mat"], "output_mat": d["output_mat"] * 1.01})
-    third = real_arm.run(arm_dir, rc, tmp_path / "out")
+    third = real_arm.run_arm(arm_dir, rc, tmp_path / "out")
     out = capsys.readouterr().out
     assert "inputs changed: data" in out and "finished earlier" not in out
     assert third["rrmse"]["N40"]["LfS"] != again["rrmse"]["N40"]["LfS"]
