@@ -209,54 +209,5 @@ def setup(choice: ArmChoice) -> SimSetup:
                     {"arm": {"name": a.arm, "source": na.source}})
 
 
-# ----------------------------------------------------------------- command-line options
-def add_mjcf_options(ap) -> None:
-    """The options of ``--mjcf`` (checked by :func:`check_mjcf_options`)."""
-    g = ap.add_argument_group("any arm (docs/any-arm.md)")
-    g.add_argument("--mjcf", type=Path, default=None, help="run on this MJCF file instead of the built-in MTM")
-    g.add_argument("--joints", nargs="+", default=None, metavar="NAME",
-                   help="the joints used, in column order (default every joint; others stay at qpos0)")
-    g.add_argument("--limits", type=float, nargs="+", default=None, metavar="DEG",
-                   help="2n numbers in degrees: the n lower limits, then the n upper limits (default the joint ranges)")
-    g.add_argument("--disturbance", choices=DISTURBANCES, default=None,
-                   help="generated (default): the file's springs / tendons plus springs, cables and friction sized "
-                        "relative to the arm's gravity; file: only what the MJCF itself has (no friction); none: "
-                        "pure gravity")
-    d = DisturbanceRatios()
-    what = {"spring": "RMS joint-spring torque", "cable": "RMS cable torque", "friction": "Coulomb friction level f0"}
-    for opt, field in RATIO_OPTIONS.items():
-        g.add_argument(f"--{opt.replace('_', '-')}", type=float, default=None,
-                       help=f"with --disturbance generated: {what[field]} per joint / its scale "
-                            f"max(g_rms, {d.floor} mean g_rms) (default {getattr(d, field)})")
-    g.add_argument("--facts", choices=PACKAGED, default=None,
-                   help="a packaged arm's joints, limits, friction and noise (its friction replaces the generated "
-                        "one; none with --disturbance none), e.g. --mjcf pkd_jax/arms/models/arm7.xml --facts arm7")
-    g.add_argument("--basis", choices=("model", "dh"), default="model",
-                   help="teacher gravity basis: derived from the model (default) or the packaged DH table (--facts)")
-
-
-def check_mjcf_options(ap, a) -> None:
-    """``ap.error`` naming an --mjcf option that does not fit the others; sets a.disturbance."""
-    given = [o for o in ("joints", "limits", "disturbance", "facts", *RATIO_OPTIONS) if getattr(a, o) is not None]
-    if a.mjcf is None:
-        if given or a.basis != "model":
-            ap.error(f"--{(given or ['basis'])[0].replace('_', '-')} needs --mjcf")
-        return
-    a.disturbance = a.disturbance or "generated"
-    ratios = [o for o in RATIO_OPTIONS if getattr(a, o) is not None]
-    if ratios and a.disturbance != "generated":
-        ap.error(f"--{ratios[0].replace('_', '-')} needs --disturbance generated")
-    if a.facts and a.friction_ratio is not None:
-        ap.error("--friction-ratio and --facts: the packaged arm's friction replaces the generated one")
-    for o in ratios:
-        if not getattr(a, o) >= 0:
-            ap.error(f"--{o.replace('_', '-')} must be >= 0, got {getattr(a, o)}")
-    if a.basis == "dh" and not a.facts:
-        ap.error("--basis dh needs --facts (the DH table of a packaged arm)")
-    if a.limits is not None and len(a.limits) % 2:
-        ap.error(f"--limits takes 2n numbers (n lower, then n upper limits in degrees), got {len(a.limits)}")
-
-
-
-__all__ = ["ArmChoice", "add_mjcf_options", "arm_inputs", "check_mjcf_options", "DEFAULT_ARM", "NAMED", "RATIO_OPTIONS",
-           "SimSetup", "mjcf_arm", "mjcf_setup", "setup"]
+__all__ = ["ArmChoice", "arm_inputs", "DEFAULT_ARM", "NAMED", "RATIO_OPTIONS", "SimSetup", "mjcf_arm", "mjcf_setup",
+           "setup"]

@@ -1,6 +1,6 @@
 """Tests of the simulated drift test (pkd_jax.studies.drift.rollout, dynamics, drift_controllers,
-sweeps/drift_study.py). Small sizes: one MJX compile of the per-configuration terms and one rollout
-compile (the script smoke run)."""
+the study's Config and sweeps/drift.py). Small sizes: one MJX compile of the per-configuration
+terms and one rollout compile (the script smoke run)."""
 from __future__ import annotations
 
 import json
@@ -23,8 +23,13 @@ from pkd_jax.core.potential import potential_init
 from pkd_jax.core.sampling import grid_configurations, sample_q, within
 from pkd_jax.deploy import controller as gc
 from pkd_jax.deploy.export import export_model
+from pkd_jax.experiment.cli import run_cli
+from pkd_jax.experiment.config import config_from_args
 from pkd_jax.studies.drift import controllers as dc
 from pkd_jax.studies.drift import rollout as drift
+from pkd_jax.studies.drift import study
+from pkd_jax.studies.drift.study import DriftStudyConfig
+from pkd_jax.studies.sim_arms import ArmChoice
 from pkd_jax.teacher.mlse4pol import PTMParams
 
 
@@ -138,16 +143,88 @@ def test_tip_motion():
     assert mm[0] < 1e-6 and np.isclose(deg[0], 3.0, rtol=1e-5)
 
 
-def _write_cells(out: Path, a, mod):
-    """Pre-populate the script's cells (teacher, trained members) so the smoke run only does the
+def _cli(*args) -> DriftStudyConfig:
+    """The Config that sweeps/drift.py builds of ``args``."""
+    return config_from_args(DriftStudyConfig, study.parser("").parse_args(["--out", "x", *args]))
+
+
+def test_config_rejects_impossible_settings(tmp_path, capsys, sweep):
+    """DriftStudyConfig.validate makes every check of the command line (a Python caller gets them
+    too); the script reports the same message as one line, exit 2, before any work."""
+    mjcf = Path("arm.xml")
+    bad = {"--points must be >= 1, got 0": dict(points=0),
+           "--seeds must be >= 1, got 0": dict(seeds=0),
+           "--max-epochs must be >= 1, got 0": dict(max_epochs=0),
+           "--teacher-samples must be >= 1, got 0": dict(T_p=0),
+           "--dense must be >= 1, got 0": dict(dense=0),
+           "--bias-set must be >= 1, got -1": dict(bias_set=-1),
+           "--valid must be >= 1, got 0": dict(valid=0),
+           "--grid-per-joint must be >= 1, got 0": dict(grid_per_joint=0),
+           "--real-points must be >= 0, got -1": dict(real_points=-1),
+           "--physics-dt must divide the 2 ms control period, got 0.003": dict(physics_dt=0.003),
+           "--physics-dt must divide the 2 ms control period, got 0.004": dict(physics_dt=0.004),
+           "--physics-dt must divide the 2 ms control period, got 0.0": dict(physics_dt=0.0),
+           "--env-batch must be 'vmap' or a positive integer, got 'auto'": dict(env_batch="auto"),
+           "--env-batch must be 'vmap' or a positive integer, got 0": dict(env_batch=0),
+           "--joints needs --mjcf": dict(arm=ArmChoice("ideal", joints=("j1",))),
+           "--arm twin and --mjcf exclude each other": dict(arm=ArmChoice("twin", mjcf=mjcf)),
+           "--basis dh needs --facts": dict(arm=ArmChoice(mjcf=mjcf, basis="dh")),
+           "--cable-ratio must be >= 0, got -0.1": dict(arm=ArmChoice(mjcf=mjcf, cable_ratio=-0.1))}
+    for msg, kw in bad.items():
+        with pytest.raises(ValueError) as e:
+            DriftStudyConfig(**kw).validate()
+        assert msg in str(e.value), (msg, str(e.value))
+        with pytest.raises(ValueError) as e:   # run() validates first
+            study.run(DriftStudyConfig.quick(**kw), tmp_path / "never")
+        assert msg in str(e.value)
+    assert not (tmp_path / "never").exists()
+    for script, args, msg in (("drift", ["--physics-dt", "0.003"], "--physics-dt must divide the 2 ms control period"),
+                              ("drift", ["--mjcf", "arm.xml", "--arm", "twin"], "--arm twin and --mjcf exclude each other"),
+                              ("drift_study", ["--test", "0"], "--bias-set must be >= 1, got 0")):
+        assert run_cli(sweep(script).main, ["--out", str(tmp_path / "out"), *args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "error: " + msg in err[0], err
+    assert not (tmp_path / "out").exists()
+    # what validate normalises
+    assert [DriftStudyConfig(env_batch=e).validate().env_batch for e in ("vmap", None, "16", 16)] == [None, None, 16, 16]
+    c = DriftStudyConfig(arm=ArmChoice("ideal", mjcf=mjcf)).validate()   # an MJCF file replaces the default arm
+    assert c.arm == ArmChoice(mjcf=mjcf, disturbance="generated")
+
+
+def test_the_command_line_builds_the_configs_of_python():
+    """sweeps/drift.py's options build the Config a Python caller writes; the defaults and the
+    --quick sizes are those of the command line (the ideal MTM, 400 random poses, 5 seeds, ...)."""
+    d, q = DriftStudyConfig(), DriftStudyConfig.quick()
+    assert (d.arm, d.points, d.real_points, d.seeds, d.max_epochs, d.T_p, d.dense, d.bias_set, d.valid, d.low_bias,
+            d.duration, d.physics_dt, d.approach, d.settle, d.vel_limit, d.offset_deg, d.env_batch, d.seed, d.beyond,
+            d.grid_per_joint, d.preset) == (ArmChoice("ideal"), 400, None, 5, 2000, 30000, 15000, 15000, 160, 9.0, 2.0,
+                                            0.001, 0.3, 0.3, 1.0, 5.0, None, 0, False, 4, "default")
+    assert (q.points, q.real_points, q.seeds, q.max_epochs, q.T_p, q.dense, q.bias_set, q.physics_dt, q.settle,
+            q.substeps, q.preset) == (4, 1, 1, 120, 3000, 1200, 600, 0.002, 0.2, 1, "quick")
+    assert _cli() == d.validate() and _cli("--quick") == q.validate()
+    assert _cli("--quick", "--arm", "twin") == DriftStudyConfig.quick(arm=ArmChoice("twin")).validate()
+    assert _cli("--mjcf", "arm.xml", "--quick", "--grid-per-joint", "3", "--friction-ratio", "0.2") == \
+        DriftStudyConfig.quick(arm=ArmChoice(mjcf=Path("arm.xml"), friction_ratio=0.2), grid_per_joint=3).validate()
+    assert _cli("--teacher-samples", "700", "--bias-set", "90", "--env-batch", "16", "--beyond", "--real-points", "0",
+                "--data-dir", "d", "--seed", "3") == DriftStudyConfig(T_p=700, bias_set=90, env_batch=16, beyond=True,
+                                                                      real_points=0, data_dir="d", seed=3).validate()
+    assert _cli("--test", "90") == _cli("--bias-set", "90")   # --test: the bias set's second option string
+    help_arm = next(a.help for a in study.parser("")._actions if a.dest == "arm")
+    assert help_arm.startswith("the simulated arm (default ideal)")
+    # the cells store the bias set as "test" and T^p as "T_p" (stored cells of these settings match)
+    t_conf, _, confs = study.cell_configs(study.train_setup(_cli("--quick", "--test", "90")))
+    assert t_conf["test"] == 90 and "bias_set" not in t_conf and confs["PKD"]["T_p"] == 3000
+
+
+def _write_cells(out: Path, cfg: DriftStudyConfig):
+    """Pre-populate the study's cells (teacher, trained members) so the smoke run only does the
     rollout: random nets stand in for trained ones."""
     from pkd_jax.arms import registry
     from pkd_jax.experiment.store import CellStore
-    from pkd_jax.studies.drift import study
     from pkd_jax.studies.drift.study import theta_json
     from pkd_jax.studies.sim_arms import arm_inputs
     store = CellStore(out, arm_inputs(registry.load_named("ideal").arm))   # the cells of the run's arm
-    t_conf, cfgs, confs = study.cell_configs(study.train_setup(mod.config(a)))
+    t_conf, cfgs, confs = study.cell_configs(study.train_setup(cfg))
     th = PTMParams(jnp.zeros(10), jnp.zeros((6, 5)), jnp.zeros((6, 5)))
     js = theta_json(th)
     store.put("teacher", {"theta": js, "theta_lsq": js, "scale": 0.0, "avg_rrmse": 100.0, "best_lsq_avg_rrmse": 100.0,
@@ -166,21 +243,24 @@ def _write_cells(out: Path, a, mod):
 @pytest.mark.slow
 @pytest.mark.needs_data
 def test_drift_script_smoke(tmp_path, sweep):
-    """Tiny run of sweeps/drift_study.py (2 random poses + 1 per real arm if the data are here)."""
-    mod = sweep("drift_study")
+    """Tiny run of sweeps/drift.py (2 random poses + 1 per real arm if the data are here); rerun
+    under the script's old name and from Python, both reusing the cells."""
+    mod = sweep("drift")
     data_dir = DATA if DATA.is_dir() else tmp_path / "no_data"
 
     out = tmp_path / "drift"
     argv = ["--out", str(out), "--points", "2", "--real-points", "1", "--data-dir", str(data_dir), "--seeds", "1",
             "--duration", "0.3", "--approach", "0.1", "--settle", "0.3", "--physics-dt", "0.002", "--beyond"]
-    a = mod.parse(argv)
-    _write_cells(out, a, mod)
+    cfg = DriftStudyConfig(points=2, real_points=1, data_dir=str(data_dir), seeds=1, duration=0.3, approach=0.1,
+                           physics_dt=0.002, beyond=True)
+    _write_cells(out, cfg)
     res = mod.main(argv)
     r = json.loads((out / "results.json").read_text())
     assert r == json.loads(json.dumps(res))
     names = {"PTM", "PTM_lsq", "LfS", "PKD", "exact model", "gravity only", "LfS-ensemble", "ensemble", "residual",
              "residual-ensemble", "potential", "potential-PKD", "potential+free", "potential+free-PKD"}
     assert names == set(r["controllers"])
+    assert (r["config"]["quick"], r["config"]["T_p"], r["config"]["seeds"]) == (False, 30000, 1)
     # one seed: an ensemble of one member is that member (same torques, same rollout)
     c = r["controllers"]
     for ens, one in (("ensemble", "PKD"), ("LfS-ensemble", "LfS"), ("residual-ensemble", "residual")):
@@ -204,9 +284,12 @@ def test_drift_script_smoke(tmp_path, sweep):
     rows = lines[1:]
     assert rows[0].startswith("set,controller") and len(rows) == 1 + len(names) * (1 + len(r["real_points"]))
     assert (out / "drift_random.png").stat().st_size > 1000
-    # resumable: a second run reuses the rollout cell and writes the same numbers
-    res2 = mod.main(argv)
-    assert res2["controllers"] == res["controllers"]
+    # resumable: a second run (the old script name) reuses the rollout cell and writes the same
+    # numbers; so does run() of the same settings from Python
+    res2 = sweep("drift_study").main(argv)
+    assert res2["controllers"] == res["controllers"] and res2["timing"]["rollout"] == res["timing"]["rollout"]
+    res3 = study.run(cfg, out)
+    assert res3["controllers"] == res["controllers"] and res3["timing"]["rollout"] == res["timing"]["rollout"]
 
 
 def test_controller_torques_map_each_member_to_its_rows():

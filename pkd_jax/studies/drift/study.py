@@ -4,7 +4,7 @@ arms, the teacher and the trained members, each a resumable cell
 every pose (:mod:`pkd_jax.studies.drift.rollout`) and the report.
 
     from pkd_jax.studies.drift import study
-    results = study.run(study.DriftStudyConfig.quick_preset(), "results/drift_quick")
+    results = study.run(study.DriftStudyConfig.quick(), "results/drift_quick")
 
 Training data: the 4-points-per-joint grid (:func:`pkd_jax.core.sampling.grid_configurations`, 4^6
 configurations) x 2 directions of noisy simulated holding torques (paper eq. 4-6,
@@ -33,6 +33,7 @@ from pkd_jax.core.types import Samples
 from pkd_jax.deploy.export import export_model
 from pkd_jax.deploy.numpy_model import load_model
 from pkd_jax.deploy.settings import CONTROL_PERIOD, default_settings, with_limits
+from pkd_jax.experiment.config import Opt, check_positive, require, study_parser
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid
 from pkd_jax.experiment.plots import bars_per_joint
 from pkd_jax.experiment.protocols import SIM
@@ -52,7 +53,7 @@ from pkd_jax.experiment.store import (
 from pkd_jax.recordings.dfnn4gcc import load_drift_points
 from pkd_jax.studies.drift.controllers import exact_model, gravity_only, net_controller, ptm_controller
 from pkd_jax.studies.drift.rollout import DriftConfig, DriftResult, random_drift_points, run_drift, summarise_drift
-from pkd_jax.studies.sim_arms import ArmChoice, arm_inputs, mjcf_setup
+from pkd_jax.studies.sim_arms import DEFAULT_ARM, ArmChoice, arm_inputs, mjcf_setup
 from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
 from pkd_jax.teacher.mlse4pol import PTMParams, identify, psi_mtm, sample_ptm
 
@@ -71,9 +72,9 @@ class TrainSetup(NamedTuple):
     seeds: int = 5                  # trained members per learner
     valid: int = 160                # random validation samples per seed
     dense: int = 15000              # noiseless samples to identify the PTM
-    test: int = 15000               # noiseless samples to set the teacher's bias
+    bias_set: int = 15000           # noiseless samples to set the teacher's bias on
     low_bias: float = 9.0           # teacher avg RRMSE, %
-    teacher_samples: int = 30000    # T^p
+    T_p: int = 30000                # teacher samples T^p
     max_epochs: int = 2000
     beyond: bool = False            # also the residual student
     arm: str = "ideal"              # the simulated MTM (pkd_jax.arms.mtm.ARMS), or "mjcf" (an --mjcf arm)
@@ -89,20 +90,22 @@ def revolute_of(arm) -> tuple:
 
 def make_data(arm, key, ts: TrainSetup, grid):
     """Noiseless ground truth of the grid (both directions) in one MJX call (8192 rows, one
-    bucket), and of the validation, dense and test sets in a second; then noise per seed."""
+    bucket), and of the validation, dense and bias sets in a second (:func:`pkd_jax.arms.sim.measure_sets`);
+    then noise per seed on the same grid."""
     n_g = grid.shape[0]
     g32 = jnp.asarray(grid, jnp.float32)
     q_grid = jnp.concatenate([g32, g32])
     u_grid = jnp.concatenate([jnp.ones_like(g32), jnp.zeros_like(g32)])
-    tau_grid = jnp.asarray(np.asarray(sim.holding_torque(arm, q_grid, u_grid), np.float32))
+    tau_grid = sim.measure_sets(arm, [(q_grid, u_grid)])[0].tau
     kv, kd, kt = jax.random.split(jax.random.fold_in(key, 1), 3)
     qs = [sample_q(jax.random.fold_in(kv, s), ts.valid, arm.limits) for s in range(ts.seeds)]
     n = int(arm.n)
     us = [sample_u(jax.random.fold_in(jax.random.fold_in(kv, s), 1), ts.valid, n) for s in range(ts.seeds)]
-    qs += [sample_q(kd, ts.dense, arm.limits), sample_q(kt, ts.test, arm.limits)]
-    us += [sample_u(jax.random.fold_in(kd, 1), ts.dense, n), sample_u(jax.random.fold_in(kt, 1), ts.test, n)]
+    qs += [sample_q(kd, ts.dense, arm.limits), sample_q(kt, ts.bias_set, arm.limits)]
+    us += [sample_u(jax.random.fold_in(kd, 1), ts.dense, n), sample_u(jax.random.fold_in(kt, 1), ts.bias_set, n)]
+    rest = sim.measure_sets(arm, list(zip(qs, us)))   # noiseless here; the noise per seed below
     q_rest, u_rest = jnp.concatenate(qs), jnp.concatenate(us)
-    tau_rest = jnp.asarray(np.asarray(sim.holding_torque(arm, q_rest, u_rest), np.float32))
+    tau_rest = jnp.concatenate([r.tau for r in rest])
     noise = ts.noise or sim.NoiseLevels()
     ones = lambda m: jnp.ones((m,), jnp.float32)
     trains, valids = [], []
@@ -116,8 +119,8 @@ def make_data(arm, key, ts: TrainSetup, grid):
     b0 = ts.seeds * ts.valid
     c0 = b0 + ts.dense
     dense = Samples(q_rest[b0:c0], u_rest[b0:c0], tau_rest[b0:c0], ones(ts.dense))
-    test = Samples(q_rest[c0:], u_rest[c0:], tau_rest[c0:], ones(ts.test))
-    return trains, valids, dense, test
+    bias_set = Samples(q_rest[c0:], u_rest[c0:], tau_rest[c0:], ones(ts.bias_set))
+    return trains, valids, dense, bias_set
 
 
 def theta_json(th: PTMParams) -> dict:
@@ -151,13 +154,14 @@ def cell_configs(ts: TrainSetup, revolute: tuple = REVOLUTE):
     LfS and PKD (and with --beyond the potential nets) at the paper's setting (grid entry 0), the
     residual student (--beyond) over its whole grid: ``methods.cell_spec`` of the registry with the simulated study's profile
     ``pkd_jax.experiment.protocols.SIM``."""
-    base = {"seed": ts.seed, "seeds": ts.seeds, "valid": ts.valid, "dense": ts.dense, "test": ts.test,
+    # the cells' stored key of the bias set is "test" (kept, so that the stored cells match)
+    base = {"seed": ts.seed, "seeds": ts.seeds, "valid": ts.valid, "dense": ts.dense, "test": ts.bias_set,
             "grid": f"{ts.grid_per_joint} per joint x 2 directions", "noise": (ts.noise or sim.NoiseLevels())._asdict(),
             **({} if ts.arm == "ideal" else {"arm": ts.arm}), **({} if ts.arm_id is None else {"arm_id": ts.arm_id})}
     t_conf = {**base, "low_bias": ts.low_bias}
     names = LEARNERS + (BEYOND if ts.beyond else ())
     specs = {n: cell_spec(learner(n), SIM, revolute=revolute, max_epochs=ts.max_epochs, beyond=False) for n in names}
-    confs = {n: {**t_conf, "T_p": ts.teacher_samples, "cfg": config_record(c), "hyper": hp,
+    confs = {n: {**t_conf, "T_p": ts.T_p, "cfg": config_record(c), "hyper": hp,
                  **({"residual": True, "grid": grid} if learner(n).residual else {})}
              for n, (c, hp, grid) in specs.items()}
     return t_conf, specs, confs
@@ -165,7 +169,8 @@ def cell_configs(ts: TrainSetup, revolute: tuple = REVOLUTE):
 
 def teacher_cell(data, key, ts: TrainSetup, psi=psi_mtm) -> dict:
     """The least-squares PTM (gravity basis ``psi``, eq. 20) on the dense set, perturbed to
-    ``--low-bias`` % avg RRMSE on the test set, and the simulated arm's safe torque limits."""
+    ``--low-bias`` % avg RRMSE on the bias set (``--bias-set``), and the simulated arm's safe
+    torque limits."""
     _, _, dense, test = data
     theta_best = identify(dense.q, dense.u, dense.tau, psi=psi)
     th, scale, got = teacher_of_bias(theta_best, ts.low_bias / 100, test, jax.random.fold_in(key, 3), iters=30,
@@ -181,14 +186,14 @@ def train_members(name: str, spec, theta: PTMParams, data, key, ts: TrainSetup, 
     """All seeds of one learner in one vmapped call: (TrainResult of the chosen runs, timing,
     grid choice per seed or None). A residual student is trained over its lambda grid on tau - PTM
     (teacher samples: zero targets) and per seed the schedule best on validation is kept
-    (docs/beyond.md); the test set is not used."""
+    (docs/beyond.md); the bias set is not used."""
     cfg, hp, grid = spec
     trains, valids, _, _ = data
     keys = jnp.stack([jax.random.fold_in(jax.random.fold_in(key, 4), s) for s in range(ts.seeds)])
     sys_s, val_s = stack(trains), stack(valids)
     ptm = None
     if cfg.method == "pkd":
-        ptm = jax.vmap(lambda k: sample_ptm(k, theta, ts.teacher_samples, arm.limits, psi))(
+        ptm = jax.vmap(lambda k: sample_ptm(k, theta, ts.T_p, arm.limits, psi))(
             jnp.stack([jax.random.fold_in(jax.random.fold_in(key, 5), s) for s in range(ts.seeds)]))
     if len(grid) == 1:
         res, t = train_many(cfg, keys, hyper(**{**hp, **grid[0]}), sys_s, ptm, val_s, axes=(0, None, 0, 0, 0))
@@ -239,7 +244,7 @@ def train_all(store: CellStore, arm, key, ts: TrainSetup, out: Path, timing: dic
     def data():
         grid = grid_configurations(arm.limits, ts.grid_per_joint)
         progress(f"simulating the grid ({2 * len(grid)}), {ts.seeds} x {ts.valid} validation, {ts.dense} dense and "
-                 f"{ts.test} test samples (two MJX calls)")
+                 f"{ts.bias_set} bias-set samples (two MJX calls)")
         t0 = time.time()
         d = make_data(arm, key, ts, grid)
         timing["data_s"] = time.time() - t0
@@ -260,9 +265,11 @@ def train_all(store: CellStore, arm, key, ts: TrainSetup, out: Path, timing: dic
 
 
 # ----------------------------------------------------------------------------- the whole study
-QUICK = dict(points=4, real_points=1, seeds=1, max_epochs=120, teacher_samples=3000, dense=1200, test=600,
+QUICK = dict(points=4, real_points=1, seeds=1, max_epochs=120, T_p=3000, dense=1200, bias_set=600,
              physics_dt=0.002, settle=0.2)
 """The smoke-run preset (``DriftStudyConfig.quick()``)."""
+DATA_DIR = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "dfnn4gcc"
+"""Where the real arms' drift-test poses are looked for by default: the shared data beside the checkout."""
 PAPER_TABLE1 = {"note": "real MTMs, paper Table I: joint drift in deg averaged over 6 joints, mean +- std, MTM 1/2/3",
                 "PTM": [[0.7, 2.4], [2.0, 2.9], [1.3, 0.5]], "LfS": [[6.1, 14.9], [5.5, 12.8], [6.9, 6.7]],
                 "PKD": [[1.0, 5.7], [2.1, 5.2], [2.0, 7.2]]}
@@ -270,17 +277,18 @@ PLOTTED = ("PTM", "PTM_lsq", "LfS", "PKD", "residual", "residual-ensemble", "pot
 
 
 class DriftStudyConfig(NamedTuple):
-    """One drift study (the options of ``sweeps/drift_study.py``); every default written here once."""
+    """One drift study: the arm and every setting, each default written here once (the options of
+    ``sweeps/drift.py``, :mod:`pkd_jax.experiment.config`)."""
 
-    arm_choice: ArmChoice = ArmChoice(arm="ideal")
+    arm: ArmChoice = ArmChoice(arm="ideal")   # the simulated arm (the ideal MTM by default)
     points: int = 400               # random test poses
     real_points: int | None = None  # real drift-test poses per arm (None: all)
-    data_dir: str | None = None     # folder of <ARM>_<SN> folders with drift-test poses (None or absent: none)
+    data_dir: str | None = str(DATA_DIR)   # folder of <ARM>_<SN> folders with drift-test poses (None or absent: none)
     seeds: int = 5
     max_epochs: int = 2000
-    teacher_samples: int = 30000
-    dense: int = 15000
-    test: int = 15000
+    T_p: int = 30000                # teacher samples T^p
+    dense: int = 15000              # noiseless samples to identify the PTM (eq. 20)
+    bias_set: int = 15000           # noiseless samples the teacher's bias is set on
     valid: int = 160
     low_bias: float = 9.0
     duration: float = 2.0           # controller-only phase, s
@@ -289,11 +297,36 @@ class DriftStudyConfig(NamedTuple):
     settle: float = 0.3             # hold at the test pose before the switch, s
     vel_limit: float = 1.0          # safety stop above this joint speed, rad/s
     offset_deg: float = 5.0         # ready pose offset per joint, deg
-    env_batch: int | None = None    # None: vmap every environment; an int: environments per lax.map chunk
+    env_batch: int | str | None = None   # None / "vmap": vmap every environment; an int: environments per lax.map chunk
     seed: int = 0
     beyond: bool = False
     grid_per_joint: int = 4
-    quick: bool = False             # recorded only
+    preset: str = "default"         # "quick" from quick(); recorded only
+
+    OPTIONS = {
+        "points": Opt("random test poses"),
+        "real_points": Opt("real drift-test poses per arm, all by default", type=int),
+        "data_dir": Opt("folder of <ARM>_<SN> folders (skipped if absent)"),
+        "seeds": Opt("trained members per method"),
+        "max_epochs": Opt("epochs at most"),
+        "T_p": Opt("T^p, the teacher samples", flags=("--teacher-samples",)),
+        "dense": Opt("noiseless samples to identify the PTM"),
+        "bias_set": Opt("noiseless samples to set the teacher's bias", flags=("--bias-set", "--test")),
+        "valid": Opt("random validation samples per seed"),
+        "low_bias": Opt("teacher avg RRMSE, %%"),
+        "duration": Opt("controller-only phase, s"),
+        "physics_dt": Opt("physics step, s"),
+        "approach": Opt("ready -> test pose move, s"),
+        "settle": Opt("hold at the test pose before the switch, s"),
+        "vel_limit": Opt("safety stop above this joint speed, rad/s"),
+        "offset_deg": Opt("ready pose offset per joint, deg"),
+        "env_batch": Opt("'vmap' (default) or an int: environments per lax.map chunk"),
+        "seed": Opt("master seed (data, noise, teacher, initialisation, poses)"),
+        "beyond": Opt("also the seed ensembles of LfS and PKD, the residual student (PTM + net, PKD on the "
+                      "residual), alone and as an ensemble, and the potential nets"),
+        "grid_per_joint": Opt("values per joint of the training grid (the real arms' uniform/N4 has 4: 4^n "
+                              "configurations x 2 directions)"),
+    }
 
     @property
     def substeps(self) -> int:
@@ -301,9 +334,41 @@ class DriftStudyConfig(NamedTuple):
         return int(round(0.002 / self.physics_dt))
 
     @classmethod
-    def quick_preset(cls, **kw) -> "DriftStudyConfig":
-        """The smoke-run sizes (:data:`QUICK`), other fields from ``kw``."""
-        return cls(**{**QUICK, "quick": True, **kw})
+    def quick(cls, **kw) -> "DriftStudyConfig":
+        """The smoke-run preset (:data:`QUICK`: 4 random + 1 real poses per arm, 1 seed, <= 120
+        epochs, 500 Hz physics), other fields from ``kw``."""
+        return cls(**{**QUICK, "preset": "quick", **kw})
+
+    def validate(self) -> "DriftStudyConfig":
+        """The checked config (``env_batch`` "vmap" -> None, a numeric string -> int; the arm
+        checked, an MJCF file replacing the default named arm); ValueError naming the option."""
+        check_positive(self, "points", "seeds", "max_epochs", "T_p", "dense", "bias_set", "valid", "grid_per_joint")
+        require(self.real_points is None or self.real_points >= 0, f"--real-points must be >= 0, got {self.real_points}")
+        sub = 0.002 / self.physics_dt if self.physics_dt > 0 else 0.0
+        require(abs(sub - round(sub)) <= 1e-9 and round(sub) >= 1,
+                f"--physics-dt must divide the 2 ms control period, got {self.physics_dt}")
+        arm = self.arm
+        if arm.mjcf is not None and arm.arm == DriftStudyConfig().arm.arm:   # --mjcf replaces the default arm
+            arm = arm._replace(arm=None)
+        eb = self.env_batch
+        if eb == "vmap":
+            eb = None
+        elif isinstance(eb, str) and eb.isdigit():
+            eb = int(eb)
+        require(eb is None or (isinstance(eb, int) and not isinstance(eb, bool) and eb > 0),
+                f"--env-batch must be 'vmap' or a positive integer, got {self.env_batch!r}")
+        return self._replace(arm=arm.validate(), env_batch=eb)
+
+
+def parser(description: str):
+    """The command line of the drift study (:func:`pkd_jax.experiment.config.study_parser`),
+    its ``--arm`` help naming the drift study's default arm."""
+    ap = study_parser(DriftStudyConfig, description)
+    default = DriftStudyConfig().arm.arm
+    for action in ap._actions:
+        if action.dest == "arm":
+            action.help = action.help.replace(f"(default {DEFAULT_ARM})", f"(default {default})")
+    return ap
 
 
 # ------------------------------------------------------------------------------ drift test
@@ -389,17 +454,19 @@ def gc_settings(teacher: dict, n: int = 6):
 def train_setup(a: DriftStudyConfig, arm_name: str = "ideal", noise=None, arm_id: dict | None = None) -> TrainSetup:
     """What the trained cells of a study depend on: its config's training fields and the arm's
     name, measurement noise (None: the ideal MTM's) and, for an MJCF arm, its identity."""
-    return TrainSetup(seed=a.seed, seeds=a.seeds, valid=a.valid, dense=a.dense, test=a.test, low_bias=a.low_bias,
-                      teacher_samples=a.teacher_samples, max_epochs=a.max_epochs, beyond=a.beyond, arm=arm_name,
+    return TrainSetup(seed=a.seed, seeds=a.seeds, valid=a.valid, dense=a.dense, bias_set=a.bias_set, low_bias=a.low_bias,
+                      T_p=a.T_p, max_epochs=a.max_epochs, beyond=a.beyond, arm=arm_name,
                       noise=noise, grid_per_joint=a.grid_per_joint, arm_id=arm_id)
 
 
-def run(a: DriftStudyConfig, out: str | Path, argv=None, recompute: bool = False) -> dict:
-    """The drift study: train (or reuse) the teacher and the members, run (or reuse) the rollout,
-    report (:func:`report`); the results dict."""
+def run(cfg: DriftStudyConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
+    """The drift study of a Config (validated here): train (or reuse) the teacher and the
+    members, run (or reuse) the rollout, report (:func:`report`); the results dict.
+    ``run(DriftStudyConfig.quick(), "results/drift_quick")``; ``argv`` only for the provenance."""
     t_start = time.time()
+    a = cfg.validate()
     out = Path(out)
-    choice = a.arm_choice.resolved()
+    choice = a.arm._replace(seed=a.seed).resolved()   # the study's seed also sizes an MJCF arm's noise
     arm_info, psi, tip, noise, arm_id, arm_name = None, psi_mtm, MTM_DH, None, None, choice.arm
     if choice.mjcf is not None:
         arm, psi, noise, arm_id, arm_info = mjcf_setup(choice)
@@ -460,8 +527,8 @@ def run(a: DriftStudyConfig, out: str | Path, argv=None, recompute: bool = False
         **({} if arm_info is None else {"arm": arm_info}),
         "config": {"arm": arm_name, "arm_source": source,
                    "points": a.points, "real_points": a.real_points, "seeds": a.seeds, "max_epochs": a.max_epochs,
-                   "T_p": a.teacher_samples, "drift": dcfg._asdict(), "offset_deg": a.offset_deg,
-                   "quick": a.quick, "beyond": a.beyond, "device": str(jax.devices()[0]),
+                   "T_p": a.T_p, "drift": dcfg._asdict(), "offset_deg": a.offset_deg,
+                   "quick": a.preset == "quick", "beyond": a.beyond, "device": str(jax.devices()[0]),
                    **{n: {"cfg": spec[0]._asdict(), "hyper": spec[1]} for n, spec in cell_configs(ts, revolute_of(arm))[1].items()
                       if n in LEARNERS}},
         "cell_commits": cell_commits({"rollout": cell, **{f"train_{n}": c for n, c in trained.items()}, "teacher": teacher}),
@@ -502,6 +569,7 @@ def report(results: dict, out: Path) -> None:
 
 
 
-__all__ = ["BEYOND", "DriftStudyConfig", "LEARNERS", "QUICK", "TrainSetup", "cell_configs", "gc_settings", "make_controllers",
-           "make_data", "pose_sets", "report", "result_of", "revolute_of", "rollout_cell", "run", "safe_limits",
-           "stack_members", "teacher_cell", "theta_from", "theta_json", "train_all", "train_cell", "train_members", "train_setup"]
+__all__ = ["BEYOND", "DATA_DIR", "DriftStudyConfig", "LEARNERS", "QUICK", "TrainSetup", "cell_configs", "gc_settings",
+           "make_controllers", "make_data", "parser", "pose_sets", "report", "result_of", "revolute_of", "rollout_cell",
+           "run", "safe_limits", "stack_members", "teacher_cell", "theta_from", "theta_json", "train_all", "train_cell",
+           "train_members", "train_setup"]
