@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.io as sio
 
+from pkd_jax.experiment.config import Opt, check_positive, require
 from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, write_table
 from pkd_jax.studies import real_arm
 
@@ -53,11 +54,31 @@ def corrupt(arm_dir: Path, spike: bool = False, stuck: bool = False) -> None:
 
 
 class DirtyConfig(NamedTuple):
-    """The dirty-data study's settings (the real-arm study's, smaller)."""
+    """The dirty-data study's settings (the real-arm study's, smaller) and its arm; the options of
+    ``sweeps/dirty_data.py`` (:mod:`pkd_jax.experiment.config`)."""
 
     seeds: int = 3
     T_p: int = 10000
     max_epochs: int = 2000
+    arm_dir: str | None = None      # the <ARM>_<SN> folder copied and corrupted (needs the 8192-row grid)
+
+    OPTIONS = {
+        "arm_dir": Opt("an <ARM>_<SN> folder with the 8192-row uniform/N4 grid"),
+        "seeds": Opt("seeds of every learner"),
+        "T_p": Opt("T^p", flags=("--teacher-samples",)),
+        "max_epochs": Opt("epochs at most"),
+    }
+
+    @classmethod
+    def quick(cls, **kw) -> "DirtyConfig":
+        """The smoke-run preset: 1 seed, 1000 teacher samples, at most 150 epochs."""
+        return cls(**{**dict(seeds=1, T_p=1000, max_epochs=150), **kw})
+
+    def validate(self) -> "DirtyConfig":
+        """The checked config (``arm_dir`` as a string); ValueError naming the option."""
+        require(self.arm_dir is not None and str(self.arm_dir) != "", "give --arm-dir")
+        check_positive(self, "seeds", "T_p", "max_epochs")
+        return self._replace(arm_dir=str(self.arm_dir))
 
 
 def runs(arm_dir: Path, out: Path) -> dict:
@@ -74,8 +95,13 @@ def runs(arm_dir: Path, out: Path) -> dict:
     return todo
 
 
-def run(arm_dir: str | Path, cfg: DirtyConfig, out: str | Path, argv=None) -> dict:
-    """Every run of :func:`runs`, then the summary (results.json, results.csv, table.txt)."""
+def run(cfg: DirtyConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
+    """The study of a Config (validated here): every run of :func:`runs` (the real-arm study,
+    :func:`pkd_jax.studies.real_arm.run_arm`, into ``out/<run>``), then the summary
+    (results.json, results.csv, table.txt). ``run(DirtyConfig.quick(arm_dir=...), "results/dirty_quick")``.
+    Returns the results dict."""
+    cfg = cfg.validate()
+    arm_dir = cfg.arm_dir
     t0 = time.time()
     out = Path(out)
     if not (Path(arm_dir) / TRAIN).is_file():
@@ -85,12 +111,12 @@ def run(arm_dir: str | Path, cfg: DirtyConfig, out: str | Path, argv=None) -> di
         progress(f"== {name}: {arm}")
         rc = real_arm.RealConfig(seeds=cfg.seeds, T_p=cfg.T_p, max_epochs=cfg.max_epochs, ablation=False,
                                  keep_outliers=keep)
-        r = real_arm.run(arm, rc, out / name.replace(", ", "_"), argv)
+        r = real_arm.run_arm(arm, rc, out / name.replace(", ", "_"), argv=argv, recompute=recompute)
         table[name] = {"rrmse": {k: {m: row["avg_mean"] for m, row in rows.items()} for k, rows in r["rrmse"].items()},
                        "selected": r["selection"]["chosen"],
                        "flagged_train_rows": r["data_quality"]["splits"]["uniform/N4"]["flagged_rows"],
                        "excluded": r["data_quality"]["excluded_from_training"]}
-    results = {"runs": table, "config": {"arm_dir": str(arm_dir), **cfg._asdict()},
+    results = {"runs": table, "config": {"arm_dir": arm_dir, **cfg._asdict()},
                "wall_s": round(time.time() - t0, 1), "provenance": provenance(argv)}
     atomic_write_json(out / "results.json", results)
     rows = [["run", "split", "method", "avg_rrmse"]]

@@ -53,8 +53,9 @@ over replicates and seeds of one model's RRMSE), ``ensemble`` (the mean over rep
 seed ensemble's), and under the ``rows`` teacher ``PTM`` (that teacher alone).
 
     from pkd_jax.studies import pose_efficiency as pe
-    src = pe.real_source("../shared/data/dfnn4gcc/MTML_34863")
-    results = pe.run(src, pe.PoseConfig(), "results/pose_efficiency/MTML_34863")
+    summary = pe.run(pe.PoseConfig(arms=("twin", "MTML_34863")), "results/pose_efficiency")   # every arm
+    src = pe.real_source("../shared/data/dfnn4gcc/MTML_34863")                                 # one source
+    results = pe.run_source(src, pe.PoseConfig(), "results/pose_efficiency/MTML_34863")
 """
 from __future__ import annotations
 
@@ -76,6 +77,7 @@ from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.sampling import within
 from pkd_jax.core.train import config_record
 from pkd_jax.core.types import JointLimits, Samples
+from pkd_jax.experiment.config import Opt, check_group, check_positive, require
 from pkd_jax.experiment.digests import array_digest, json_digest, splits_digest
 from pkd_jax.experiment.intervals import (
     DEFAULT_DRAWS,
@@ -134,8 +136,27 @@ PAIRS = (("planned", "random"), ("planned", "grid"), ("random", "grid"), ("space
 CELL_FORMAT = 2
 
 
+DATA_DIR = "../shared/data/dfnn4gcc"
+"""The folder of ``<ARM>_<SN>`` arm folders the study looks in, relative to the working directory."""
+
+
+def real_references(items) -> dict:
+    """{arm: file} of ``--real-results`` ARM=FILE strings (a real-arm study's results.json per arm);
+    ValueError naming a malformed one or a missing file."""
+    refs = {}
+    for it in items:
+        arm, sep, path = str(it).partition("=")
+        require(bool(sep and arm and path), f"--real-results {it!r}: expected ARM=FILE")
+        require(Path(path).is_file(), f"--real-results {arm}: no file {path}")
+        refs[arm] = path
+    return refs
+
+
 class PoseConfig(NamedTuple):
-    """One pose-efficiency study (the options of ``sweeps/pose_efficiency.py``)."""
+    """One pose-efficiency study: the training and interval settings (a cell's configuration,
+    :func:`prepare`) and the sources it runs on (``data_dir``, ``arms``, ``real_results``,
+    ``candidates``, ``seconds_per_row``: never in a cell's key); the options of
+    ``sweeps/pose_efficiency.py`` (:mod:`pkd_jax.experiment.config`)."""
 
     seeds: int = 10
     budgets: tuple = BUDGETS
@@ -147,12 +168,59 @@ class PoseConfig(NamedTuple):
     group: object = "auto"          # members in lock-step groups (train_many); None: one vmapped call
     draws: int = DEFAULT_DRAWS      # bootstrap draws
     seed: int = 0                   # random rows, the twin's data and candidates
+    data_dir: str = DATA_DIR        # the folder of <ARM>_<SN> arm folders
+    arms: tuple | None = None       # "twin" and / or arm folders under data_dir (None: twin + every arm with a gc json)
+    real_results: tuple = ()        # ARM=FILE: a real-arm study's results.json, its full-grid selected row a line
+    candidates: int = 8192          # the twin's planner candidates inside the limits
+    seconds_per_row: float = SECONDS_PER_ROW   # recording time per row, the figures' hours axis
+
+    OPTIONS = {
+        "data_dir": Opt("folder of <ARM>_<SN> arm folders"),
+        "arms": Opt("twin and / or arm folder names under --data-dir (default: twin and every arm with a gc json)",
+                    type=str, many=True),
+        "real_results": Opt("a real-arm study's results.json per arm: its full-grid selected row becomes a line",
+                            metavar="ARM=FILE"),
+        "seeds": Opt("seeds per cell, all trained on the same rows"),
+        "budgets": Opt("distinct recorded rows per cell", type=int),
+        "policies": Opt("the recording policies", choices=POLICIES),
+        "teachers": Opt("json: the arm's dVRK json (the twin: its full grid's least squares); rows: least squares of "
+                        "each cell's recorded rows only", choices=TEACHERS),
+        "replicates": Opt("independent draws of the random rows (and of the twin's space-filling rows)"),
+        "T_p": Opt("T^p", flags=("--teacher-samples",)),
+        "max_epochs": Opt("epochs at most"),
+        "draws": Opt("bootstrap draws"),
+        "candidates": Opt("the twin's planner candidates inside the limits"),
+        "seconds_per_row": Opt("recording time per row for the hours axis"),
+        "seed": Opt("master seed: the random rows, the twin's data and candidates"),
+        "group": Opt("members in lock-step groups: 'auto', 'all' (one vmapped call) or a number", quick=False),
+    }
 
     @classmethod
-    def quick(cls) -> "PoseConfig":
+    def quick(cls, **kw) -> "PoseConfig":
         """The smoke-run preset: 2 seeds, 2 replicates, budgets 32 and 64, 2000 teacher samples,
-        150 epochs."""
-        return cls(seeds=2, budgets=(32, 64), replicates=2, T_p=2000, max_epochs=150, draws=200)
+        150 epochs, 200 bootstrap draws."""
+        return cls(**{**dict(seeds=2, budgets=(32, 64), replicates=2, T_p=2000, max_epochs=150, draws=200), **kw})
+
+    def validate(self) -> "PoseConfig":
+        """The checked config (sequences as tuples, ``group`` parsed, the ``real_results`` strings
+        well formed and their files there); ValueError naming the option."""
+        c = self._replace(budgets=tuple(self.budgets), policies=tuple(self.policies), teachers=tuple(self.teachers),
+                          arms=None if self.arms is None else tuple(self.arms), real_results=tuple(self.real_results),
+                          data_dir=str(self.data_dir))
+        check_positive(c, "seeds", "replicates", "T_p", "max_epochs", "candidates")
+        require(len(c.budgets) > 0, "--budgets: give one budget at least")
+        require(min(c.budgets) >= 1, f"--budgets must be >= 1, got {min(c.budgets)}")
+        for field, known in (("policies", POLICIES), ("teachers", TEACHERS)):
+            got = getattr(c, field)
+            require(len(got) > 0, f"--{field}: give one at least of {list(known)}")
+            bad = [x for x in got if x not in known]
+            require(not bad, f"--{field}: unknown {bad}; known: {list(known)}")
+        c = c._replace(group=check_group(c.group))
+        check_positive(c, "draws", least=100)
+        require(c.seconds_per_row > 0, f"--seconds-per-row must be > 0, got {c.seconds_per_row}")
+        require(c.arms is None or len(c.arms) > 0, "--arms: give one arm at least (or leave it out: all)")
+        real_references(c.real_results)
+        return c
 
 
 class Source(NamedTuple):
@@ -657,7 +725,7 @@ def _planned_chain(run: _Runner, src: Source, pc: PoseConfig, teacher: str, budg
 # ------------------------------------------------------------------------------------ results
 def reference_from_results(path: str | Path, arm: str) -> dict:
     """{split: {"value", "row", "source", "commit"}}: the full-grid ``selected`` row of a real-arm
-    study's results.json (``sweeps/real_mtm.py``) of the same arm, per test split."""
+    study's results.json (``sweeps/real_arm.py``) of the same arm, per test split."""
     r = read_json(path, "--real-results")
     if not isinstance(r, dict):
         raise ValueError(f"{path}: not a real-arm study's results.json (not a JSON object)")
@@ -868,10 +936,14 @@ def _cell_summary(c: dict) -> dict:
     return {f: c[f] for f in keep if f in c}
 
 
-def run(src: Source, pc: PoseConfig, out: str | Path, argv=None, recompute: bool = False,
-        reference: dict | None = None, seconds_per_row: float = SECONDS_PER_ROW) -> dict:
-    """The whole study on one source: cells (resumable, ``out/cells``) -> intervals -> report,
-    plus the planned rows of the smallest budgets per teacher as a CSV (degrees) and a PNG."""
+def run_source(src: Source, pc: PoseConfig, out: str | Path, argv=None, recompute: bool = False,
+               reference: dict | None = None) -> dict:
+    """The whole study on one source (``pc``'s source fields other than ``seconds_per_row`` are
+    not used): cells (resumable, ``out/cells``) -> intervals -> report, plus the planned rows of
+    the smallest budgets per teacher as a CSV (degrees) and a PNG. ``reference``:
+    :func:`reference_from_results`. Returns the results dict (also ``out/results.json``)."""
+    pc = pc.validate()
+    seconds_per_row = pc.seconds_per_row
     t0 = time.time()
     prov = provenance(argv, src.inputs)   # taken at the start: the code this run loaded
     out = Path(out)
@@ -907,8 +979,53 @@ def run(src: Source, pc: PoseConfig, out: str | Path, argv=None, recompute: bool
     return results
 
 
-__all__ = ["BUDGETS", "PAIRS", "POLICIES", "PoseConfig", "SECONDS_PER_ROW", "Source", "TEACHERS", "assemble",
-           "cell_teacher", "cells", "distinct_rows", "first", "grid_index_rows", "grid_rows", "members_path",
-           "planned_next", "planned_rows", "planned_start", "plot_budgets", "prepare", "random_rows",
-           "real_source", "reference_from_results", "replicates_of", "run", "spacefill_rows", "targets",
-           "teacher_predictions_of", "teacher_samples", "twin_source", "walk_pattern"]
+def study_arms(cfg: PoseConfig) -> tuple[list, dict]:
+    """(the arms of a study in order, {arm: its --real-results file}): ``cfg.arms`` (default: the
+    twin and every arm folder under ``cfg.data_dir`` with a gc json); ValueError naming an arm
+    without a folder or a reference file of an arm not studied."""
+    data = Path(cfg.data_dir)
+    arms = list(cfg.arms) if cfg.arms else ["twin", *_json_arms(data)]
+    for arm in arms:
+        require(arm == "twin" or (data / arm).is_dir(), f"--arms {arm}: no folder {data / arm}")
+    refs = real_references(cfg.real_results)
+    unknown = sorted(set(refs) - set(arms))
+    require(not unknown, f"--real-results for {unknown}, which are not among --arms {arms}")
+    return arms, refs
+
+
+def _json_arms(data: Path) -> list:
+    """The arm folders under ``data`` with a dVRK gc json, sorted."""
+    return sorted(p.name for p in data.iterdir() if p.is_dir() and list((p / "real").glob("gc-*.json"))) \
+        if data.is_dir() else []
+
+
+def run(cfg: PoseConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
+    """The study of a Config (validated here) over its arms (:func:`study_arms`): the twin
+    (:func:`twin_source`, its grid in the recording pattern of the first arm with a gc json under
+    ``data_dir``) and the real arms (:func:`real_source`), each :func:`run_source` into
+    ``out/<arm>``; ``out/summary.json`` gathers their targets. ``run(PoseConfig.quick(arms=("twin",)),
+    "results/pose_quick")``. Returns the summary {arm: {"targets", "wall_s", "device"}}."""
+    cfg = cfg.validate()
+    arms, refs = study_arms(cfg)
+    data, out = Path(cfg.data_dir), Path(out)
+    summary = {}
+    for arm in arms:
+        if arm == "twin":
+            real = _json_arms(data)
+            src = twin_source(data / real[0] if real else None, seed=cfg.seed, n_candidates=cfg.candidates)
+        else:
+            src = real_source(data / arm)
+        ref = reference_from_results(refs[arm], src.name) if arm in refs else None
+        r = run_source(src, cfg, out / arm, argv=argv, recompute=recompute, reference=ref)
+        summary[arm] = {"targets": r["targets"], "wall_s": r["wall_s"], "device": r["config"]["device"]}
+    atomic_write_json(out / "summary.json", summary)
+    progress(f"summary: {out / 'summary.json'}")
+    return summary
+
+
+__all__ = ["BUDGETS", "DATA_DIR", "PAIRS", "POLICIES", "PoseConfig", "SECONDS_PER_ROW", "Source", "TEACHERS",
+           "assemble", "cell_teacher", "cells", "distinct_rows", "first", "grid_index_rows", "grid_rows",
+           "members_path", "planned_next", "planned_rows", "planned_start", "plot_budgets", "prepare", "random_rows",
+           "real_references", "real_source", "reference_from_results", "replicates_of", "run", "run_source",
+           "spacefill_rows", "study_arms", "targets", "teacher_predictions_of", "teacher_samples", "twin_source",
+           "walk_pattern"]

@@ -7,6 +7,8 @@ identical choices); a finished study resumes without training; the targets read 
 stated."""
 from __future__ import annotations
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -224,14 +226,16 @@ def test_a_finished_study_resumes_without_training(study, monkeypatch):
     again, order2, _ = pe.cells(pp, out)
     assert order2 == order
     assert {k: v["rrmse"] for k, v in again.items()} == {k: v["rrmse"] for k, v in done.items()}
-    path = pe.members_path(out, "random_json_r0_8")
-    kept = path.read_bytes()
+    path, cell = pe.members_path(out, "random_json_r0_8"), out / "cells" / "random_json_r0_8.json"
+    kept, kept_cell = path.read_bytes(), cell.read_bytes()
     path.write_bytes(b"broken")                                   # a damaged members file: that cell retrains
     try:
         with pytest.raises(AssertionError, match="trained again"):
             pe.cells(pp, out)
+        assert not cell.exists()                                  # the cell is dropped, not trusted
     finally:
         path.write_bytes(kept)
+        cell.write_bytes(kept_cell)                               # the study as it was, for the tests below
 
 
 @pytest.mark.slow
@@ -300,3 +304,152 @@ def test_a_reference_file_is_read_or_refused_by_name(tmp_path):
     good.write_text('{"arm": "MTML_1", "rrmse": {}}')
     with pytest.raises(ValueError, match="not a real-arm study's results.json"):
         pe.reference_from_results(good, "MTML_1")
+
+
+def test_config_rejects_impossible_settings(tmp_path, capsys, sweep):
+    """PoseConfig.validate makes every check of the command line (a Python caller gets them too);
+    the script reports the same message as one line, exit 2."""
+    ref = tmp_path / "ref.json"
+    ref.write_text("{}")
+    bad = {"--seeds must be >= 1, got 0": dict(seeds=0),
+           "--replicates must be >= 1, got 0": dict(replicates=0),
+           "--teacher-samples must be >= 1, got 0": dict(T_p=0),
+           "--max-epochs must be >= 1, got -1": dict(max_epochs=-1),
+           "--candidates must be >= 1, got 0": dict(candidates=0),
+           "--budgets must be >= 1, got 0": dict(budgets=(32, 0)),
+           "--budgets: give one budget at least": dict(budgets=()),
+           "--policies: unknown ['sobol']; known: ['grid', 'random', 'spacefill', 'planned']": dict(policies=("sobol",)),
+           "--teachers: unknown ['dvrk']": dict(teachers=("json", "dvrk")),
+           "--teachers: give one at least": dict(teachers=()),
+           "--group must be 'auto', 'all' or an integer >= 1, got 'two'": dict(group="two"),
+           "--draws must be >= 100, got 99": dict(draws=99),
+           "--seconds-per-row must be > 0, got 0.0": dict(seconds_per_row=0.0),
+           "--arms: give one arm at least": dict(arms=()),
+           "--real-results 'MTML_1': expected ARM=FILE": dict(real_results=("MTML_1",)),
+           "--real-results '=x.json': expected ARM=FILE": dict(real_results=("=x.json",)),
+           f"--real-results MTML_2: no file {tmp_path / 'none.json'}": dict(
+               real_results=(f"MTML_1={ref}", f"MTML_2={tmp_path / 'none.json'}"))}
+    for msg, kw in bad.items():
+        with pytest.raises(ValueError) as e:
+            pe.PoseConfig(**kw).validate()
+        assert msg in str(e.value), (msg, str(e.value))
+    assert pe.real_references([f"MTML_1={ref}", "twin=" + str(ref)]) == {"MTML_1": str(ref), "twin": str(ref)}
+    c = pe.PoseConfig(group="all", budgets=[64, 32], arms=["twin"], data_dir=tmp_path).validate()
+    assert (c.group, c.budgets, c.arms, c.data_dir) == (None, (64, 32), ("twin",), str(tmp_path))
+    assert pe.PoseConfig(group="3").validate().group == 3 and c.validate() == c
+    from pkd_jax.experiment.cli import run_cli
+    script = sweep("pose_efficiency")
+    for args, msg in ((["--draws", "50"], "--draws must be >= 100, got 50"),
+                      (["--real-results", "MTML_1"], "--real-results 'MTML_1': expected ARM=FILE")):
+        capsys.readouterr()
+        assert run_cli(script.main, ["--out", str(tmp_path / "o"), *args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].endswith(f"error: {msg}"), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_command_line_builds_the_config_of_python(tmp_path, sweep, monkeypatch):
+    """The script hands run() the Config a Python caller writes: the defaults, the quick preset
+    with options over it, every option; --out defaults to results/pose_efficiency."""
+    script = sweep("pose_efficiency")
+    seen = []
+    monkeypatch.setattr(script, "run", lambda cfg, out, *, recompute=False, argv=None: seen.append(
+        (cfg, out, recompute, argv)))
+    ref = tmp_path / "ref.json"
+    ref.write_text("{}")
+    script.main([])
+    assert seen[-1] == (pe.PoseConfig().validate(), "results/pose_efficiency", False, [])
+    assert seen[-1][0].data_dir == "../shared/data/dfnn4gcc" and seen[-1][0].arms is None
+    args = ["--quick", "--arms", "twin", "MTML_1", "--budgets", "16", "48", "--group", "all", "--seed", "3",
+            "--real-results", f"MTML_1={ref}", "--seconds-per-row", "2.5", "--out", str(tmp_path), "--recompute"]
+    script.main(args)
+    quick = pe.PoseConfig.quick(arms=("twin", "MTML_1"), budgets=(16, 48), group=None, seed=3,
+                                real_results=(f"MTML_1={ref}",), seconds_per_row=2.5)
+    assert seen[-1] == (quick, str(tmp_path), True, args)
+    assert (quick.seeds, quick.replicates, quick.T_p, quick.max_epochs, quick.draws) == (2, 2, 2000, 150, 200)
+    full = ["--seeds", "4", "--budgets", "8", "--policies", "grid", "planned", "--teachers", "rows", "--replicates", "3",
+            "--teacher-samples", "500", "--max-epochs", "40", "--group", "2", "--draws", "300", "--seed", "1",
+            "--data-dir", str(tmp_path), "--candidates", "99"]
+    script.main(full)
+    assert seen[-1][0] == pe.PoseConfig(seeds=4, budgets=(8,), policies=("grid", "planned"), teachers=("rows",),
+                                        replicates=3, T_p=500, max_epochs=40, group=2, draws=300, seed=1,
+                                        data_dir=str(tmp_path), candidates=99)
+
+
+def test_run_resolves_the_arms_and_gathers_their_targets(tmp_path, monkeypatch):
+    """run() over the arms: by default the twin (its grid in the pattern of the first arm with a
+    gc json) and every arm with a gc json; each source to run_source with the Config and its
+    reference; summary.json of the targets. An arm without a folder, or a reference of an arm
+    not studied, is refused before anything runs."""
+    data = tmp_path / "data"
+    for name, gc in (("MTMR_2", True), ("MTML_1", True), ("PSM_3", False)):
+        (data / name / "real").mkdir(parents=True)
+        if gc:
+            (data / name / "real" / f"gc-{name.replace('_', '-')}.json").write_text("{}")
+    ref = tmp_path / "ref.json"
+    ref.write_text("{}")
+    calls = []
+
+    class Src(tuple):                                             # a source as (kind, its arguments...)
+        name = property(lambda self: "twin" if self[0] == "twin" else self[1].name)
+
+    monkeypatch.setattr(pe, "twin_source", lambda pattern, seed, n_candidates: Src(("twin", pattern, seed, n_candidates)))
+    monkeypatch.setattr(pe, "real_source", lambda d: Src(("real", d)))
+    monkeypatch.setattr(pe, "reference_from_results", lambda path, name: {"from": path, "arm": name})
+
+    def run_source(src, pc, out, argv=None, recompute=False, reference=None):
+        calls.append((src, pc, out, argv, recompute, reference))
+        return {"targets": {"t": src[0]}, "wall_s": 1.0, "config": {"device": "cpu"}}
+
+    monkeypatch.setattr(pe, "run_source", run_source)
+    cfg = pe.PoseConfig.quick(data_dir=data, seed=4, candidates=77, real_results=(f"MTML_1={ref}",))
+    summary = pe.run(cfg, tmp_path / "out", recompute=True, argv=["x"])
+    v = cfg.validate()
+    assert calls == [(("twin", data / "MTML_1", 4, 77), v, tmp_path / "out" / "twin", ["x"], True, None),
+                     (("real", data / "MTML_1"), v, tmp_path / "out" / "MTML_1", ["x"], True,
+                      {"from": str(ref), "arm": "MTML_1"}),
+                     (("real", data / "MTMR_2"), v, tmp_path / "out" / "MTMR_2", ["x"], True, None)]
+    assert summary == json.loads((tmp_path / "out" / "summary.json").read_text()) == {
+        a: {"targets": {"t": k}, "wall_s": 1.0, "device": "cpu"}
+        for a, k in (("twin", "twin"), ("MTML_1", "real"), ("MTMR_2", "real"))}
+    calls.clear()
+    pe.run(cfg._replace(arms=("PSM_3",), real_results=()), tmp_path / "out2")
+    assert calls[0][0] == ("real", data / "PSM_3") and len(calls) == 1
+    calls.clear()
+    with pytest.raises(ValueError, match=f"--arms MTML_9: no folder {data / 'MTML_9'}"):
+        pe.run(cfg._replace(arms=("twin", "MTML_9")), tmp_path / "out3")
+    with pytest.raises(ValueError, match=r"--real-results for \['MTML_1'\], which are not among --arms \['twin'\]"):
+        pe.run(cfg._replace(arms=("twin",)), tmp_path / "out3")
+    pe.run(cfg._replace(data_dir=tmp_path / "none", real_results=()), tmp_path / "out4")   # no data: the twin alone
+    assert calls == [(("twin", None, 4, 77), cfg._replace(data_dir=tmp_path / "none", real_results=()).validate(),
+                      tmp_path / "out4" / "twin", None, False, None)]
+    assert not (tmp_path / "out3").exists()
+
+
+def test_a_cells_stored_configuration_holds_no_source_field(source):
+    """The configuration every cell stores (its key with the rows and the teacher) is the
+    training's alone: the sources, the intervals and the figures' hours axis are not in it."""
+    base = pe.prepare(source, PC).base
+    assert set(base) == {"arm", "kind", "seeds", "T_p", "max_epochs", "learner", "cfg", "hyper", "grid", "cell_format"}
+    assert (base["seeds"], base["T_p"], base["max_epochs"], base["cell_format"]) == (2, 200, 12, 2)
+    other = PC._replace(data_dir="elsewhere", arms=("twin",), real_results=("A=b",), candidates=5, seconds_per_row=3.0,
+                        draws=500, group=None)
+    assert pe.prepare(source, other).base == base
+
+
+@pytest.mark.slow
+def test_run_source_resumes_the_cells_and_reports(source, study, monkeypatch):
+    """run_source on a finished study's folder trains nothing and writes the report, its hours
+    axis at the Config's seconds per row."""
+    out, _, done, _, _, _ = study
+
+    def no_training(*a, **k):
+        raise AssertionError("a finished cell was trained again")
+
+    monkeypatch.setattr(pe, "train_cell", no_training)
+    r = pe.run_source(source, PC._replace(seconds_per_row=3600.0, arms=("SYN_1",)), out)
+    assert r["config"]["seconds_per_row"] == 3600.0 and set(r["cells"]) == set(done)
+    assert json.loads((out / "results.json").read_text())["targets"] == json.loads(json.dumps(r["targets"]))
+    csv = (out / "results.csv").read_text().splitlines()
+    row = next(ln for ln in csv if ln.startswith("test,json,random,16,ensemble,"))
+    assert row.endswith(",2,16.0")                                 # 16 rows at an hour a row, 2 replicates
