@@ -22,7 +22,7 @@ of ``mtm.xml``) calibrated to the real arms. Its holding torque (paper eq. 4-6):
   two standard deviations of e (95 % of the visits).
 
 Every number comes from ``twin.json`` beside this file, written by
-``python sweeps/calibrate_sim.py --data ../shared/data/dfnn4gcc --out OUT`` (OUT/twin.json,
+``python sweeps/twin.py --data ../shared/data/dfnn4gcc --out OUT`` (OUT/twin.json,
 copied here; :func:`pkd_jax.studies.twin.calibration.derive_twin`). Nothing is read at import time.
 """
 from __future__ import annotations
@@ -52,7 +52,7 @@ def constants(path: str | Path | None = None) -> dict:
     """The committed calibration (``twin.json``): friction_scale, visit_std, rms_d_true, ..."""
     path = twin_json_path() if path is None else Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"the twin's calibration is missing: {path} (run sweeps/calibrate_sim.py)")
+        raise FileNotFoundError(f"the twin's calibration is missing: {path} (run sweeps/twin.py)")
     c = read_json(path)
     for k in ("friction_scale", "coupling_amp", "visit_std", "rms_d_true"):
         v = np.asarray(c.get(k, []), np.float64)

@@ -1,8 +1,10 @@
 """Tests of the twin MTM's calibration (pkd_jax.studies.twin.calibration, pkd_jax.studies.twin.replay,
-pkd_jax.arms.twin / registry, sweeps/calibrate_sim.py)."""
+pkd_jax.studies.twin.study, pkd_jax.arms.twin / registry, sweeps/twin.py and its old name
+sweeps/calibrate_sim.py)."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -22,9 +24,10 @@ from pkd_jax.core.types import Samples
 from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
 from pkd_jax.studies.twin import calibration as cal
 from pkd_jax.studies.twin import replay as rpl
+from pkd_jax.studies.twin.study import TwinConfig, check_arms, parse_real_results
 from pkd_jax.teacher.mlse4pol import identify, ptm_predict
 
-SCRIPT = REPO / "sweeps" / "calibrate_sim.py"
+SCRIPT = REPO / "sweeps" / "twin.py"
 
 
 def _ones(n):
@@ -184,18 +187,18 @@ def _scrambled(arm: ArmData, names, seed: int = 0) -> ArmData:
 
 @pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:MTMR_28002. no dataCollection")
-def test_derivation_never_reads_a_test_split(data_dir, sweep):
+def test_derivation_never_reads_a_test_split(data_dir):
     """Every test-split torque of every real arm scrambled: the measurement's test-split numbers
     change, the derived twin (twin.json's dict) stays identical. The validation split scrambled
     instead: the twin's targets change (the derivation does read it). --quick sizes."""
-    quick = sweep("calibrate_sim").QUICK
+    quick = TwinConfig.quick()
     arms = [load_arm_dir(p) for p in cal.real_arm_dirs(data_dir)]
     idx, u = recorded_grid.grid_pattern(arms[0])
     ideal = load_named("ideal").arm
 
     def derive(arm_list):
         real = {a.name: cal.measure_real(a) for a in arm_list}
-        tw = cal.derive_twin(ideal, real, idx, u, jax.random.PRNGKey(0), quick["derive_valid"], quick["derive_points"])
+        tw = cal.derive_twin(ideal, real, idx, u, jax.random.PRNGKey(0), quick.derive_valid, quick.derive_points)
         return real, tw
 
     real0, tw0 = derive(arms)
@@ -245,8 +248,94 @@ def _cli(*args, timeout=600):
                           cwd=REPO)
 
 
+def test_config_rejects_impossible_settings(capsys, sweep):
+    """TwinConfig.validate makes every check of the command line (a Python caller gets them too,
+    those against the arms named by ``arm`` included); both scripts report the same message as
+    one line, exit 2."""
+    d = dict(data="D")
+    bad = {"--data is required": dict(),
+           "--seeds must be >= 1, got 0": dict(d, seeds=0),
+           "--max-epochs must be >= 1, got 0": dict(d, max_epochs=0),
+           "--teacher-samples must be >= 1, got -1": dict(d, T_p=-1),
+           "TwinConfig.derive_valid must be >= 1, got 0": dict(d, derive_valid=0),
+           "TwinConfig.derive_points must be >= 1, got 0": dict(d, derive_points=0),
+           "--sim 'robot' is not a simulated arm (known: ['ideal', 'twin'])": dict(d, sim=("twin", "robot")),
+           "--beyond-target must be one of ['best', 'grid'], got 'json'": dict(d, beyond_target="json"),
+           "--real-results 'MTML_1': expected ARM=FILE": dict(d, real_results=("MTML_1",)),
+           "--real-results names 'A' twice": dict(d, real_results=("A=x.json", "A=y.json")),
+           "--pattern-arm 'A' is the left-out arm": dict(d, leave_out="A", pattern_arm="A"),
+           "--leave-out 'C' is not among the measured arms ['A', 'B']": dict(d, arm=("A", "B"), leave_out="C"),
+           "--leave-out 'A' leaves no real arm": dict(d, arm=("A",), leave_out="A"),
+           "--pattern-arm 'C' is not among the measured arms ['A', 'B']": dict(d, arm=("A", "B"), pattern_arm="C"),
+           "--real-results 'B' is not among the measured arms ['A']": dict(d, arm=("A",), real_results=("B=r.json",))}
+    for msg, kw in bad.items():
+        with pytest.raises(ValueError) as e:
+            TwinConfig(**kw).validate()
+        assert msg in str(e.value), (msg, str(e.value))
+    from pkd_jax.experiment.cli import run_cli
+    for script in ("twin", "calibrate_sim"):
+        assert run_cli(sweep(script).main, ["--out", "x", "--data", "D", "--seeds", "0"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].endswith("error: --seeds must be >= 1, got 0"), err
+    # the checked config: names as tuples, the simulated arms resolved, {ARM: FILE} as its items
+    c = TwinConfig(data="D", arm="MTML_1", real_results={"MTML_1": "r.json"}).validate()
+    assert (c.data, c.arm, c.sim, c.real_results) == (Path("D"), ("MTML_1",), ARMS, ("MTML_1=r.json",))
+    assert TwinConfig(data="D", leave_out="A").validate().sim == ("twin",)
+    assert parse_real_results(c.real_results) == {"MTML_1": Path("r.json")}
+    assert check_arms(TwinConfig(data="D", leave_out="MTML_2").validate(), ["MTMR_3", "MTML_2", "MTML_4"]) == (
+        ["MTMR_3", "MTML_4"], "MTML_4")                       # the pattern arm: the first MTML the derivation uses
+
+
+def test_cli_builds_the_config(sweep, monkeypatch):
+    """The command line (sweeps/twin.py and its old name sweeps/calibrate_sim.py) builds the
+    Config that TwinConfig.quick(...) / TwinConfig(...) give from Python; the presets are the old
+    script's QUICK / FULL values."""
+    q, f = TwinConfig.quick(), TwinConfig()
+    assert (q.seeds, q.max_epochs, q.T_p, q.derive_valid, q.derive_points, q.preset) == (2, 15, 2000, 500, 9, "quick")
+    assert (f.seeds, f.max_epochs, f.T_p, f.derive_valid, f.derive_points, f.preset) == (10, 2000, 30000, 2000, 17,
+                                                                                         "default")
+    args = ["--out", "o", "--data", "D", "--quick", "--seeds", "3", "--teacher-samples", "500", "--arm", "MTML_1",
+            "MTML_2", "--leave-out", "MTML_1", "--real-results", "MTML_1=r.json", "--no-replay", "--beyond-target",
+            "grid", "--seed", "4"]
+    want = TwinConfig.quick(data=Path("D"), seeds=3, T_p=500, arm=("MTML_1", "MTML_2"), leave_out="MTML_1",
+                            real_results=("MTML_1=r.json",), replay=False, beyond_target="grid", seed=4).validate()
+    full = ["--out", "o", "--data", "D", "--sim", "ideal", "--pattern-arm", "MTMR_2", "--max-epochs", "7"]
+    for script in ("twin", "calibrate_sim"):
+        mod = sweep(script)
+        monkeypatch.setattr(mod, "run", lambda cfg, out, **kw: (cfg, out, kw))
+        cfg, out, kw = mod.main(args)
+        assert cfg == want and out == "o" and kw == {"recompute": False, "argv": args}
+        assert cfg.sim == ("twin",) and cfg.derive_points == 9 and cfg.max_epochs == 15
+        cfg = mod.main(full)[0]
+        assert cfg == TwinConfig(data=Path("D"), sim=("ideal",), pattern_arm="MTMR_2", max_epochs=7).validate()
+        assert (cfg.seeds, cfg.T_p, cfg.derive_valid, cfg.replay, cfg.preset) == (10, 30000, 2000, True, "default")
+
+
+def test_run_checks_the_arm_folders(tmp_path):
+    """run() from Python makes the checks that need DATA's arm folders (before any measurement):
+    the arm folder's layout, --leave-out / --real-results arms not among them, a missing
+    results.json."""
+    from pkd_jax.studies.twin.study import run
+    with pytest.raises(FileNotFoundError, match="no arm folder"):
+        run(TwinConfig(data=tmp_path), tmp_path / "o")
+    with pytest.raises(FileNotFoundError, match="not a folder"):
+        run(TwinConfig(data=tmp_path / "none"), tmp_path / "o")
+    arm = tmp_path / "MTML_1" / "real" / "random" / "N40" / "D6_SinCosInput" / "data"
+    arm.mkdir(parents=True)
+    sio.savemat(arm / "x.mat", {"input_mat": np.zeros((3, 18)), "output_mat": np.zeros((3, 6))})
+    for kw, msg in ((dict(leave_out="MTMX_9"), "--leave-out 'MTMX_9' is not among the measured arms ['MTML_1']"),
+                    (dict(leave_out="MTML_1"), "leaves no real arm"),
+                    (dict(real_results=("MTMX_9=r.json",)), "--real-results 'MTMX_9' is not among"),
+                    (dict(real_results=(f"MTML_1={tmp_path / 'none.json'}",)), "no such file"),
+                    (dict(arm=("MTMX_9",)), "--arm 'MTMX_9' is not an arm of"),
+                    (dict(), "uniform/N4")):
+        with pytest.raises((ValueError, FileNotFoundError), match=re.escape(msg)):
+            run(TwinConfig(data=tmp_path, **kw), tmp_path / "o")
+    assert not (tmp_path / "o" / "twin.json").exists()
+
+
 @pytest.mark.slow
-def test_cli_bad_input(tmp_path, sweep):
+def test_cli_bad_input(tmp_path):
     r = _cli("--data", str(tmp_path), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "no arm folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     arm = tmp_path / "MTML_1" / "real" / "random" / "N40" / "D6_SinCosInput" / "data"
@@ -257,15 +346,7 @@ def test_cli_bad_input(tmp_path, sweep):
     r = _cli("--data", str(tmp_path), "--out", str(tmp_path / "o"), "--arm", "MTMX_9")
     assert r.returncode == 2 and "'MTMX_9'" in r.stderr and "MTML_1" in r.stderr
     r = _cli("--data", str(tmp_path), "--out", str(tmp_path / "o"), "--sim", "robot")
-    assert r.returncode == 2 and "'robot'" in r.stderr
-    main = sweep("calibrate_sim").main        # the same errors in-process (run_cli makes each one line, exit 2)
-    for args, msg in ((("--leave-out", "MTMX_9"), "--leave-out 'MTMX_9' is not among"),
-                      (("--leave-out", "MTML_1"), "leaves no real arm"),
-                      (("--real-results", "MTML_1"), "expected ARM=FILE"),
-                      (("--real-results", "MTMX_9=r.json"), "--real-results 'MTMX_9' is not among"),
-                      (("--real-results", f"MTML_1={tmp_path / 'none.json'}"), "no such file")):
-        with pytest.raises((ValueError, FileNotFoundError), match=msg):
-            main(["--data", str(tmp_path), "--out", str(tmp_path / "o"), *args])
+    assert r.returncode == 2 and "'robot'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
 @pytest.mark.slow

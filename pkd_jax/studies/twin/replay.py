@@ -1,4 +1,4 @@
-"""The real-arm protocol (``sweeps/real_mtm.py``, ``pkd_jax.experiment.protocols.REAL``) replayed on
+"""The real-arm protocol (``sweeps/real_arm.py``, ``pkd_jax.experiment.protocols.REAL``) replayed on
 a simulated arm, and its comparison with a real arm's own figures.
 
 Replay: train on the 4-per-joint grid x 2 directions (8192 measured samples), early-stop on 160
@@ -83,11 +83,11 @@ def replay(sets: recorded_grid.SimSets, limits, seeds: int = 10, max_epochs: int
 # ------------------------------------------------------------------------------ comparison
 def study_rows(results: dict, arm: str, split: str, where: str = "results.json") -> dict:
     """{"LfS", "PKD", "PTM"} -> {"mean", "std", "per_joint", "seeds"} (RRMSE %) of the real-arm
-    study's ``results`` (``sweeps/real_mtm.py``'s results.json: ``rrmse[<short split>][method]``)
+    study's ``results`` (``sweeps/real_arm.py``'s results.json: ``rrmse[<short split>][method]``)
     on test split ``split`` (e.g. "random/N400"), which must be the results of ``arm``.
     ValueError naming ``where`` and the problem otherwise."""
     if not isinstance(results, dict) or not isinstance(results.get("rrmse"), dict):
-        raise ValueError(f"{where}: not a results.json of sweeps/real_mtm.py (no 'rrmse' table)")
+        raise ValueError(f"{where}: not a results.json of sweeps/real_arm.py (no 'rrmse' table)")
     if results.get("arm") != arm:
         raise ValueError(f"{where}: holds the results of arm {results.get('arm')!r}, not {arm!r}")
     short = split.split("/")[-1]
