@@ -45,7 +45,7 @@ step() {  # name, seconds (capped by what is left of BUDGET), command...
 step main 150 python3 sweeps/data_efficiency.py --out "$RUN/sim"
 step bench 90 python3 sweeps/benchmark.py --out "$RUN/bench" --seeds 10 --sizes 10 100 1000 \
   --max-epochs 500 --batches 30000 1000000
-step real 150 python3 sweeps/real_mtm.py --arm-dir "$DATA/MTML_34863" --out "$RUN/real" --beyond --seeds 10
+step real 150 python3 sweeps/real_arm.py --arm-dir "$DATA/MTML_34863" --out "$RUN/real" --beyond --seeds 10
 step pose 600 python3 sweeps/pose_efficiency.py --out "$RUN/pose" --data-dir "$DATA" --group all \
   --arms twin MTML_34863
 (cd "$RUN" && find . -type f -not -name '*.npz' | tar czf "$OUT/all.tgz" -T -)

@@ -299,16 +299,17 @@ def test_tip_pose_of_an_mjcf_arm_is_its_last_body(arm3):
 
 @pytest.mark.slow
 def test_drift_study_on_an_mjcf_arm(arm3, tmp_path, sweep):
-    """sweeps/drift_study.py --mjcf on the 3-joint arm (generated disturbance, a 3-per-joint grid,
+    """sweeps/drift.py --mjcf on the 3-joint arm (generated disturbance, a 3-per-joint grid,
     short training): the arm record, no real poses, every joint's column; the exact model holds
     every pose (< 0.05 deg) while "gravity only" drifts more, and a rerun reuses every cell."""
-    drift_study = sweep("drift_study")
+    drift_study = sweep("drift")
     args = ["--mjcf", str(arm3), "--out", str(tmp_path), "--quick", "--points", "3", "--grid-per-joint", "3",
             "--teacher-samples", "300", "--max-epochs", "20", "--dense", "200", "--test", "200", "--valid", "30",
             "--duration", "0.4"]
     res = drift_study.main(args)
     assert res["arm"]["joints"] == ["j1", "j2", "j3"] and res["arm"]["disturbance"] == "generated"
     assert res["config"]["arm"] == "mjcf" and res["real_points"] == {} and list(res["sets"]) == ["random"]
+    assert res["config"]["quick"] is True and res["config"]["T_p"] == 300
     c = res["controllers"]
     exact, grav = c["exact model"], c["gravity only"]
     assert len(exact["joint_drift_deg_mean"]) == 3 and exact["points"] == 3
@@ -321,7 +322,7 @@ def test_drift_study_on_an_mjcf_arm(arm3, tmp_path, sweep):
 
 
 def test_drift_study_mjcf_bad_input(arm3, tmp_path, capsys, sweep):
-    drift_study = sweep("drift_study")
+    drift_study = sweep("drift")
     for args, needle in [(["--mjcf", str(arm3), "--arm", "twin"], "--arm twin and --mjcf exclude each other"),
                          (["--mjcf", str(arm3), "--grid-per-joint", "0"], "--grid-per-joint must be >= 1"),
                          (["--joints", "j1"], "--joints needs --mjcf"),
@@ -337,10 +338,10 @@ def test_drift_study_mjcf_bad_input(arm3, tmp_path, capsys, sweep):
 @pytest.mark.slow
 def test_recordings_of_a_3_joint_arm_run_the_real_arm_study_end_to_end(arm3, tmp_path, capsys, sweep):
     """Simulated holding torques of the 3-joint arm written as a CSV table (train / valid / test)
-    go through sweeps/real_mtm.py --recordings --mjcf: the teacher identified on the training
+    go through sweeps/real_arm.py --recordings --mjcf: the teacher identified on the training
     split with the basis of the MJCF, every row per joint, selection from the selection rows;
     a malformed table gives one line naming file, row and column, and exit 2."""
-    real_mtm = sweep("real_mtm")
+    real_arm = sweep("real_arm")
     from pkd_jax.arms import sim
     from pkd_jax.recordings.dfnn4gcc import ArmData
     from pkd_jax.recordings.table import write_recordings
@@ -348,7 +349,7 @@ def test_recordings_of_a_3_joint_arm_run_the_real_arm_study_end_to_end(arm3, tmp
     splits = {name: sim.make_samples(arm, jax.random.PRNGKey(i), n)
               for i, (name, n) in enumerate((("train", 300), ("valid", 60), ("test", 80)))}
     csv = write_recordings(ArmData("arm3", splits, arm.limits, "test", None, None), tmp_path / "arm3.csv")
-    res = real_mtm.main(["--recordings", str(csv), "--mjcf", str(arm3), "--out", str(tmp_path / "out"), "--seeds", "2",
+    res = real_arm.main(["--recordings", str(csv), "--mjcf", str(arm3), "--out", str(tmp_path / "out"), "--seeds", "2",
                          "--max-epochs", "30", "--teacher-samples", "500", "--no-ablation", "--draws", "200"])
     t = res["rrmse"]["test"]
     assert {"PTM", "LfS", "PKD", "selected"} <= set(t) and len(t["PKD"]["per_joint_mean"]) == 3
@@ -362,6 +363,6 @@ def test_recordings_of_a_3_joint_arm_run_the_real_arm_study_end_to_end(arm3, tmp
     row[head.index("q2")] = "nan"
     bad.write_text("\n".join([lines[0], ",".join(row), *lines[2:]]) + "\n")
     capsys.readouterr()
-    code = run_cli(real_mtm.main, ["--recordings", str(bad), "--mjcf", str(arm3), "--out", str(tmp_path / "o2")])
+    code = run_cli(real_arm.main, ["--recordings", str(bad), "--mjcf", str(arm3), "--out", str(tmp_path / "o2")])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert code == 2 and len(err) == 1 and "bad.csv" in err[0] and "q2" in err[0], err

@@ -18,12 +18,24 @@ def _run(*args):
 
 
 @pytest.mark.parametrize("script,args,needle", [
-    ("sweeps/real_mtm.py", ["--arm-dir", "no/such/arm", "--out", "{out}"], "no 'real/' folder"),
+    ("sweeps/real_arm.py", ["--arm-dir", "no/such/arm", "--out", "{out}"], "no 'real/' folder"),
+    ("sweeps/real_arm.py", ["--arm-dir", "{bad}", "--out", "{out}"], "split 'uniform/N4' is missing"),
+    ("sweeps/real_arm.py", ["--dvrk-session", "{bad}", "--out", "{out}"], "dataCollection_info.json: not found"),
+    ("sweeps/real_arm.py", ["--out", "{out}"], "give --arm-dir, --recordings or --dvrk-session"),
     ("sweeps/real_mtm.py", ["--arm-dir", "{bad}", "--out", "{out}"], "split 'uniform/N4' is missing"),
-    ("sweeps/real_mtm.py", ["--dvrk-session", "{bad}", "--out", "{out}"], "dataCollection_info.json: not found"),
-    ("sweeps/real_mtm.py", ["--out", "{out}"], "give --arm-dir, --recordings or --dvrk-session"),
     ("sweeps/data_efficiency.py", ["--out", "{out}", "--seeds", "0"], "--seeds must be >= 1"),
+    ("sweeps/drift.py", ["--out", "{out}", "--physics-dt", "0.003"], "--physics-dt must divide the 2 ms control period"),
+    ("sweeps/drift_study.py", ["--out", "{out}", "--test", "0"], "--bias-set must be >= 1, got 0"),
     ("sweeps/pose_efficiency.py", ["--out", "{out}", "--arms", "MTML_1", "--data-dir", "{bad}"], "--arms MTML_1: no folder"),
+    ("sweeps/pose_efficiency.py", ["--out", "{out}", "--real-results", "MTML_1"], "--real-results 'MTML_1': expected ARM=FILE"),
+    ("sweeps/dirty_data.py", ["--out", "{out}"], "give --arm-dir"),
+    ("sweeps/dirty_data.py", ["--out", "{out}", "--arm-dir", "{bad}"], "the dirty-data recipe needs the 8192-row grid"),
+    ("sweeps/twin.py", ["--out", "{out}", "--data", "{bad}"], "no arm folder (<ARM>_<SN>/real/)"),
+    ("sweeps/twin.py", ["--out", "{out}", "--teacher-samples", "0"], "--data is required"),
+    ("sweeps/calibrate_sim.py", ["--out", "{out}", "--data", "{bad}", "--sim", "robot"], "--sim 'robot' is not a simulated arm"),
+    ("sweeps/benchmark.py", ["--out", "{out}", "--group", "none"], "--group must be 'auto', 'all' or an integer >= 1"),
+    ("sweeps/latency.py", ["--out", "{out}", "--warmup", "0"], "--calls must be >= 10 and --warmup >= 1"),
+    ("sweeps/profile_cell.py", ["--out", "{out}", "--members", "1"], "--epochs must be >= 1 and --members >= 2"),
 ])
 def test_a_user_error_is_one_line_and_exit_2(tmp_path, script, args, needle):
     (tmp_path / "bad" / "real").mkdir(parents=True)
