@@ -6,7 +6,7 @@
     python sweeps/data_efficiency.py --mjcf my_arm.xml --out results/my_arm [--quick]
 
 On a simulated MTM (``pkd_jax/arms/models/mtm.xml``; ground truth from MJX; by default the twin,
-whose direction part, non-repeatability and beyond-basis disturbance are calibrated on the real
+whose direction part, non-repeatability and outside-the-basis disturbance are calibrated on the real
 arms, docs/twin.md; ``--arm ideal``: the MTM with its modelled cable/spring disturbance):
 
 1. the best analytical teacher: the MLSE4POL PTM identified by least squares on dense

@@ -6,12 +6,12 @@
 
 1. every real arm of DATA (``<ARM>_<SN>/real/``, or the ones named by ``--arm``): per joint the
    RMS of tau, the RMS of the direction part d on the paired configurations of ``uniform/N4``,
-   the per-visit std, and the beyond-basis RRMSE of the least-squares MLSE4POL fit and of the
+   the per-visit std, and the outside-the-basis RRMSE of the least-squares MLSE4POL fit and of the
    arm's dVRK json PTM where it has one, on the validation split (what the derivation reads)
    and on the test splits (reported only; :mod:`pkd_jax.studies.twin.calibration`);
 2. the twin's constants derived from the arms' training grids and validation splits
-   (:func:`pkd_jax.studies.twin.calibration.derive_twin`; the beyond-basis target per
-   ``--beyond-target``: ``best`` = per joint the lower of the two fits' validation RRMSE,
+   (:func:`pkd_jax.studies.twin.calibration.derive_twin`; the outside-the-basis target per
+   ``--basis-target``: ``best`` = per joint the lower of the two fits' validation RRMSE,
    ``grid`` = the least-squares fit alone) -> ``OUT/twin.json`` (the
    packaged ``pkd_jax/arms/models/twin.json`` is a copy of the default run's). With
    ``--leave-out ARM`` the derivation does not see ARM's recordings at all (its grid pattern

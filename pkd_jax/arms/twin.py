@@ -8,8 +8,8 @@ of ``mtm.xml``) calibrated to the real arms. Its holding torque (paper eq. 4-6):
   so RMS(h_j) is about 1; phases from ``np.random.default_rng(COUPLING_SEED)``): outside the
   MLSE4POL basis (gravity + per-joint polynomials of the joint's own angle). b_j (N*m) is sized
   so that the least-squares MLSE4POL fit of the twin's grid leaves the real arms' mean
-  beyond-basis RRMSE on the validation split (``coupling_amp``; per joint the better of the real
-  arm's grid fit and its dVRK json PTM, :data:`pkd_jax.studies.twin.calibration.BEYOND_RULES`);
+  outside-the-basis RRMSE on the validation split (``coupling_amp``; per joint the better of the real
+  arm's grid fit and its dVRK json PTM, :data:`pkd_jax.studies.twin.calibration.BASIS_RULES`);
 - d the ideal MTM's friction magnitude (``MTM_FRICTION``, :mod:`pkd_jax.arms.friction`) scaled per
   joint by c_j, so that rms_d / rms_tau measured on the grid matches the real arms' mean;
 - e the non-repeatable part: a per-visit offset of std s_j (every measured sample is one visit

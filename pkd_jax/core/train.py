@@ -34,15 +34,14 @@ class Objective(NamedTuple):
 
 
 OBJECTIVES = {"lfs": Objective(teacher=False), "pkd": Objective(teacher=True)}
-"""``TrainConfig.method`` -> its :class:`Objective`; the learners built on them live in
+"""``TrainConfig.objective`` -> its :class:`Objective`; the learners built on them live in
 :mod:`pkd_jax.experiment.learners`."""
-METHODS = tuple(OBJECTIVES)
 
 
 class TrainConfig(NamedTuple):
     """Static configuration (hashable; changing it recompiles)."""
 
-    method: str = "pkd"                 # "lfs" (eq. 17) or "pkd" (eq. 24)
+    objective: str = "pkd"              # what is fitted (OBJECTIVES): "lfs" (eq. 17) or "pkd" (eq. 24)
     revolute: tuple = (True,) * 6       # per joint: sin/cos encoding (eq. 9-10) or pass-through
     hidden: tuple = (30, 30, 30)        # hidden layer widths of each of the two nets (eq. 15)
     max_epochs: int = 2000
@@ -97,8 +96,8 @@ class TrainResult(NamedTuple):
 
 def validate_config(cfg: TrainConfig) -> None:
     """Raise ValueError naming the field of an impossible static configuration."""
-    if cfg.method not in METHODS:
-        raise ValueError(f"TrainConfig.method={cfg.method!r}; choose one of {METHODS}")
+    if cfg.objective not in OBJECTIVES:
+        raise ValueError(f"TrainConfig.objective={cfg.objective!r}; choose one of {tuple(OBJECTIVES)}")
     if cfg.loss not in LOSSES:
         raise ValueError(f"TrainConfig.loss={cfg.loss!r}; choose one of {LOSSES}")
     if cfg.mix not in MIXES:
@@ -132,7 +131,7 @@ def validate_hyper(cfg: TrainConfig, h: Hyper) -> None:
             raise ValueError(f"Hyper.{name} must be >= 0, got {np.asarray(getattr(h, name))}")
     for name in ("lam0", "lam1"):
         v = np.asarray(getattr(h, name))
-        if OBJECTIVES[cfg.method].teacher and cfg.mix == "convex" and np.any((v < 0) | (v > 1)):
+        if OBJECTIVES[cfg.objective].teacher and cfg.mix == "convex" and np.any((v < 0) | (v > 1)):
             raise ValueError(f"Hyper.{name}={v}: the convex PKD loss (eq. 24) needs lambda in [0, 1]")
         if np.any(v < 0):
             raise ValueError(f"Hyper.{name}={v}: lambda must be >= 0")
@@ -210,9 +209,9 @@ def teacher_windows(key: jax.Array, ptm: Samples, n: int):
 
 def make_stepper(cfg: TrainConfig) -> Stepper:
     """The pure pieces of :func:`make_train` (see :class:`Stepper`), for the objective
-    ``OBJECTIVES[cfg.method]``."""
+    ``OBJECTIVES[cfg.objective]``."""
     validate_config(cfg)
-    obj = OBJECTIVES[cfg.method]
+    obj = OBJECTIVES[cfg.objective]
 
     def fit_sets(sys, ptm):
         return [sys, ptm] if obj.teacher else [sys]

@@ -255,7 +255,7 @@ def per_member_epoch(cell: SyntheticCell, epochs: int, *, group="auto", teacher_
     """ms per member-epoch of ``train_many(group=group)`` on ``cell`` for exactly ``epochs``
     epochs of PKD (no early stop: every mode does the same member-epochs), with the compile
     and run seconds and the group size used."""
-    cfg = TrainConfig(method="pkd", max_epochs=epochs, patience=10 ** 6, teacher_batch=teacher_batch)
+    cfg = TrainConfig(objective="pkd", max_epochs=epochs, patience=10 ** 6, teacher_batch=teacher_batch)
     _, t = train_many(cfg, *cell, axes=(0, 0, 0, 0, 0), group=group)
     n = int(cell.keys.shape[0])
     return {"ms_per_member_epoch": 1000 * t["run_s"] / (n * epochs), "compile_s": t["compile_s"],

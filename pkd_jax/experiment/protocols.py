@@ -14,7 +14,7 @@ SIM_GRID = [dict(lam0=1.0, lam1=0.8, lam_steps=100.0), dict(lam0=1.0, lam1=0.2, 
 """Beyond the paper (--beyond): lambda schedules trained in the same vmapped call and chosen per
 seed and T^s on the validation set ("PKD-val"; the additive form L_sys + l L_ptm is the convex
 one with l' = l / (1 + l) and the loss scaled, which Adam nearly ignores)."""
-SIM = Profile(cfg={"lfs": TrainConfig(method="lfs"), "pkd": TrainConfig(method="pkd", mix="convex")},
+SIM = Profile(cfg={"lfs": TrainConfig(objective="lfs"), "pkd": TrainConfig(objective="pkd", mix="convex")},
               hp={"lfs": dict(lr=0.06, weight_decay=1e-4),
                   "pkd": dict(lr=0.01, weight_decay=1e-4, **PKD_PAPER)},
               grid={"lfs": LFS_GRID, "pkd": [PKD_PAPER] + SIM_GRID})
@@ -27,7 +27,7 @@ REAL_GRID = [dict(lam0=1.0, lam1=0.5, lam_steps=30.0), dict(lam0=0.5, lam1=0.1, 
         dict(lam0=0.2, lam1=0.0, lam_steps=50.0), dict(lam0=4.0, lam1=3.0, lam_steps=30.0)]
 """--beyond: additive lambda schedules trained with the reference one in the same vmapped call;
 "PKD-val" picks per seed the one with the lowest RRMSE on the validation split."""
-REAL = Profile(cfg={"lfs": TrainConfig(method="lfs"), "pkd": TrainConfig(method="pkd", mix="additive")},
+REAL = Profile(cfg={"lfs": TrainConfig(objective="lfs"), "pkd": TrainConfig(objective="pkd", mix="additive")},
                hp={"lfs": dict(lr=0.06, weight_decay=1e-4), "pkd": dict(lr=0.01, weight_decay=1e-4, **PKD_REF)},
                grid={"lfs": LFS_GRID, "pkd": [PKD_REF] + REAL_GRID})
 """The reference implementation's settings on real arms: LfS lr 0.06; PKD lr 0.01, additive

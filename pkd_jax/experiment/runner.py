@@ -340,7 +340,7 @@ def train_many(cfg: TrainConfig, keys, hp: Hyper, sys: Samples, ptm: Samples | N
     """
     validate_config(cfg)
     dof = len(cfg.revolute)
-    teacher = OBJECTIVES[cfg.method].teacher
+    teacher = OBJECTIVES[cfg.objective].teacher
     for name, s in (("sys", sys), ("ptm", ptm), ("valid", valid)):
         if s is not None and not (name == "ptm" and not teacher):
             check_samples(s, dof, f"train_many: {name}")

@@ -16,6 +16,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 from pkd_jax.core.files import atomic_write_bytes, atomic_write_text  # noqa: F401  (re-exported)
+from pkd_jax.core.train import OBJECTIVES
 from pkd_jax.experiment.digests import array_digest, file_digest, files_digest, json_digest, splits_digest  # noqa: F401
 
 _MISSING = object()
@@ -90,6 +91,29 @@ def _inputs_change(cell: dict, current: dict[str, str]) -> str | None:
     return f"inputs changed: {', '.join(changed)}" if changed else None
 
 
+RENAMED = {"method": "objective"}
+"""Keys of a TrainConfig record that were written under another name: a stored cell's
+``cfg`` with ``"method": "lfs"`` is the same cell as one with ``"objective": "lfs"``."""
+
+
+def current_names(config):
+    """A stored cell configuration with its TrainConfig records under today's field names
+    (:data:`RENAMED`; a record is a dict whose renamed key holds an objective name of
+    :data:`pkd_jax.core.train.OBJECTIVES`), so that renaming a field keeps stored cells."""
+    if isinstance(config, list):
+        return [current_names(x) for x in config]
+    if not isinstance(config, dict):
+        return config
+    out = {}
+    for k, v in config.items():
+        new = RENAMED.get(k)
+        if new is not None and v in OBJECTIVES and new not in config:
+            out[new] = v
+        else:
+            out[k] = current_names(v)
+    return out
+
+
 class CellStore:
     """Finished cells of a sweep, one JSON file each under ``out/cells/``; resuming skips them.
 
@@ -129,6 +153,8 @@ class CellStore:
         except (ValueError, UnicodeDecodeError) as e:
             progress(f"warning: cell file {p} is corrupt ({type(e).__name__}: {e}); recomputing it")
             return None
+        if isinstance(d.get("config"), dict):
+            d["config"] = current_names(d["config"])
         return d
 
     def lookup(self, key: str, config: dict | None = None) -> tuple[dict | None, str | None]:

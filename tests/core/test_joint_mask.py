@@ -74,7 +74,7 @@ def test_a_joint_without_a_known_direction_does_not_move_training(method):
     its statistics and its curves bit for bit unchanged; padding changes nothing either."""
     sys = sweeps(toy(jax.random.PRNGKey(3), 64))
     ptm, valid = toy(jax.random.PRNGKey(4), 128), sweeps(toy(jax.random.PRNGKey(5), 32))
-    train = jax.jit(make_train(TrainConfig(method=method, **CFG)))
+    train = jax.jit(make_train(TrainConfig(objective=method, **CFG)))
     hp = hyper(lr=0.02)
     a = train(jax.random.PRNGKey(0), hp, sys, ptm, valid)
     b = train(jax.random.PRNGKey(0), hp, scramble_masked(sys, 0), ptm, scramble_masked(valid, 1))

@@ -148,7 +148,7 @@ def fields():
     return tuple(Samples(q[:, i:j], u[:, i:j], tau[:, i:j], jnp.ones((2, j - i))) for i, j in zip(cut[:-1], cut[1:]))
 
 
-FIT = dict(method="lfs", max_epochs=300, patience=300)   # the default hidden widths (30, 30, 30)
+FIT = dict(objective="lfs", max_epochs=300, patience=300)   # the default hidden widths (30, 30, 30)
 KEYS = jax.random.split(jax.random.PRNGKey(0), 2)
 
 

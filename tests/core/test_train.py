@@ -22,7 +22,7 @@ def test_vmap_over_seeds_equals_separate_calls(sets, method):
     # 40 epochs: the float32 sums of batched and single products (another order) start 1e-7
     # apart and this training amplifies that (2e-5 by epoch 50, 1e-3 to 3e-2 by epoch 100,
     # then O(1): chaotic, with either product layout), which would move stop epochs by chance
-    cfg = TrainConfig(method=method, **{**CFG, "max_epochs": 40})
+    cfg = TrainConfig(objective=method, **{**CFG, "max_epochs": 40})
     hp = hyper(lr=0.1, lam0=0.8, lam1=0.3, lam_steps=20)
     train = jax.jit(make_train(cfg))
     keys = jax.random.split(jax.random.PRNGKey(7), 4)
@@ -44,7 +44,7 @@ def test_vmap_over_seeds_equals_separate_calls(sets, method):
 @pytest.mark.slow
 def test_zero_output_layer_starts_at_the_target_mean(sets):
     sys, ptm, valid = sets
-    cfg = TrainConfig(method="pkd", **{**CFG, "max_epochs": 3, "patience": 1})
+    cfg = TrainConfig(objective="pkd", **{**CFG, "max_epochs": 3, "patience": 1})
     key = jax.random.PRNGKey(3)
     uni, zero = init_params(key, cfg), init_params(key, cfg._replace(zero_output_layer=True))
     for net_u, net_z in zip(uni, zero):
@@ -65,7 +65,7 @@ def test_zero_output_layer_starts_at_the_target_mean(sets):
 @pytest.mark.slow
 def test_stop_after_ramp_waits_for_the_lambda_ramp(sets):
     sys, ptm, valid = sets
-    cfg = TrainConfig(method="pkd", **{**CFG, "patience": 1})
+    cfg = TrainConfig(objective="pkd", **{**CFG, "patience": 1})
     hp = hyper(lr=0.3, lam0=1.0, lam1=0.0, lam_steps=40.3)
     key = jax.random.PRNGKey(5)
     plain = jax.jit(make_train(cfg))(key, hp, sys, ptm, valid)
@@ -77,7 +77,7 @@ def test_stop_after_ramp_waits_for_the_lambda_ramp(sets):
     vc = np.asarray(waited.valid_curve)[:int(waited.stop_epoch)]
     assert int(waited.stop_epoch) == 41 or vc[-1] >= vc[:-1].min()
     # LfS has no ramp: the flag changes nothing
-    lfs = TrainConfig(method="lfs", **{**CFG, "patience": 1})
+    lfs = TrainConfig(objective="lfs", **{**CFG, "patience": 1})
     a = jax.jit(make_train(lfs))(key, hp, sys, ptm, valid)
     b = jax.jit(make_train(lfs._replace(stop_after_ramp=True)))(key, hp, sys, ptm, valid)
     assert int(a.stop_epoch) == int(b.stop_epoch)
@@ -86,7 +86,7 @@ def test_stop_after_ramp_waits_for_the_lambda_ramp(sets):
 @pytest.mark.slow
 def test_padding_does_not_change_training(sets):
     sys, ptm, valid = sets
-    cfg = TrainConfig(method="pkd", **CFG)
+    cfg = TrainConfig(objective="pkd", **CFG)
     hp = hyper(lr=0.02)
     train = jax.jit(make_train(cfg))
     a = train(jax.random.PRNGKey(0), hp, sys, ptm, valid)
@@ -99,7 +99,7 @@ def test_padding_does_not_change_training(sets):
 
 def test_early_stopping_keeps_best_params_and_masks_curves(sets):
     sys, ptm, valid = sets
-    cfg = TrainConfig(method="lfs", **{**CFG, "max_epochs": 400, "patience": 3})
+    cfg = TrainConfig(objective="lfs", **{**CFG, "max_epochs": 400, "patience": 3})
     r = jax.jit(make_train(cfg))(jax.random.PRNGKey(0), hyper(lr=0.2), sys, None, valid)
     stop, best = int(r.stop_epoch), int(r.best_epoch)
     assert stop < 400 and stop == best + 1 + 3
@@ -119,7 +119,7 @@ def test_early_stopping_keeps_best_params_and_masks_curves(sets):
 @pytest.mark.slow
 def test_training_learns_the_toy_function(sets):
     sys, ptm, valid = sets
-    cfg = TrainConfig(method="lfs", revolute=(True, True), hidden=(30, 30), max_epochs=600, patience=50)
+    cfg = TrainConfig(objective="lfs", revolute=(True, True), hidden=(30, 30), max_epochs=600, patience=50)
     big = toy(jax.random.PRNGKey(5), 512)
     r = jax.jit(make_train(cfg))(jax.random.PRNGKey(0), hyper(lr=0.02, weight_decay=0.0), big, None, valid)
     test = toy(jax.random.PRNGKey(9), 500)
@@ -136,7 +136,7 @@ def test_pkd_with_a_perfect_teacher_beats_lfs_on_tiny_data():
     keys = jax.random.split(jax.random.PRNGKey(3), 3)
     errs = {}
     for m in ("lfs", "pkd"):
-        r, _ = train_many(TrainConfig(method=m, **base), keys, hyper(lr=0.01, lam0=0.9, lam1=0.9), sys, ptm, valid)
+        r, _ = train_many(TrainConfig(objective=m, **base), keys, hyper(lr=0.01, lam0=0.9, lam1=0.9), sys, ptm, valid)
         e = jax.vmap(lambda p, s: rrmse(predict(p, s, test.q, test.u, base["revolute"]), test.tau))(r.params, r.stats)
         errs[m] = float(e.mean())
     assert errs["pkd"] < 0.5 * errs["lfs"]
@@ -151,7 +151,7 @@ def test_metrics_known_values():
 
 
 @pytest.mark.parametrize("field,value,match", [
-    ("patience", 0, "patience"), ("method", "bp", "method"), ("loss", "l1", "loss"),
+    ("patience", 0, "patience"), ("objective", "bp", "objective"), ("loss", "l1", "loss"),
     ("mix", "sum", "mix"), ("max_epochs", 0, "max_epochs"), ("hidden", (), "hidden")])
 def test_impossible_static_configs_are_named(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -160,15 +160,15 @@ def test_impossible_static_configs_are_named(field, value, match):
 
 def test_lambda_outside_unit_interval_rejected_for_convex_pkd_only():
     with pytest.raises(ValueError, match=r"lam0.*\[0, 1\]"):
-        validate_hyper(TrainConfig(method="pkd", mix="convex"), hyper(lam0=2.0))
-    validate_hyper(TrainConfig(method="pkd", mix="additive"), hyper(lam0=2.0))
+        validate_hyper(TrainConfig(objective="pkd", mix="convex"), hyper(lam0=2.0))
+    validate_hyper(TrainConfig(objective="pkd", mix="additive"), hyper(lam0=2.0))
     with pytest.raises(ValueError, match="lr"):
         validate_hyper(TrainConfig(), hyper(lr=0.0))
 
 
 def test_bad_samples_are_rejected_with_the_set_named(sets):
     sys, ptm, valid = sets
-    cfg = TrainConfig(method="pkd", **CFG)
+    cfg = TrainConfig(objective="pkd", **CFG)
     bad = sys._replace(tau=sys.tau.at[3, 1].set(jnp.nan))
     with pytest.raises(ValueError, match="sys: tau contains NaN"):
         train_many(cfg, jax.random.split(jax.random.PRNGKey(0), 2), hyper(), bad, ptm, valid)
@@ -183,7 +183,7 @@ def test_teacher_batch_windows_partition_the_teacher_samples(sets):
     batch loss), and the next four repeat the same windows; N >= T^p is the full batch."""
     sys, ptm, valid = sets
     n_p = int(ptm.q.shape[0])
-    cfg = TrainConfig(method="pkd", **{**CFG, "max_epochs": 8, "patience": 100})
+    cfg = TrainConfig(objective="pkd", **{**CFG, "max_epochs": 8, "patience": 100})
     hp = hyper(lr=1e-12, lam0=1.0, lam1=1.0, lam_steps=0.0)
     key = jax.random.PRNGKey(4)
     full = jax.jit(make_train(cfg))(key, hp, sys, ptm, valid)

@@ -23,7 +23,7 @@ def _six_members(method: str, seed: int):
     n = 6
     hp = Hyper(*(jnp.stack([jnp.asarray(v, jnp.float32)] * n) for v in hyper(lr=0.1, lam0=0.8, lam1=0.3,
                                                                               lam_steps=20)))
-    return (TrainConfig(method=method, **CFG), jax.random.split(jax.random.PRNGKey(seed), n),
+    return (TrainConfig(objective=method, **CFG), jax.random.split(jax.random.PRNGKey(seed), n),
             hp._replace(lr=jnp.linspace(0.02, 0.2, n)), (0, 0, None, None, None))
 
 
@@ -98,7 +98,7 @@ def test_grid_entry_T_p_equals_training_on_the_first_T_p_teacher_samples(sets):
     # 40 epochs: a masked 256-row and a truncated 100-row teacher set sum the same rows in
     # another float32 order (1e-7 apart at first); training amplifies that chaotically after
     # about 50 epochs, by an amount that depends on the CPU's vector width
-    cfg = TrainConfig(method="pkd", **{**CFG, "max_epochs": 40})
+    cfg = TrainConfig(objective="pkd", **{**CFG, "max_epochs": 40})
     hp0 = dict(lr=0.05, lam0=0.9, lam1=0.3, lam_steps=20.0)
     keys = jax.random.split(jax.random.PRNGKey(4), 2)
     per = lambda s: jax.tree.map(lambda x: jnp.stack([x, x]), s)
@@ -137,7 +137,7 @@ def test_bucketed_groups_equal_separate_calls_on_their_padded_sets(monkeypatch):
     """Members of 8 and 200 real rows, all padded to 200: the grouped call cuts the small
     members' sets to 8 rows (a bucket of its own), and still trains as jit(train) on the
     padded sets does."""
-    cfg = TrainConfig(method="lfs", **{**CFG, "max_epochs": 60})
+    cfg = TrainConfig(objective="lfs", **{**CFG, "max_epochs": 60})
     big = toy(jax.random.PRNGKey(20), 200)
     sets = [take(big, 8)] * 4 + [big] * 2
     sys = stack(sets)

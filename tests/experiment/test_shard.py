@@ -23,7 +23,7 @@ SCRIPT = textwrap.dedent("""
         tau = jnp.sin(q) + 0.3 * jnp.cos(q[:, ::-1]) + 0.1 * (2 * u - 1)
         return Samples(q, u, tau, jnp.ones((n,), jnp.float32))
 
-    cfg = TrainConfig(method="pkd", revolute=(True, True), hidden=(8, 8), max_epochs=60, patience=5)
+    cfg = TrainConfig(objective="pkd", revolute=(True, True), hidden=(8, 8), max_epochs=60, patience=5)
     R = 6  # not a multiple of 4: padded to 8, padding dropped
     keys = jax.random.split(jax.random.PRNGKey(0), R)
     sys_ = stack([make(jax.random.PRNGKey(10 + i), 10 * (i + 1)) for i in range(R)])

@@ -291,3 +291,25 @@ def test_run_cells_records_the_provenance_it_is_given_or_one_taken_before_comput
     assert got["x"]["provenance"] == got["y"]["provenance"] == {"commit": "c1"}
     got = st.run_cells(st.CellStore(tmp_path / "b"), [("x", {})], compute, prov={"commit": "start"})
     assert got["x"]["provenance"] == {"commit": "start"} and taken == [0]
+
+
+def test_a_cell_stored_under_a_renamed_field_is_reused(tmp_path, capsys, commit):
+    """A cell whose TrainConfig record says "method" (the field's former name) is the cell of
+    the same record under "objective"; a "method" that names no objective (a row name) stays."""
+    from pkd_jax.core.train import TrainConfig, config_record
+    real = _arm(tmp_path)
+    f = Compute(real)
+    store = CellStore(tmp_path / "out", _inputs(real))
+    conf = {"seeds": 2, "cfg": config_record(TrainConfig(objective="lfs", max_epochs=7)), "meta": {"method": "LfS"}}
+    assert conf["cfg"] == {"objective": "lfs", "max_epochs": 7}
+    run_cells(store, [("lfs", conf)], f)
+    stored = json.loads(store.path("lfs").read_text())
+    stored["config"]["cfg"] = {"method": "lfs", "max_epochs": 7}        # as written before the rename
+    store.path("lfs").write_text(json.dumps(stored))
+    run_cells(store, [("lfs", conf)], f)
+    assert f.calls == ["lfs"], "the renamed cell was recomputed"
+    assert st.current_names({"cfg": [{"method": "pkd"}], "meta": {"method": "LfS"}}) == \
+        {"cfg": [{"objective": "pkd"}], "meta": {"method": "LfS"}}
+    changed = {"seeds": 2, "cfg": {"objective": "pkd", "max_epochs": 7}, "meta": {"method": "LfS"}}
+    run_cells(store, [("lfs", changed)], f)                         # another objective: recomputed
+    assert f.calls == ["lfs", "lfs"]

@@ -141,9 +141,9 @@ def test_beyond_basis_target_rules():
             "C": {"beyond_basis_valid": [0.0, 0.0, 0.0], "json_ptm_valid": [0.0] * 3, "valid_rows": big - 1}}
     for r in real.values():
         r.update(d_ratio=[0.1] * 3, visit_ratio=[0.05] * 3)
-    assert cal.beyond_target(real["A"]) == [0.6, 0.1, 0.2]
-    assert cal.beyond_target(real["A"], "grid") == [0.6, 0.2, 0.3]
-    assert cal.beyond_target(real["B"]) == [0.4, 0.4, 0.1]
+    assert cal.basis_target(real["A"]) == [0.6, 0.1, 0.2]
+    assert cal.basis_target(real["A"], "grid") == [0.6, 0.2, 0.3]
+    assert cal.basis_target(real["B"]) == [0.4, 0.4, 0.1]
     tg = cal.targets(real)
     np.testing.assert_allclose(tg["beyond_basis_valid"], [0.5, 0.25, 0.15])
     assert tg["beyond_basis_arms"] == ["A", "B"] and tg["beyond_basis_rule"] == "best"
@@ -260,7 +260,7 @@ def test_config_rejects_impossible_settings(capsys, sweep):
            "TwinConfig.derive_valid must be >= 1, got 0": dict(d, derive_valid=0),
            "TwinConfig.derive_points must be >= 1, got 0": dict(d, derive_points=0),
            "--sim 'robot' is not a simulated arm (known: ['ideal', 'twin'])": dict(d, sim=("twin", "robot")),
-           "--beyond-target must be one of ['best', 'grid'], got 'json'": dict(d, beyond_target="json"),
+           "--basis-target must be one of ['best', 'grid'], got 'json'": dict(d, basis_target="json"),
            "--real-results 'MTML_1': expected ARM=FILE": dict(d, real_results=("MTML_1",)),
            "--real-results names 'A' twice": dict(d, real_results=("A=x.json", "A=y.json")),
            "--pattern-arm 'A' is the left-out arm": dict(d, leave_out="A", pattern_arm="A"),
@@ -295,10 +295,10 @@ def test_cli_builds_the_config(sweep, monkeypatch):
     assert (f.seeds, f.max_epochs, f.T_p, f.derive_valid, f.derive_points, f.preset) == (10, 2000, 30000, 2000, 17,
                                                                                          "default")
     args = ["--out", "o", "--data", "D", "--quick", "--seeds", "3", "--teacher-samples", "500", "--arm", "MTML_1",
-            "MTML_2", "--leave-out", "MTML_1", "--real-results", "MTML_1=r.json", "--no-replay", "--beyond-target",
+            "MTML_2", "--leave-out", "MTML_1", "--real-results", "MTML_1=r.json", "--no-replay", "--basis-target",
             "grid", "--seed", "4"]
     want = TwinConfig.quick(data=Path("D"), seeds=3, T_p=500, arm=("MTML_1", "MTML_2"), leave_out="MTML_1",
-                            real_results=("MTML_1=r.json",), replay=False, beyond_target="grid", seed=4).validate()
+                            real_results=("MTML_1=r.json",), replay=False, basis_target="grid", seed=4).validate()
     full = ["--out", "o", "--data", "D", "--sim", "ideal", "--pattern-arm", "MTMR_2", "--max-epochs", "7"]
     for script in ("twin", "calibrate_sim"):
         mod = sweep(script)

@@ -192,7 +192,7 @@ def train_members(name: str, spec, theta: PTMParams, data, key, ts: TrainSetup, 
     keys = jnp.stack([jax.random.fold_in(jax.random.fold_in(key, 4), s) for s in range(ts.seeds)])
     sys_s, val_s = stack(trains), stack(valids)
     ptm = None
-    if cfg.method == "pkd":
+    if cfg.objective == "pkd":
         ptm = jax.vmap(lambda k: sample_ptm(k, theta, ts.T_p, arm.limits, psi))(
             jnp.stack([jax.random.fold_in(jax.random.fold_in(key, 5), s) for s in range(ts.seeds)]))
     if len(grid) == 1:

@@ -52,10 +52,10 @@ PAIR_TOL_DEG = 3.0
 """Two grid rows are one configuration visited twice if they are mutual nearest neighbours in q
 and no joint differs by more than this (the recorded pairs differ by <= 2.2 deg on the shared arms)."""
 VALID_MIN_ROWS = 100
-"""A real arm's validation split sets the beyond-basis target only with at least this many rows
+"""A real arm's validation split sets the outside-the-basis target only with at least this many rows
 (MTMR_28002's random/N10 does not)."""
-BEYOND_RULES = ("best", "grid")
-"""A real arm's per-joint beyond-basis target on validation. "best" (default): the lower RRMSE of
+BASIS_RULES = ("best", "grid")
+"""A real arm's per-joint outside-the-basis target on validation. "best" (default): the lower RRMSE of
 the grid's least-squares fit and the arm's dVRK json PTM, an upper bound on what the basis cannot
 fit (the real grid fits are 9-18 points worse than the json PTM on validation, docs/twin.md).
 "grid": the least-squares fit alone."""
@@ -249,10 +249,10 @@ def derivation_inputs(real: dict) -> dict:
     return {a: {k: r[k] for k in DERIVATION_KEYS} for a, r in real.items()}
 
 
-def beyond_target(r: dict, rule: str = "best") -> list:
-    """One real arm's per-joint beyond-basis target on its validation split (:data:`BEYOND_RULES`)."""
-    if rule not in BEYOND_RULES:
-        raise ValueError(f"unknown beyond-basis rule {rule!r}; choose one of {BEYOND_RULES}")
+def basis_target(r: dict, rule: str = "best") -> list:
+    """One real arm's per-joint outside-the-basis target on its validation split (:data:`BASIS_RULES`)."""
+    if rule not in BASIS_RULES:
+        raise ValueError(f"unknown outside-the-basis rule {rule!r}; choose one of {BASIS_RULES}")
     grid = np.asarray(r["beyond_basis_valid"], np.float64)
     if rule == "best" and r.get("json_ptm_valid") is not None:
         return np.minimum(grid, np.asarray(r["json_ptm_valid"], np.float64)).tolist()
@@ -268,7 +268,7 @@ def measure_sim(sets: SimSets) -> dict:
 
 def targets(real: dict, rule: str = "best") -> dict:
     """The twin's targets, per joint: the mean over the real arms of rms_d / rms_tau and of the
-    per-visit std / rms_tau (training grid), and of the beyond-basis target (:func:`beyond_target`,
+    per-visit std / rms_tau (training grid), and of the outside-the-basis target (:func:`basis_target`,
     ``rule``) on the validation split (arms with >= VALID_MIN_ROWS validation rows). Reads only
     :data:`DERIVATION_KEYS` of each arm."""
     real = derivation_inputs(real)
@@ -277,7 +277,7 @@ def targets(real: dict, rule: str = "best") -> dict:
     if not big:
         raise ValueError(f"no real arm has a validation split of >= {VALID_MIN_ROWS} rows: {arms}")
     mean = lambda k, names: np.mean([real[a][k] for a in names], 0).tolist()
-    per_arm = {a: beyond_target(real[a], rule) for a in big}
+    per_arm = {a: basis_target(real[a], rule) for a in big}
     return {"d_ratio": mean("d_ratio", arms), "visit_ratio": mean("visit_ratio", arms), "arms": arms,
             "beyond_basis_valid": np.mean(list(per_arm.values()), 0).tolist(), "beyond_basis_arms": big,
             "beyond_basis_rule": rule, "beyond_basis_valid_per_arm": per_arm}
@@ -298,7 +298,7 @@ class _Truth(NamedTuple):
 
 
 def _measured(tr: _Truth, c, b, vis_ratio):
-    """(s, d ratio, beyond-basis ratio, rms d) per joint expected when the twin (friction x c,
+    """(s, d ratio, outside-the-basis ratio, rms d) per joint expected when the twin (friction x c,
     coupling amplitude b, per-visit std s = vis_ratio x measured rms_tau) is measured as a real arm."""
     fr = MTM_FRICTION._replace(f0=MTM_FRICTION.f0 * c, mu=MTM_FRICTION.mu * c)
     load = tr.g + tr.eps_c + b * tr.h
@@ -346,12 +346,12 @@ def derive_twin(ideal: sim.SimArm, real: dict, idx, u, key: jax.Array, n_valid: 
     """Per joint the friction scale c_j, the amplitude b_j (N*m) of the multi-joint cable term
     and the per-visit std s_j (N*m) of the twin (:mod:`pkd_jax.arms.twin`) such that, measured
     like a real arm, it has the real arms' mean per-visit std / rms_tau, rms_d / rms_tau and
-    beyond-basis RRMSE on validation (:func:`targets`): s from the first; then alternately b
+    outside-the-basis RRMSE on validation (:func:`targets`): s from the first; then alternately b
     (all joints at once on a log grid relative to each joint's RMS torque, then around each
     pick) and c (the same). ``real``: arm -> its measurement, of which only
     :data:`DERIVATION_KEYS` are read (grid and validation split; never a test split); ``idx, u``:
     the grid pattern (:func:`grid_pattern`) of the simulated grid; ``rule``: how a real arm's
-    beyond-basis target is measured (:data:`BEYOND_RULES`)."""
+    outside-the-basis target is measured (:data:`BASIS_RULES`)."""
     tg = targets(derivation_inputs(real), rule)
     tr = _truth(ideal, idx, u, key, n_valid)
     n = ideal.n

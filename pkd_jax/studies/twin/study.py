@@ -66,7 +66,7 @@ class TwinConfig(NamedTuple):
     pattern_arm: str | None = None      # real arm whose uniform/N4 directions the sim grid replays
     seed: int = 0
     replay: bool = True                 # False: measure only (the twin's constants, no training)
-    beyond_target: str = "best"         # the real arms' beyond-basis target (cal.BEYOND_RULES)
+    basis_target: str = "best"         # the real arms' outside-the-basis target (cal.BASIS_RULES)
     derive_valid: int = 2000            # validation samples of the derivation's simulated truth
     derive_points: int = 17             # points of the derivation's scan per joint
     preset: str = "default"             # "quick" from quick(); recorded only
@@ -87,9 +87,10 @@ class TwinConfig(NamedTuple):
                            "derivation uses)"),
         "seed": Opt("master seed: the derivation's truth; the sim arms' data use seed + 1"),
         "replay": Opt("measure only (the twin's constants, no training)", flags=("--no-replay",), negate=True),
-        "beyond_target": Opt("the real arms' beyond-basis target: 'best' = per joint the lower validation RRMSE of "
+        "basis_target": Opt("the real arms' outside-the-basis target: 'best' = per joint the lower validation RRMSE of "
                              "the grid's least-squares PTM and the dVRK json PTM, 'grid' = the least-squares PTM "
-                             "alone", choices=cal.BEYOND_RULES),
+                             "alone (--beyond-target: its former name, for one release)", choices=cal.BASIS_RULES,
+                             flags=("--basis-target", "--beyond-target")),
     }
 
     @classmethod
@@ -113,8 +114,8 @@ class TwinConfig(NamedTuple):
         bad = [s for s in sim if s not in ARMS]
         if bad:
             raise ValueError(f"--sim {bad[0]!r} is not a simulated arm (known: {list(ARMS)})")
-        require(self.beyond_target in cal.BEYOND_RULES,
-                f"--beyond-target must be one of {list(cal.BEYOND_RULES)}, got {self.beyond_target!r}")
+        require(self.basis_target in cal.BASIS_RULES,
+                f"--basis-target must be one of {list(cal.BASIS_RULES)}, got {self.basis_target!r}")
         rr = self.real_results
         items = tuple(f"{k}={v}" for k, v in rr.items()) if isinstance(rr, Mapping) else _names(rr)
         c = self._replace(data=Path(self.data), arm=_names(self.arm), leave_out=leave_out, sim=sim, real_results=items)
@@ -178,7 +179,7 @@ def measure_real_arms(dirs) -> tuple[dict, dict]:
         real[p.name] = cal.measure_real(arms[p.name])
         real[p.name].pop("theta")
         js = real[p.name]["json_ptm_valid"]
-        progress(f"{p.name}: d/tau {np.round(real[p.name]['d_ratio'], 3)}, beyond-basis (valid) "
+        progress(f"{p.name}: d/tau {np.round(real[p.name]['d_ratio'], 3)}, outside-the-basis (valid) "
                  f"{np.round(100 * np.asarray(real[p.name]['beyond_basis_valid']), 1)} %, json PTM (valid) "
                  + ("none" if js is None else f"{np.round(100 * np.asarray(js), 1)} %"))
     return arms, real
@@ -213,7 +214,7 @@ def roles(derive_from: list, tg: dict, left_out: str | None, compared: list) -> 
     """Which numbers of the run are fitted and which are predicted (calibration.json ``roles``)."""
     fitted = (f"the twin's friction_scale, coupling_amp and visit_std (OUT/twin.json) are solved so that the twin, "
               f"measured like a real arm, has the mean over {derive_from} of rms_d / rms_tau and of the per-visit "
-              f"std / rms_tau on their training grids (uniform/N4), and the mean beyond-basis RRMSE on the "
+              f"std / rms_tau on their training grids (uniform/N4), and the mean outside-the-basis RRMSE on the "
               f"validation splits of {tg['beyond_basis_arms']} ({tg['beyond_basis_rule']} rule); the simulated "
               f"twin's d_ratio, visit_ratio and beyond_basis_valid are fitted numbers")
     if left_out:
@@ -252,7 +253,7 @@ def compute(cfg: TwinConfig, out: Path, argv=None) -> dict:
     idx, u = recorded_grid.grid_pattern(arms[pattern])
     ideal = load_named("ideal")
     derived = cal.derive_twin(ideal.arm, {n: real[n] for n in derive_from}, idx, u, jax.random.PRNGKey(cfg.seed),
-                              cfg.derive_valid, cfg.derive_points, cfg.beyond_target)
+                              cfg.derive_valid, cfg.derive_points, cfg.basis_target)
     prov = provenance(argv)
     derived.update(derived_by=_derived_by(cfg, argv), commit=prov.get("commit"),
                    pattern_arm=pattern, **({"left_out": cfg.leave_out} if cfg.leave_out else {}))
@@ -275,7 +276,7 @@ def compute(cfg: TwinConfig, out: Path, argv=None) -> dict:
                        "T_p": cfg.T_p, "quick": cfg.preset == "quick",
                        "pattern_arm": pattern, "seed": cfg.seed, "leave_out": cfg.leave_out, "derived_from": derive_from,
                        "derive_valid": cfg.derive_valid, "derive_points": cfg.derive_points,
-                       "beyond_target": cfg.beyond_target, "device": str(jax.devices()[0])},
+                       "basis_target": cfg.basis_target, "device": str(jax.devices()[0])},
             "timing": {"wall_s": time.time() - t0}, "provenance": prov}
 
 
@@ -295,7 +296,7 @@ def _measured_rows(results: dict) -> dict:
 
 
 def _beyond_bars(results: dict) -> dict:
-    """The grid fits' beyond-basis RRMSE (%), each real arm's json PTM beside it, and the twin's target."""
+    """The grid fits' outside-the-basis RRMSE (%), each real arm's json PTM beside it, and the twin's target."""
     out = {}
     for k, v in _measured_rows(results).items():
         out[k] = _bar(100.0 * np.asarray(v["beyond_basis_valid"]))
