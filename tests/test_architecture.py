@@ -118,3 +118,44 @@ def test_the_package_hands_on_the_research_api():
     from pkd_jax.core.train import make_train
     assert pkd_jax.make_train is make_train
     assert {"Samples", "TrainConfig", "hyper", "make_train", "predict"} <= set(pkd_jax.__all__)
+
+
+def _floor_rows() -> dict[str, str]:
+    """{folder: its modules cell} of the floors table of docs/architecture.md."""
+    rows = {}
+    for line in (REPO / "docs" / "architecture.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 5 and cells[0].isdigit() and cells[1].strip("`/") in RANK:
+            rows[cells[1].strip("`/")] = cells[2]
+    return rows
+
+
+def test_the_floors_table_lists_every_module_and_nothing_else():
+    """Every module of a role folder (and of its subfolders) is named in its row of the floors
+    table, and every name there is a module or a subfolder of that folder."""
+    import re
+    rows = _floor_rows()
+    assert set(rows) == set(RANK), sorted(rows)
+    for folder, cell in rows.items():
+        named = set(re.findall(r"`([a-z_0-9]+)/?`", cell))
+        root = PKG / folder
+        dirs = {p.name for p in root.iterdir() if p.is_dir() and p.name != "__pycache__"}
+        here = {p.stem for p in root.rglob("*.py") if p.stem != "__init__"}
+        missing, unknown = here - named, named - here - dirs
+        assert not missing, f"{folder}/: modules not in docs/architecture.md's floors table: {sorted(missing)}"
+        assert not unknown, f"{folder}/: names in docs/architecture.md's floors table that are no module: {sorted(unknown)}"
+
+
+def test_every_path_the_architecture_page_names_exists():
+    """A backticked path of docs/architecture.md (a file under the repository, a module path of
+    the package like ``core/train.py``, or a subfolder of a role folder like ``drift/``) exists."""
+    import re
+    text = (REPO / "docs" / "architecture.md").read_text()
+    bad = []
+    for token in re.findall(r"`([^`\s]+)`", text):
+        if "/" not in token or token.startswith(("http", "../")) or "<" in token or "*" in token:
+            continue
+        path = token.split(":")[0]
+        if not any((base / path).exists() for base in (REPO, PKG, *(d for d in PKG.iterdir() if d.is_dir()))):
+            bad.append(token)
+    assert not bad, f"paths named in docs/architecture.md that do not exist: {bad}"
