@@ -12,8 +12,11 @@ import platform
 import subprocess
 import sys
 import time
+import zipfile
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
+
+import numpy as np
 
 from pkd_jax.core.files import atomic_write_bytes, atomic_write_text  # noqa: F401  (re-exported)
 from pkd_jax.core.train import OBJECTIVES
@@ -89,6 +92,40 @@ def _inputs_change(cell: dict, current: dict[str, str]) -> str | None:
         elif stored[name] != current[name]:
             changed.append(name)
     return f"inputs changed: {', '.join(changed)}" if changed else None
+
+
+# ------------------------------------------------------------------- a cell's members file
+def members_path(out: str | Path, key: str) -> Path:
+    """Where a cell keeps what its JSON cannot (members' parameters, predictions):
+    ``out/members/<key>.npz``."""
+    return Path(out) / "members" / f"{key}.npz"
+
+
+def write_members(path: str | Path, arrays: Mapping[str, object]) -> str:
+    """Write named arrays as one .npz atomically; returns their digest (in order), which a cell
+    records so that a changed or damaged file is recomputed, never trusted."""
+    arrays = {k: np.asarray(v) for k, v in arrays.items()}
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+    return array_digest(*arrays.values())
+
+
+def read_members(path: str | Path, prefix: str = "", digest: str | None = None) -> dict | None:
+    """{name less ``prefix``: array} of the entries of a members file whose name starts with
+    ``prefix``; None where the file is missing or unreadable, or (with ``digest``) holds other
+    arrays than the ones written (:func:`write_members`)."""
+    p = Path(path)
+    if not p.is_file():
+        return None
+    try:
+        with np.load(p) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+    if digest is not None and array_digest(*arrays.values()) != digest:
+        return None
+    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
 RENAMED = {"method": "objective"}

@@ -17,7 +17,6 @@ Rows whose design saw test numbers are reported, marked, and are no ``selected``
 from __future__ import annotations
 
 import functools
-import io
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -45,15 +44,17 @@ from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_row
 from pkd_jax.experiment.runner import describe_timing, repeat
 from pkd_jax.experiment.store import (
     CellStore,
-    atomic_write_bytes,
     atomic_write_csv,
     atomic_write_json,
     cell_commits,
     commit_comment,
+    members_path,
     progress,
     provenance,
+    read_members,
     run_cells,
     splits_digest,
+    write_members,
     write_table,
 )
 from pkd_jax.experiment.uncertainty import band, calibration_report, compare_bands, ensemble_spread, min_rows
@@ -344,35 +345,31 @@ COMBINED_CONFIRMED = CONFIRMED_BLIND
 """The one combination row; it is test-informed (not a ``selected`` candidate)."""
 
 
-def members_path(out: Path, key: str) -> Path:
-    """Where a cell keeps what its JSON cannot: every member's parameters and statistics and
-    every member's predictions on every split (for the model export and the test intervals)."""
-    return Path(out) / "members" / f"{key}.npz"
-
-
 def save_members(path: Path, res, pred: dict) -> None:
-    """Write a cell's members (:func:`members_path`) atomically."""
+    """Write a cell's members (:func:`pkd_jax.experiment.store.members_path`): every member's
+    parameters and statistics and every member's predictions on every split (for the model
+    export and the test intervals)."""
     leaves = jax.tree.leaves((res.params, res.stats))
-    arrays = {f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)}
-    arrays.update({f"pred_{k}": np.asarray(v, np.float32) for k, v in pred.items()})
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
+    write_members(path, {**{f"leaf{i}": x for i, x in enumerate(leaves)},
+                         **{f"pred_{k}": np.asarray(v, np.float32) for k, v in pred.items()}})
 
 
 def load_members(path: Path, cfg) -> tuple:
     """(params, stats) of a cell written by :func:`save_members`; ``cfg`` (its TrainConfig) gives
     the pytree structure."""
     treedef = jax.tree.structure((init_params(jax.random.PRNGKey(0), cfg), fit_stats_template(cfg)))
-    with np.load(path) as z:
-        leaves = [z[f"leaf{i}"] for i in range(treedef.num_leaves)]
-    return jax.tree.unflatten(treedef, leaves)
+    z = read_members(path, "leaf")
+    if z is None:
+        raise FileNotFoundError(f"{path}: the cell's members file is missing or unreadable (rerun with --recompute)")
+    return jax.tree.unflatten(treedef, [z[str(i)] for i in range(treedef.num_leaves)])
 
 
 @functools.lru_cache(maxsize=16)
 def _member_predictions(path: str, mtime_ns: int) -> dict:
-    with np.load(path) as z:
-        return {k[5:]: z[k] for k in z.files if k.startswith("pred_")}
+    z = read_members(path, "pred_")
+    if z is None:
+        raise FileNotFoundError(f"{path}: the cell's members file is missing or unreadable (rerun with --recompute)")
+    return z
 
 
 def member_predictions(path: Path) -> dict:

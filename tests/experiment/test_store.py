@@ -313,3 +313,19 @@ def test_a_cell_stored_under_a_renamed_field_is_reused(tmp_path, capsys, commit)
     changed = {"seeds": 2, "cfg": {"objective": "pkd", "max_epochs": 7}, "meta": {"method": "LfS"}}
     run_cells(store, [("lfs", changed)], f)                         # another objective: recomputed
     assert f.calls == ["lfs", "lfs"]
+
+
+def test_a_members_file_round_trips_and_a_changed_one_is_refused(tmp_path):
+    """write_members / read_members: the arrays come back by prefix; with the written digest a
+    file holding other arrays (or a damaged one) reads as None, so its cell is recomputed."""
+    a = {"pred_N40": np.arange(6, dtype=np.float32).reshape(2, 3), "teacher_N40": np.ones(3), "leaf0": np.zeros(2)}
+    p = st.members_path(tmp_path, "PKD")
+    assert p == tmp_path / "members" / "PKD.npz"
+    digest = st.write_members(p, a)
+    got = st.read_members(p, "pred_", digest=digest)
+    assert list(got) == ["N40"] and np.array_equal(got["N40"], a["pred_N40"])
+    assert set(st.read_members(p)) == set(a)
+    st.write_members(p, {**a, "pred_N40": a["pred_N40"] + 1})
+    assert st.read_members(p, digest=digest) is None and st.read_members(p) is not None
+    p.write_bytes(p.read_bytes()[:40])
+    assert st.read_members(p) is None and st.read_members(tmp_path / "none.npz") is None
