@@ -13,6 +13,11 @@ Two criteria, one per situation:
   recorded or already chosen, in joint coordinates scaled by each joint's range (so 1 is a
   joint's whole travel), l = :data:`LENGTH_SCALE`; recorded poses penalise from the start.
   A batch is therefore never K copies of the one region the ensemble is least sure about.
+  Each joint's spread is weighted by :func:`torque_weight`, 1 / RMS of the physical teacher's
+  torque over the candidates, so that joints count as in the RRMSE. :func:`plan_next` is this
+  criterion on given candidates (directions chosen, or fixed for the rows of a recording): the
+  one planner of the pose-efficiency study (:mod:`pkd_jax.studies.pose_efficiency`) and of the
+  shipped tool (:mod:`pkd_jax.studies.plan_poses`, ``sweeps/plan_poses.py``).
 - **Teacher only** (no ensemble yet, :func:`d_optimal`): a greedy D-optimal design on the
   identification regressor of the physical teacher (eq. 20: g dpsi/dq and the per-joint,
   per-direction polynomial terms, as :func:`pkd_jax.teacher.mlse4pol.identify` stacks them).
@@ -28,7 +33,8 @@ its order is itself spread out, so the designs of several budgets are nested.
 Candidates come from :func:`candidate_pool` (uniform inside the box and the coupling limit,
 :func:`pkd_jax.core.sampling.sample_q`) or from the caller (a grid). :func:`visit_order` puts
 the batch in a short open path from a start pose (nearest neighbour, then 2-opt; Euclidean
-distance in radians). :func:`plan_poses` runs it all; :func:`write_plan` and :func:`plot_plan`
+distance in radians). :func:`plan_poses` runs it all (a pool drawn inside the limits, then
+:func:`plan_next` or, without an ensemble, the D-optimal start); :func:`write_plan` and :func:`plot_plan`
 write the CSV (degrees) and the figure. Arrays in, arrays out; host numpy in float64.
 """
 from __future__ import annotations
@@ -180,16 +186,22 @@ def teacher_predictions(theta, q, u, psi=psi_mtm) -> np.ndarray:
 
 
 def ensemble_spread_fn(params, stats, revolute, teacher=None, base=None, gap_weight: float = GAP_WEIGHT,
-                       psi=psi_mtm) -> Callable[[np.ndarray], np.ndarray]:
+                       psi=psi_mtm) -> Callable[..., np.ndarray]:
     """``spread_fn(q) -> (Nc, n, 2)`` of an ensemble (:func:`member_predictions`; M >= 2
-    members, or one member with a ``teacher``) for :func:`plan_poses`.
+    members, or one member with a ``teacher``) for :func:`plan_next` / :func:`plan_poses`;
+    ``spread_fn(q, u) -> (Nc, n)``: the spread at the given directions only (rows whose
+    direction is fixed, e.g. a recording's), the members and the teacher evaluated at (q, u).
 
     ``teacher`` (PTMParams or None): the physical teacher of the gap term; ``base``: a residual
     student's PTM base, added to every member.
     """
 
-    def spread_fn(q) -> np.ndarray:
+    def spread_fn(q, u=None) -> np.ndarray:
         q = np.asarray(q, np.float64)
+        if u is not None:
+            preds = member_predictions(params, stats, revolute, q, u, base, psi)
+            t = None if teacher is None else teacher_predictions(teacher, q, u, psi)
+            return ensemble_spread(preds, t, gap_weight)[1]
         one, zero = np.ones_like(q), np.zeros_like(q)
         pos = member_predictions(params, stats, revolute, q, one, base, psi)
         neg = member_predictions(params, stats, revolute, q, zero, base, psi)
@@ -200,6 +212,15 @@ def ensemble_spread_fn(params, stats, revolute, teacher=None, base=None, gap_wei
         return direction_spreads(pos, neg, tp, tn, gap_weight)
 
     return spread_fn
+
+
+def torque_weight(theta, q, u, psi=psi_mtm) -> np.ndarray:
+    """(n,) the per-joint weight of a spread: 1 / RMS over the rows (q, u) of the physical
+    teacher ``theta``'s torque (:func:`teacher_predictions`), so that a joint's spread counts
+    relative to its torques, as its error counts in the RRMSE (sqrt(mean err^2 / mean tau^2),
+    :func:`pkd_jax.core.metrics.rrmse`)."""
+    t = teacher_predictions(theta, q, u, psi)
+    return 1.0 / np.maximum(np.sqrt((t ** 2).mean(0)), 1e-12)
 
 
 def greedy_batch(cand, score, k: int, limits: JointLimits, recorded=None,
@@ -564,7 +585,8 @@ def visit_order(q, start=None, limits: JointLimits | None = None) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- the plan
 class Plan(NamedTuple):
-    """K poses to record, in visiting order (:func:`plan_poses`)."""
+    """K poses to record, in visiting order (:func:`plan_poses`, :func:`plan_next`; in pick
+    order where :func:`plan_next` was asked for no path)."""
 
     q: np.ndarray          # (K, n) radians
     u: np.ndarray          # (K, n) direction to approach each joint from, 1 positive / 0 negative
@@ -574,6 +596,64 @@ class Plan(NamedTuple):
     path_length: float     # radians, start -> the poses in order
     start: np.ndarray      # (n,) the start pose of the path
     pool_size: int         # candidates considered
+    index: np.ndarray | None = None   # (K,) each pose's row of the candidates
+    score_max: float | None = None    # the largest score over the candidates ("d-optimal": the first pick's gain)
+
+
+def _weight_at(weight, cand: np.ndarray, u: np.ndarray, n: int) -> np.ndarray | None:
+    """``weight`` as an (n,) array: None, an array, or a rule ``weight(q, u) -> (n,)`` (e.g.
+    :func:`torque_weight` of a teacher) evaluated on the candidates as they would be recorded."""
+    if weight is None:
+        return None
+    w = np.asarray(weight(cand, u) if callable(weight) else weight, np.float64)
+    if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"plan_next: the joint weight must be ({n},) finite and >= 0, got shape {w.shape}")
+    return w
+
+
+def plan_next(cand, k: int, limits: JointLimits, spread_fn: Callable, recorded=None, cand_u=None, weight=None,
+              reduce: str = "max", length_scale: float = LENGTH_SCALE, start=None, visit: bool = True) -> Plan:
+    """The next k poses among the candidates ``cand`` (Nc, n, radians) by an ensemble's spread.
+
+    Directions chosen (``cand_u`` None): ``spread_fn(cand) -> (Nc, n, 2)``
+    (:func:`ensemble_spread_fn`), per joint the direction of the larger spread
+    (:func:`pose_scores`). Directions fixed (``cand_u`` (Nc, n), the rows of a recording):
+    ``spread_fn(cand, cand_u) -> (Nc, n)``, the spread at those directions. Per joint the spread
+    is multiplied by ``weight``: None, an (n,) array, or a rule ``weight(q, u) -> (n,)``
+    evaluated on the candidates with their directions (u = 1 where the plan chooses them), e.g.
+    ``lambda q, u: torque_weight(theta, q, u)`` (1 / RMS teacher torque, the pose-efficiency
+    study's rule); ``reduce`` over joints ("max" or "mean"). :func:`greedy_batch` then picks
+    k candidates spread out from each other and from the ``recorded`` poses (N0, n).
+
+    The candidates are taken as given (:func:`plan_poses` draws, checks and de-duplicates a
+    pool). ``visit``: the batch in :func:`visit_order` from ``start`` (default: the zero pose
+    clipped into the limits); False: in pick order (the order of the greedy choice).
+    """
+    c = _q2(cand, "cand", limits.lower.size)
+    n = c.shape[1]
+    if cand_u is None:
+        sp = np.asarray(spread_fn(c), np.float64)
+        if sp.shape != (len(c), n, 2):
+            raise ValueError(f"plan_next: spread_fn returned shape {sp.shape}, want ({len(c)}, {n}, 2)")
+        raw, u_all = pose_scores(sp, reduce, _weight_at(weight, c, np.ones_like(c), n))
+    else:
+        u_all = _u2(cand_u, c.shape, "cand_u")
+        sp = np.asarray(spread_fn(c, u_all), np.float64)
+        if sp.shape != c.shape:
+            raise ValueError(f"plan_next: spread_fn(cand, cand_u) returned shape {sp.shape}, want {c.shape}")
+        if not np.all(np.isfinite(sp)) or np.any(sp < 0):
+            raise ValueError("plan_next: spreads must be finite and >= 0")
+        if reduce not in ("max", "mean"):
+            raise ValueError(f"plan_next: reduce must be 'max' or 'mean', got {reduce!r}")
+        w = _weight_at(weight, c, u_all, n)
+        per = sp if w is None else sp * w
+        raw = per.max(-1) if reduce == "max" else per.mean(-1)
+    idx, _ = greedy_batch(c, raw, k, limits, recorded, length_scale)
+    q, u, score = c[idx], u_all[idx], raw[idx]
+    s = _start(start, limits, n)
+    order = visit_order(q, s) if visit else np.arange(len(idx))
+    return Plan(q[order], u[order], score[order], "ensemble-spread", np.zeros(0), path_length(q, order, s), s, len(c),
+                idx[order], float(raw.max()))
 
 
 def plan_poses(limits: JointLimits, k: int, spread_fn: Callable | None = None, recorded=None, recorded_u=None,
@@ -582,11 +662,11 @@ def plan_poses(limits: JointLimits, k: int, spread_fn: Callable | None = None, r
     """Plan the next k poses inside ``limits``.
 
     ``spread_fn(q (Nc, n)) -> (Nc, n, 2)`` (:func:`ensemble_spread_fn`): the ensemble
-    criterion (:func:`pose_scores` with ``reduce`` / ``weight``, then :func:`greedy_batch`);
-    None: the teacher-only D-optimal start (:func:`d_optimal` with ``ridge`` and basis
-    ``psi``). ``recorded`` (N0, n) / ``recorded_u`` (N0, n): poses already measured (both
-    directions of each when ``recorded_u`` is None). ``pool`` (Nc, n) the candidates (every
-    row inside the limits; duplicates dropped), else ``n_pool`` drawn with ``seed``
+    criterion (:func:`plan_next` with ``reduce`` / ``weight``, an (n,) array or a rule
+    ``weight(q, u)``); None: the teacher-only D-optimal start (:func:`d_optimal` with ``ridge``
+    and basis ``psi``). ``recorded`` (N0, n) / ``recorded_u`` (N0, n): poses already measured
+    (both directions of each when ``recorded_u`` is None). ``pool`` (Nc, n) the candidates
+    (every row inside the limits; duplicates dropped), else ``n_pool`` drawn with ``seed``
     (:func:`candidate_pool`). The batch is put in :func:`visit_order` from ``start``.
     """
     n = limits.lower.size
@@ -603,22 +683,16 @@ def plan_poses(limits: JointLimits, k: int, spread_fn: Callable | None = None, r
     if len(cand) < k:
         raise ValueError(f"plan_poses: the pool has {len(cand)} distinct poses, fewer than k = {k}")
     rec = None if recorded is None else _q2(recorded, "recorded", n)
-    if spread_fn is None:
-        des = d_optimal(cand, k, rec, recorded_u, ridge, psi)
-        idx, u, score, log_det = des.index, des.u, np.diff(des.log_det), des.log_det
-        criterion = "d-optimal"
-    else:
-        sp = np.asarray(spread_fn(cand), np.float64)
-        if sp.shape != (len(cand), n, 2):
-            raise ValueError(f"plan_poses: spread_fn returned shape {sp.shape}, want ({len(cand)}, {n}, 2)")
-        raw, u_all = pose_scores(sp, reduce, weight)
-        idx, _ = greedy_batch(cand, raw, k, limits, rec, length_scale)
-        u, score, log_det = u_all[idx], raw[idx], np.zeros(0)
-        criterion = "ensemble-spread"
-    q = cand[idx]
+    if spread_fn is not None:
+        return plan_next(cand, k, limits, spread_fn, rec, weight=weight, reduce=reduce, length_scale=length_scale,
+                         start=start)
+    des = d_optimal(cand, k, rec, recorded_u, ridge, psi)
+    gain = np.diff(des.log_det)
+    q = cand[des.index]
     s = _start(start, limits, n)
     order = visit_order(q, s)
-    return Plan(q[order], u[order], score[order], criterion, log_det, path_length(q, order, s), s, len(cand))
+    return Plan(q[order], des.u[order], gain[order], "d-optimal", des.log_det, path_length(q, order, s), s, len(cand),
+                des.index[order], float(gain[0]))
 
 
 # ------------------------------------------------------------------------------ outputs
@@ -689,5 +763,5 @@ __all__ = ["CONFIG_NAME", "Design", "Fill", "LENGTH_SCALE", "N_POOL", "Plan", "R
            "d_optimal",
            "direction_spreads", "ensemble_spread_fn", "greedy_batch", "identification_rows", "member_predictions",
            "teacher_predictions",
-           "information_log_det", "limits_from_config", "normalise", "path_length", "plan_poses", "plot_plan",
-           "pose_scores", "space_filling", "visit_order", "write_plan"]
+           "information_log_det", "limits_from_config", "normalise", "path_length", "plan_next", "plan_poses", "plot_plan",
+           "pose_scores", "space_filling", "torque_weight", "visit_order", "write_plan"]

@@ -3,11 +3,13 @@ ensembles and summaries (mean +- std over members, in percent)."""
 from __future__ import annotations
 
 from functools import partial
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pkd_jax.core.files import read_json
 from pkd_jax.core.jaxutil import map_members
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.model import predict
@@ -104,3 +106,34 @@ def summarise(err: np.ndarray) -> dict:
     avg = err.mean(-1)
     return {"per_joint_mean": err.mean(0).round(3).tolist(), "per_joint_std": err.std(0).round(3).tolist(),
             "avg_mean": round(float(avg.mean()), 3), "avg_std": round(float(avg.std()), 3)}
+
+
+# ------------------------------------------------------------ a real-arm study's results.json
+def parse_arm_files(items, option: str = "--real-results", must_exist: bool = False) -> dict:
+    """``ARM=FILE`` strings -> {ARM: Path} (a study's results.json per arm); ValueError naming a
+    malformed or repeated item, and with ``must_exist`` a file that is not there."""
+    out = {}
+    for it in items:
+        arm, sep, path = str(it).partition("=")
+        if not sep or not arm or not path:
+            raise ValueError(f"{option} {it!r}: expected ARM=FILE (e.g. MTML_34863=results/real/MTML_34863/results.json)")
+        if arm in out:
+            raise ValueError(f"{option} names {arm!r} twice")
+        if must_exist and not Path(path).is_file():
+            raise ValueError(f"{option} {arm}: no file {path}")
+        out[arm] = Path(path)
+    return out
+
+
+def read_real_results(path, arm: str | None = None, what: str = "--real-results") -> dict:
+    """A real-arm study's results.json (``sweeps/real_arm.py``), read and checked to be one: a
+    JSON object with an ``rrmse`` table per test split (and, with ``arm``, of that arm);
+    FileNotFoundError / ValueError in one line naming the file otherwise."""
+    r = read_json(path, what)
+    if not isinstance(r, dict):
+        raise ValueError(f"{path}: not a real-arm study's results.json (not a JSON object)")
+    if arm is not None and r.get("arm") != arm:
+        raise ValueError(f"{path} holds the results of {r.get('arm')!r}, not of {arm!r}")
+    if not isinstance(r.get("rrmse"), dict):
+        raise ValueError(f"{path}: not a real-arm study's results.json (no 'rrmse' table)")
+    return r

@@ -15,8 +15,10 @@ same B rows, and a cell records ``distinct_rows`` (= B, checked). The policies:
   identification regressor (eq. 20, :func:`pkd_jax.experiment.pose_planning.d_optimal`); before
   each larger budget, the previous round's seed ensemble scores every candidate not yet
   recorded by its predictive spread (member disagreement plus the gap to the cell's teacher,
-  :mod:`pkd_jax.experiment.uncertainty`), per joint relative to the teacher's RMS torque, and
-  :func:`pkd_jax.experiment.pose_planning.greedy_batch` records the next rows, spread out.
+  :mod:`pkd_jax.experiment.uncertainty`), per joint relative to the teacher's RMS torque
+  (:func:`pkd_jax.experiment.pose_planning.torque_weight`), and its greedy batch records the
+  next rows, spread out (:func:`pkd_jax.experiment.pose_planning.plan_next`, the planner
+  ``sweeps/plan_poses.py`` ships).
 
 ``grid`` and ``planned`` are deterministic and have one replicate; ``random`` (and ``spacefill``
 on a simulated arm) has :attr:`PoseConfig.replicates`, each replicate a cell of its own.
@@ -59,7 +61,6 @@ seed ensemble's), and under the ``rows`` teacher ``PTM`` (that teacher alone).
 """
 from __future__ import annotations
 
-import io
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -72,7 +73,6 @@ from matplotlib.figure import Figure
 
 from pkd_jax.arms.recorded_grid import grid_pattern, measure_poses, sim_sets
 from pkd_jax.arms.registry import load_named
-from pkd_jax.core.files import read_json
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.sampling import within
 from pkd_jax.core.train import config_record
@@ -91,29 +91,29 @@ from pkd_jax.experiment.pose_planning import (
     candidate_pool,
     d_optimal,
     ensemble_spread_fn,
-    greedy_batch,
-    member_predictions,
+    plan_next,
     plot_plan,
-    pose_scores,
     space_filling,
-    teacher_predictions,
+    torque_weight,
     write_plan,
 )
 from pkd_jax.experiment.protocols import REAL
+from pkd_jax.experiment.results import parse_arm_files, read_real_results
 from pkd_jax.experiment.runner import describe_timing, repeat
 from pkd_jax.experiment.store import (
     CellStore,
-    atomic_write_bytes,
     atomic_write_csv,
     atomic_write_json,
     cell_commits,
     commit_comment,
+    members_path,
     progress,
     provenance,
+    read_members,
     run_cells,
+    write_members,
     write_table,
 )
-from pkd_jax.experiment.uncertainty import ensemble_spread
 from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData, load_arm_dir
 from pkd_jax.recordings.quality import check_arm, exclude
 from pkd_jax.recordings.splits import pick_splits, training_split, validation_roles
@@ -141,15 +141,10 @@ DATA_DIR = "../shared/data/dfnn4gcc"
 
 
 def real_references(items) -> dict:
-    """{arm: file} of ``--real-results`` ARM=FILE strings (a real-arm study's results.json per arm);
-    ValueError naming a malformed one or a missing file."""
-    refs = {}
-    for it in items:
-        arm, sep, path = str(it).partition("=")
-        require(bool(sep and arm and path), f"--real-results {it!r}: expected ARM=FILE")
-        require(Path(path).is_file(), f"--real-results {arm}: no file {path}")
-        refs[arm] = path
-    return refs
+    """{arm: file} of ``--real-results`` ARM=FILE strings (a real-arm study's results.json per arm;
+    :func:`pkd_jax.experiment.results.parse_arm_files`); ValueError naming a malformed one or a
+    missing file."""
+    return {a: str(p) for a, p in parse_arm_files(items, must_exist=True).items()}
 
 
 class PoseConfig(NamedTuple):
@@ -430,13 +425,6 @@ def _theta_digest(theta) -> str:
     return array_digest(*(np.asarray(x) for x in theta))
 
 
-def _rms_weight(theta, q, u) -> np.ndarray:
-    """1 / RMS of the teacher's torque per joint over the candidates: a joint's spread counts
-    relative to its torques, as its error counts in the RRMSE."""
-    t = teacher_predictions(theta, q, u)
-    return 1.0 / np.maximum(np.sqrt((t ** 2).mean(0)), 1e-12)
-
-
 def planned_start(src: Source, b: int) -> dict:
     """The first planned round: the teacher-only D-optimal ``b`` rows (pool: among the usable grid
     rows, their recorded direction fixed; sim: among the candidates, directions chosen). The
@@ -454,25 +442,20 @@ def planned_next(src: Source, res, recorded: dict, k: int, theta=None) -> dict:
     rows ``recorded`` so far ({"index"} or {"q", "u"}) and the cell's teacher ``theta`` (None:
     the source's)."""
     theta = src.theta if theta is None else theta
+    spread_fn = ensemble_spread_fn(res.params, res.stats, REVOLUTE, teacher=theta)
+    weight = lambda q, u: torque_weight(theta, q, u)
     if src.kind == "pool":
         ok = _ok_rows(src.grid)
         left = np.setdiff1d(ok, np.asarray(recorded["index"], np.int64))
         q, u = (np.asarray(x, np.float64)[left] for x in (src.grid.q, src.grid.u))
-        preds = member_predictions(res.params, res.stats, REVOLUTE, q, u)
-        _, spread = ensemble_spread(preds, teacher_predictions(theta, q, u))
-        score = (spread * _rms_weight(theta, q, u)).max(-1)
         rec_q = np.asarray(src.grid.q, np.float64)[np.asarray(recorded["index"], np.int64)]
-        pick, _ = greedy_batch(q, score, k, src.limits, rec_q)
-        return {"index": left[pick].tolist(), "score_max": float(score.max())}
+        plan = plan_next(q, k, src.limits, spread_fn, rec_q, cand_u=u, weight=weight, visit=False)
+        return {"index": left[plan.index].tolist(), "score_max": plan.score_max}
     rec_q = np.asarray(recorded["q"], np.float64)
     taken = {tuple(r) for r in rec_q.round(12).tolist()}
     left = np.asarray([i for i, c in enumerate(src.candidates.round(12).tolist()) if tuple(c) not in taken])
-    cand = src.candidates[left]
-    sp = ensemble_spread_fn(res.params, res.stats, REVOLUTE, teacher=theta)(cand)
-    w = _rms_weight(theta, cand, np.ones_like(cand))
-    score, u = pose_scores(sp, "max", w)
-    pick, _ = greedy_batch(cand, score, k, src.limits, rec_q)
-    return {"q": cand[pick].tolist(), "u": u[pick].tolist(), "score_max": float(score.max())}
+    plan = plan_next(src.candidates[left], k, src.limits, spread_fn, rec_q, weight=weight, visit=False)
+    return {"q": plan.q.tolist(), "u": plan.u.tolist(), "score_max": plan.score_max}
 
 
 def planned_rows(src: Source, chosen: dict, seed: int = 0) -> Rows:
@@ -522,12 +505,6 @@ def teacher_samples(pp: Prepared, theta) -> Samples:
     return jax.vmap(lambda k: sample_ptm(k, theta, pp.pc.T_p, pp.src.limits))(pp.ptm_keys)
 
 
-def members_path(out: Path, key: str) -> Path:
-    """Where a cell keeps its members' and its teacher's test predictions per split (the
-    intervals): ``pred_<split>`` (seeds, N, n), ``teacher_<split>`` (N, n)."""
-    return Path(out) / "members" / f"{key}.npz"
-
-
 def _rows_digest(rows: Rows) -> str:
     return array_digest(*(np.asarray(x) for x in rows.sys))
 
@@ -557,12 +534,10 @@ def train_cell(pp: Prepared, rows: Rows, theta, out: Path, key: str, pad_to: int
     preds = {k: np.asarray(pred[k][:, 0], np.float32) for k in src.tests}
     ptm = {k: np.asarray(ptm_predict(theta, s.q, s.u), np.float32) for k, s in src.tests.items()}
     arrays = {**{f"pred_{k}": v for k, v in preds.items()}, **{f"teacher_{k}": v for k, v in ptm.items()}}
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    atomic_write_bytes(members_path(out, key), buf.getvalue())
+    digest = write_members(members_path(out, key), arrays)
     tests = src.tests
     cell = {"rows": int(rows.sys.q.shape[0]), "rows_digest": _rows_digest(rows),
-            "members_digest": array_digest(*arrays.values()),
+            "members_digest": digest,
             "rrmse": {k: {"per_seed": (100 * err[k][:, 0]).round(4).tolist(),
                           "ensemble": (100 * np.asarray(rrmse(jnp.asarray(p.mean(0)), tests[k].tau,
                                                               tests[k].mask))).round(4).tolist(),
@@ -580,26 +555,16 @@ def train_cell(pp: Prepared, rows: Rows, theta, out: Path, key: str, pad_to: int
 
 def member_predictions_of(out: Path, key: str) -> dict:
     """{split: (seeds, N, n)} the members' test predictions of a cell (:func:`members_path`)."""
-    with np.load(members_path(out, key)) as z:
-        return {k[5:]: z[k] for k in z.files if k.startswith("pred_")}
+    return read_members(members_path(out, key), "pred_")
 
 
 def teacher_predictions_of(out: Path, key: str) -> dict:
     """{split: (N, n)} the test predictions of a cell's teacher (:func:`members_path`)."""
-    with np.load(members_path(out, key)) as z:
-        return {k[8:]: z[k] for k in z.files if k.startswith("teacher_")}
+    return read_members(members_path(out, key), "teacher_")
 
 
 def _members_ok(out: Path, key: str, cell: dict) -> bool:
-    p = members_path(out, key)
-    if not p.exists():
-        return False
-    try:
-        with np.load(p) as z:
-            arrays = [z[k] for k in z.files]
-        return array_digest(*arrays) == cell.get("members_digest")
-    except (OSError, ValueError, KeyError):
-        return False
+    return read_members(members_path(out, key), digest=cell.get("members_digest")) is not None
 
 
 class _Runner:
@@ -726,11 +691,7 @@ def _planned_chain(run: _Runner, src: Source, pc: PoseConfig, teacher: str, budg
 def reference_from_results(path: str | Path, arm: str) -> dict:
     """{split: {"value", "row", "source", "commit"}}: the full-grid ``selected`` row of a real-arm
     study's results.json (``sweeps/real_arm.py``) of the same arm, per test split."""
-    r = read_json(path, "--real-results")
-    if not isinstance(r, dict):
-        raise ValueError(f"{path}: not a real-arm study's results.json (not a JSON object)")
-    if r.get("arm") != arm:
-        raise ValueError(f"{path} holds the results of {r.get('arm')!r}, not of {arm!r}")
+    r = read_real_results(path, arm)
     try:
         chosen = r["selection"]["chosen"]
         commit = (r.get("provenance") or {}).get("commit")

@@ -1,7 +1,10 @@
-"""The pose planner (pkd_jax.experiment.pose_planning) and its script: planned poses respect
-the box and the coupling limit, a batch spreads out instead of piling onto one peak, the
+"""The pose planner (pkd_jax.experiment.pose_planning), its study (pkd_jax.studies.plan_poses)
+and script: planned poses respect the box and the coupling limit, a batch spreads out instead
+of piling onto one peak, rows of fixed direction are scored at their own direction, the
 D-optimal start raises log det at every pick and beats random designs, the visiting order is
-a short permutation, and the outputs (CSV in degrees, PNG, JSON) are written."""
+a short permutation, the spread is weighted by 1 / RMS teacher torque whatever the calibration,
+the Config makes the command line's checks, and the outputs (CSV in degrees, PNG, JSON) are
+written."""
 from __future__ import annotations
 
 import csv
@@ -263,23 +266,126 @@ def _arm_folder(root, sizes=(40, 20)):
     return arm, len(grid)
 
 
-def test_the_script_scores_with_an_exported_ensemble_and_calibrates_on_selection(tmp_path, sweep):
-    from pkd_jax.deploy.controller import settings_from_dvrk
+def test_the_script_weights_the_spread_by_the_teachers_rms_torque_not_by_the_calibration(tmp_path, sweep):
     from pkd_jax.deploy.export import export_ensemble
+    from pkd_jax.deploy.settings import settings_from_dvrk
     from pkd_jax.recordings.dfnn4gcc import load_arm_dir
 
     arm_dir, n_grid = _arm_folder(tmp_path)
     arm = load_arm_dir(arm_dir)
-    params, stats = _ensemble(10)     # the shapes (and pool) of the test above: its compiled programs
+    params, stats = _ensemble(10)     # the shapes (and pool) of the tests above: their compiled programs
     settings, _ = settings_from_dvrk(arm.gc_controller)
     model = export_ensemble(tmp_path / "ens.npz", params, stats, (True,) * 6, arm.limits, settings, base=_theta())
-    res = sweep("plan_poses").main(["--arm-dir", str(arm_dir), "--model", str(model), "--k", "5", "--pool", "3000",
-                          "--out", str(tmp_path / "out")])
+    argv = ["--arm-dir", str(arm_dir), "--model", str(model), "--k", "5", "--pool", "3000", "--out", str(tmp_path / "out")]
+    res = sweep("plan_poses").main(argv)
     assert res["criterion"] == "ensemble-spread" and res["recorded"] == 2 * n_grid
     assert res["model"]["members"] == 10 and res["model"]["gap_teacher"] == "the model's PTM base"
     cal = res["calibration"]
     assert cal["selection_split"] == "random/N20 (odd rows)" and cal["test_split"] == "random/N40"
     # 10 selection rows at level 0.9: the 10th smallest ratio, so every selection row is covered
     assert cal["selection"]["coverage_per_joint"] == [1.0] * 6
-    q = np.radians(np.array(res["q_deg"]))
-    assert within(q, arm.limits).all() and len(res["joint_weight"]) == 6
+    # the joint weight is the pose-efficiency study's rule: 1 / RMS of the gap teacher's torque (here
+    # the model's PTM base) over the candidates approached with u = 1
+    cand = pp.candidate_pool(arm.limits, 3000, 0)
+    tau = np.asarray(jax.jit(ptm_both)(_theta(), jnp.asarray(cand, jnp.float32))[0], np.float64)
+    np.testing.assert_allclose(res["joint_weight"], 1 / np.sqrt((tau ** 2).mean(0)), rtol=1e-5)
+    # the rows are plan_next's with that rule, the members plus their base, the recorded grid
+    fn = pp.ensemble_spread_fn(params, stats, (True,) * 6, teacher=_theta(), base=_theta())
+    plan = pp.plan_next(cand, 5, arm.limits, fn, np.asarray(arm.splits["uniform/N4"].q, np.float64),
+                        weight=lambda q, u: pp.torque_weight(_theta(), q, u))
+    np.testing.assert_allclose(np.radians(res["q_deg"]), plan.q, atol=1e-6)
+    assert res["u"] == plan.u.astype(int).tolist() and within(plan.q, arm.limits).all()
+    # the calibration is information only: another level changes the report, never the plan
+    res2 = sweep("plan_poses").main(argv[:-1] + [str(tmp_path / "out2"), "--level", "0.5"])
+    assert res2["calibration"]["scale"] != cal["scale"] and res2["calibration"]["level"] == 0.5
+    assert (res2["q_deg"], res2["u"], res2["joint_weight"]) == (res["q_deg"], res["u"], res["joint_weight"])
+
+
+def test_rows_of_fixed_direction_are_scored_at_their_own_direction(limits, pool):
+    """plan_next on a recording's rows (directions given): each row's spread at its own direction
+    times the weight, the worst joint, then the greedy batch; pick order without a path."""
+    params, stats = _ensemble(10)
+    theta = _theta()
+    fn = pp.ensemble_spread_fn(params, stats, (True,) * 6, teacher=theta)
+    cand, recorded = pool[:1200], pool[2000:2300]
+    u = (np.random.default_rng(8).random(cand.shape) < 0.5).astype(float)
+    weight = lambda q, uu: pp.torque_weight(theta, q, uu)
+    plan = pp.plan_next(cand, 12, limits, fn, recorded, cand_u=u, weight=weight, visit=False)
+    res = type("Members", (), {"params": params, "stats": stats})
+    preds = np.asarray(predict_runs(res, cand, u, (True,) * 6), np.float64)
+    t = pp.teacher_predictions(theta, cand, u)          # the teacher at each row's own direction
+    both = jax.jit(ptm_both)(theta, jnp.asarray(cand, jnp.float32))
+    np.testing.assert_allclose(t, np.where(u > 0.5, *(np.asarray(b, np.float64) for b in both)), rtol=1e-6, atol=1e-7)
+    w = 1 / np.sqrt((t ** 2).mean(0))
+    score = (ensemble_spread(preds, t)[1] * w).max(-1)
+    np.testing.assert_allclose(pp.torque_weight(theta, cand, u), w, rtol=1e-12)
+    assert plan.score_max == pytest.approx(score.max(), rel=1e-5)
+    want, _ = pp.greedy_batch(cand, score, 12, limits, recorded)
+    np.testing.assert_array_equal(plan.index, want)
+    np.testing.assert_array_equal(plan.q, cand[want])
+    np.testing.assert_array_equal(plan.u, u[want])        # the rows' own directions, never re-chosen
+    np.testing.assert_allclose(plan.score, score[want], rtol=1e-5)
+    # with the path: the same rows in visit_order from the start pose
+    walk = pp.plan_next(cand, 12, limits, fn, recorded, cand_u=u, weight=weight)
+    order = pp.visit_order(plan.q, walk.start)
+    np.testing.assert_array_equal(walk.index, want[order])
+    assert walk.path_length == pytest.approx(pp.path_length(plan.q, order, walk.start))
+    with pytest.raises(ValueError, match=r"joint weight must be \(6,\)"):
+        pp.plan_next(cand, 2, limits, fn, cand_u=u, weight=lambda q, uu: np.ones(5))
+
+
+def test_the_plan_config_makes_the_command_lines_checks(tmp_path, capsys, sweep):
+    """PlanConfig.validate raises each check of the command line from Python with its message;
+    the script reports it as one line, exit 2, and writes nothing."""
+    from pkd_jax.experiment.cli import run_cli
+    from pkd_jax.studies.plan_poses import PlanConfig
+
+    cfg = tmp_path / "cfg.json"
+    bad = {"one of the arguments --arm-dir --limits-json is required": dict(),
+           "argument --limits-json: not allowed with argument --arm-dir": dict(arm_dir="a", limits_json="b"),
+           "--k must be >= 1, got 0": dict(limits_json=cfg, k=0),
+           "--k must be an integer, got 2.5": dict(limits_json=cfg, k=2.5),
+           "--pool must be >= --k = 20, got 19": dict(limits_json=cfg, pool=19),
+           "--length-scale must be > 0, got 0.0": dict(limits_json=cfg, length_scale=0.0),
+           "--gap-weight must be >= 0, got -1.0": dict(limits_json=cfg, gap_weight=-1.0),
+           "--level must be in (0, 1), got 1.0": dict(limits_json=cfg, level=1.0),
+           "--reduce must be 'max' or 'mean', got 'sum'": dict(limits_json=cfg, reduce="sum")}
+    for msg, kw in bad.items():
+        with pytest.raises(ValueError) as e:
+            PlanConfig(**kw).validate()
+        assert str(e.value) == msg
+    ok = PlanConfig(arm_dir=tmp_path, model=tmp_path / "m.npz").validate()
+    assert (ok.arm_dir, ok.model, ok.limits_json) == (str(tmp_path), str(tmp_path / "m.npz"), None)
+    assert ok.validate() == ok
+    script = sweep("plan_poses")
+    for args, msg in ((["--limits-json", str(cfg), "--k", "0"], "--k must be >= 1, got 0"),
+                      (["--limits-json", str(cfg), "--k", "5", "--pool", "3"], "--pool must be >= --k = 5, got 3"),
+                      (["--arm-dir", "a", "--limits-json", str(cfg)], "argument --limits-json: not allowed with "
+                                                                        "argument --arm-dir"),
+                      (["--level", "0.5"], "one of the arguments --arm-dir --limits-json is required")):
+        capsys.readouterr()
+        assert run_cli(script.main, ["--out", str(tmp_path / "o"), *args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].endswith(f"error: {msg}"), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_command_line_builds_the_config_of_python(tmp_path, sweep, monkeypatch):
+    """The script hands run() the Config a Python caller writes: the defaults, the quick preset with
+    options over it, every option."""
+    from pkd_jax.studies.plan_poses import PlanConfig
+
+    script = sweep("plan_poses")
+    seen = []
+    monkeypatch.setattr(script, "run", lambda cfg, out, *, recompute=False, argv=None: seen.append((cfg, out, argv)))
+    script.main(["--arm-dir", "ARM", "--out", "OUT"])
+    assert seen[-1] == (PlanConfig(arm_dir="ARM").validate(), "OUT", ["--arm-dir", "ARM", "--out", "OUT"])
+    assert (seen[-1][0].k, seen[-1][0].pool, seen[-1][0].level) == (20, pp.N_POOL, 0.9)
+    script.main(["--quick", "--limits-json", "L.json", "--seed", "3", "--out", "OUT"])
+    assert seen[-1][0] == PlanConfig.quick(limits_json="L.json", seed=3) == PlanConfig(limits_json="L.json", k=5,
+                                                                                        pool=500, seed=3)
+    full = ["--arm-dir", "ARM", "--k", "7", "--model", "M.npz", "--pool", "900", "--seed", "2", "--length-scale", "0.3",
+            "--reduce", "mean", "--gap-weight", "0.5", "--level", "0.8", "--out", "OUT"]
+    script.main(full)
+    assert seen[-1][0] == PlanConfig(arm_dir="ARM", k=7, model="M.npz", pool=900, seed=2, length_scale=0.3,
+                                     reduce="mean", gap_weight=0.5, level=0.8)

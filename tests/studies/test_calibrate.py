@@ -131,7 +131,7 @@ def test_named_arms():
         twin.constants(p)
 
 
-def test_beyond_basis_target_rules():
+def test_basis_target_rules():
     """"best": per joint the lower validation RRMSE of the grid fit and the json PTM (an arm
     without a json keeps its grid fit); "grid": the grid fit; only arms with a large enough
     validation split set the target."""
@@ -148,7 +148,7 @@ def test_beyond_basis_target_rules():
     np.testing.assert_allclose(tg["beyond_basis_valid"], [0.5, 0.25, 0.15])
     assert tg["beyond_basis_arms"] == ["A", "B"] and tg["beyond_basis_rule"] == "best"
     np.testing.assert_allclose(cal.targets(real, "grid")["beyond_basis_valid"], [0.5, 0.3, 0.2])
-    with pytest.raises(ValueError, match="unknown beyond-basis rule 'json'"):
+    with pytest.raises(ValueError, match="unknown outside-the-basis rule 'json'"):
         cal.targets(real, "json")
 
 

@@ -327,6 +327,7 @@ def test_config_rejects_impossible_settings(tmp_path, capsys, sweep):
            "--arms: give one arm at least": dict(arms=()),
            "--real-results 'MTML_1': expected ARM=FILE": dict(real_results=("MTML_1",)),
            "--real-results '=x.json': expected ARM=FILE": dict(real_results=("=x.json",)),
+           "--real-results names 'MTML_1' twice": dict(real_results=(f"MTML_1={ref}", f"MTML_1={ref}")),
            f"--real-results MTML_2: no file {tmp_path / 'none.json'}": dict(
                real_results=(f"MTML_1={ref}", f"MTML_2={tmp_path / 'none.json'}"))}
     for msg, kw in bad.items():
@@ -340,7 +341,8 @@ def test_config_rejects_impossible_settings(tmp_path, capsys, sweep):
     from pkd_jax.experiment.cli import run_cli
     script = sweep("pose_efficiency")
     for args, msg in ((["--draws", "50"], "--draws must be >= 100, got 50"),
-                      (["--real-results", "MTML_1"], "--real-results 'MTML_1': expected ARM=FILE")):
+                      (["--real-results", "MTML_1"], "--real-results 'MTML_1': expected ARM=FILE (e.g. "
+                                                     "MTML_34863=results/real/MTML_34863/results.json)")):
         capsys.readouterr()
         assert run_cli(script.main, ["--out", str(tmp_path / "o"), *args]) == 2
         err = capsys.readouterr().err.strip().splitlines()
@@ -453,3 +455,49 @@ def test_run_source_resumes_the_cells_and_reports(source, study, monkeypatch):
     csv = (out / "results.csv").read_text().splitlines()
     row = next(ln for ln in csv if ln.startswith("test,json,random,16,ensemble,"))
     assert row.endswith(",2,16.0")                                 # 16 rows at an hour a row, 2 replicates
+
+
+def test_the_planned_policy_and_the_shipped_planner_plan_the_same_rows(tmp_path):
+    """The study's planned policy (planned_next on a simulated arm: every candidate, directions
+    chosen) and the shipped planner (pkd_jax.studies.plan_poses.run, sweeps/plan_poses.py) plan the
+    same rows from the same ensemble, recorded rows, candidates and seed; run walks them in
+    visiting order from the start pose."""
+    from types import SimpleNamespace
+
+    from pkd_jax.core.types import DualNet, Stats
+    from pkd_jax.deploy.export import export_ensemble
+    from pkd_jax.deploy.numpy_model import load_model
+    from pkd_jax.deploy.settings import settings_from_dvrk
+    from pkd_jax.experiment.pose_planning import candidate_pool, visit_order
+    from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+    from pkd_jax.studies import plan_poses
+    from pkd_jax.teacher.mlse4pol import from_dvrk_json
+    from synthetic_arm import write_arm
+
+    arm_dir = write_arm(tmp_path)
+    arm = load_arm_dir(arm_dir)
+    rng = np.random.default_rng(5)
+    m, widths = 6, (12, 16, 16, 6)
+
+    def net():
+        return [(rng.normal(0, 1 / np.sqrt(a), (m, a, b)).astype(np.float32), rng.normal(0, 0.1, (m, b)).astype(np.float32))
+                for a, b in zip(widths[:-1], widths[1:])]
+
+    stats = Stats(*(x.astype(np.float32) for x in (rng.normal(0, 0.1, (m, 12)), rng.uniform(0.5, 1.5, (m, 12)),
+                                                   rng.normal(0, 0.2, (m, 6)), rng.uniform(0.05, 0.15, (m, 6)))))
+    settings, _ = settings_from_dvrk(arm.gc_controller)
+    path = export_ensemble(tmp_path / "ens.npz", DualNet(net(), net()), stats, (True,) * 6, arm.limits, settings)
+    model = load_model(path)
+    k, n_pool, seed = 12, 1500, 4
+    src = pe.Source(arm.name, "sim", None, None, {}, from_dvrk_json(arm.gc_json), {}, arm.limits, {}, None,
+                    candidate_pool(arm.limits, n_pool, seed))
+    train = arm.splits["uniform/N4"]
+    got = pe.planned_next(src, SimpleNamespace(params=model.params, stats=model.stats),
+                          {"q": np.asarray(train.q).tolist(), "u": np.asarray(train.u).tolist()}, k)
+    res = plan_poses.run(plan_poses.PlanConfig(arm_dir=arm_dir, model=path, k=k, pool=n_pool, seed=seed), tmp_path / "p")
+    assert res["criterion"] == "ensemble-spread" and res["model"]["gap_teacher"] == "the arm's gc json"
+    q, u = np.asarray(got["q"]), np.asarray(got["u"])
+    order = visit_order(q, np.radians(res["start_deg"]))
+    np.testing.assert_allclose(np.radians(res["q_deg"]), q[order], atol=1e-6)
+    assert res["u"] == u[order].astype(int).tolist()
+    assert len(np.unique(q, axis=0)) == k

@@ -36,6 +36,9 @@ def _run(*args):
     ("sweeps/benchmark.py", ["--out", "{out}", "--group", "none"], "--group must be 'auto', 'all' or an integer >= 1"),
     ("sweeps/latency.py", ["--out", "{out}", "--warmup", "0"], "--calls must be >= 10 and --warmup >= 1"),
     ("sweeps/profile_cell.py", ["--out", "{out}", "--members", "1"], "--epochs must be >= 1 and --members >= 2"),
+    ("sweeps/plan_poses.py", ["--out", "{out}"], "one of the arguments --arm-dir --limits-json is required"),
+    ("sweeps/plan_poses.py", ["--out", "{out}", "--limits-json", "{bad}/x.json", "--k", "0"], "--k must be >= 1, got 0"),
+    ("sweeps/plan_poses.py", ["--out", "{out}", "--limits-json", "{bad}/none.json"], "limits config not found"),
 ])
 def test_a_user_error_is_one_line_and_exit_2(tmp_path, script, args, needle):
     (tmp_path / "bad" / "real").mkdir(parents=True)

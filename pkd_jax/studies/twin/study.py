@@ -36,9 +36,9 @@ import numpy as np
 from pkd_jax.arms import recorded_grid, twin
 from pkd_jax.arms.mtm import ARMS
 from pkd_jax.arms.registry import load_named, twin_from
-from pkd_jax.core.files import read_json
 from pkd_jax.experiment.config import Opt, check_positive, require
 from pkd_jax.experiment.plots import bars_per_joint
+from pkd_jax.experiment.results import parse_arm_files, read_real_results
 from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, write_table
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir
 from pkd_jax.studies.twin import calibration as cal
@@ -128,16 +128,9 @@ class TwinConfig(NamedTuple):
 
 
 def parse_real_results(items) -> dict:
-    """``ARM=FILE`` items -> {ARM: Path} (ValueError naming a malformed or repeated item)."""
-    out = {}
-    for it in items:
-        arm, sep, path = it.partition("=")
-        if not sep or not arm or not path:
-            raise ValueError(f"--real-results {it!r}: expected ARM=FILE (e.g. MTML_34863=results/real/MTML_34863/results.json)")
-        if arm in out:
-            raise ValueError(f"--real-results names {arm!r} twice")
-        out[arm] = Path(path)
-    return out
+    """``ARM=FILE`` items -> {ARM: Path} (:func:`pkd_jax.experiment.results.parse_arm_files`:
+    ValueError naming a malformed or repeated item)."""
+    return parse_arm_files(items)
 
 
 def load_real_results(paths: dict) -> dict:
@@ -145,7 +138,7 @@ def load_real_results(paths: dict) -> dict:
     unreadable file (its content is checked by :func:`pkd_jax.studies.twin.replay.study_rows`)."""
     out = {}
     for arm, p in paths.items():
-        res = read_json(p, f"--real-results {arm}=")
+        res = read_real_results(p, what=f"--real-results {arm}=")
         prov = res.get("provenance", {}) if isinstance(res, dict) else {}
         out[arm] = (res, {"file": str(p), "command": prov.get("command"), "commit": prov.get("commit"),
                           "dirty": prov.get("dirty")})
