@@ -12,6 +12,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from pkd_jax.core.jaxutil import compile_and_run
+from pkd_jax.core.samples import pad, repeat, stack, take  # noqa: F401  (the runner's data helpers)
 from pkd_jax.core.train import (
     OBJECTIVES,
     Hyper,
@@ -24,35 +25,6 @@ from pkd_jax.core.train import (
 )
 from pkd_jax.core.types import Samples, row_mask
 from pkd_jax.experiment.store import progress
-
-
-def pad(s: Samples, n: int) -> Samples:
-    """Pad a data set to ``n`` rows with mask 0 (rows copy row 0, so every value stays finite);
-    a per-joint mask gets rows of zeros."""
-    m = int(s.q.shape[0])
-    if n < m:
-        raise ValueError(f"pad: cannot pad {m} rows down to {n}")
-    idx = jnp.concatenate([jnp.arange(m), jnp.zeros((n - m,), jnp.int32)])
-    mask = jnp.concatenate([s.mask, jnp.zeros((n - m,) + tuple(s.mask.shape[1:]), s.mask.dtype)])
-    return Samples(s.q[idx], s.u[idx], s.tau[idx], mask)
-
-
-def stack(sets: Sequence[Samples]) -> Samples:
-    """Stack data sets along a new leading axis (padding each to the largest first)."""
-    n = max(int(s.q.shape[0]) for s in sets)
-    return Samples(*(jnp.stack(a) for a in zip(*(pad(s, n) for s in sets))))
-
-
-def repeat(s: Samples, members: int) -> Samples:
-    """The same data set for every member: a new leading axis of ``members`` (a broadcast, no copy)."""
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (members,) + x.shape), s)
-
-
-def take(s: Samples, n: int) -> Samples:
-    """The first ``n`` rows; ValueError if the set has fewer."""
-    if n > s.q.shape[0]:
-        raise ValueError(f"asked for {n} rows of a set of {s.q.shape[0]}")
-    return Samples(*(a[:n] for a in s))
 
 
 def stack_hyper(hs: Sequence[Hyper]) -> Hyper:

@@ -16,6 +16,7 @@ import scipy.io as sio
 
 from pkd_jax.core.encoding import decode
 from pkd_jax.core.files import read_json
+from pkd_jax.core.samples import concat
 from pkd_jax.core.sampling import check_within, make_limits
 from pkd_jax.core.types import JointLimits, Samples
 
@@ -49,6 +50,12 @@ class ArmData(NamedTuple):
     split_files: dict | None = None
 
 
+DEFAULT_DATA_DIR = "../shared/data/dfnn4gcc"
+"""The folder of ``<ARM>_<SN>`` arm folders a study reads when none is given: the shared data
+beside a checkout, relative to the working directory (the README's commands run from the
+checkout's root); every study's default names this one."""
+
+
 def read_mat(path: Path, lower: np.ndarray) -> Samples:
     """One DFNN4GCC ``.mat`` -> Samples (q unwrapped with ``lower`` limits, radians)."""
     try:
@@ -80,10 +87,6 @@ def read_mat(path: Path, lower: np.ndarray) -> Samples:
     q = decode(x[:, :2 * DOF], REVOLUTE, lower, _UNWRAP_MARGIN)
     f = lambda a: jnp.asarray(a, jnp.float32)
     return Samples(f(q), f(u), f(y), jnp.ones((len(q),), jnp.float32))
-
-
-def concat(*sets: Samples) -> Samples:
-    return Samples(*(jnp.concatenate(a) for a in zip(*sets)))
 
 
 def _split_files(real: Path) -> dict:

@@ -74,6 +74,8 @@ from matplotlib.figure import Figure
 from pkd_jax.arms.recorded_grid import grid_pattern, measure_poses, sim_sets
 from pkd_jax.arms.registry import load_named
 from pkd_jax.core.metrics import rrmse
+from pkd_jax.core.samples import concat, pad, repeat
+from pkd_jax.core.samples import rows as rows_of
 from pkd_jax.core.sampling import within
 from pkd_jax.core.train import config_record
 from pkd_jax.core.types import JointLimits, Samples
@@ -99,7 +101,7 @@ from pkd_jax.experiment.pose_planning import (
 )
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.experiment.results import parse_arm_files, read_real_results
-from pkd_jax.experiment.runner import describe_timing, repeat
+from pkd_jax.experiment.runner import describe_timing
 from pkd_jax.experiment.store import (
     CellStore,
     atomic_write_csv,
@@ -114,7 +116,7 @@ from pkd_jax.experiment.store import (
     write_members,
     write_table,
 )
-from pkd_jax.recordings.dfnn4gcc import REVOLUTE, ArmData, load_arm_dir
+from pkd_jax.recordings.dfnn4gcc import DEFAULT_DATA_DIR, REVOLUTE, ArmData, load_arm_dir
 from pkd_jax.recordings.quality import check_arm, exclude
 from pkd_jax.recordings.splits import pick_splits, training_split, validation_roles
 from pkd_jax.studies.sim_arms import arm_inputs
@@ -136,7 +138,7 @@ PAIRS = (("planned", "random"), ("planned", "grid"), ("random", "grid"), ("space
 CELL_FORMAT = 2
 
 
-DATA_DIR = "../shared/data/dfnn4gcc"
+DATA_DIR = DEFAULT_DATA_DIR
 """The folder of ``<ARM>_<SN>`` arm folders the study looks in, relative to the working directory."""
 
 
@@ -320,15 +322,6 @@ class Rows(NamedTuple):
     index: np.ndarray | None
 
 
-def _take(s: Samples, idx) -> Samples:
-    idx = np.asarray(idx)
-    return Samples(*(jnp.asarray(np.asarray(x)[idx]) for x in s))
-
-
-def _concat(a: Samples, b: Samples) -> Samples:
-    return Samples(*(jnp.concatenate([x, y]) for x, y in zip(a, b)))
-
-
 def first(rows: Rows, b: int) -> Rows:
     """The first ``b`` rows (a smaller budget of a nested design)."""
     if b > int(rows.sys.q.shape[0]):
@@ -345,7 +338,7 @@ def distinct_rows(rows: Rows) -> int:
 def grid_rows(src: Source, b: int) -> Rows:
     """The first ``b`` usable rows of the grid in recording order."""
     idx = _ok_rows(src.grid)[:b]
-    return Rows(_take(src.grid, idx), idx)
+    return Rows(rows_of(src.grid, idx), idx)
 
 
 def _uniform_q(rng: np.random.Generator, n: int, limits: JointLimits, chunk: int = 1024) -> np.ndarray:
@@ -395,7 +388,7 @@ def spacefill_rows(src: Source, b: int, replicate: int, seed: int = 0, b_max: in
 def grid_index_rows(src: Source, idx) -> Rows:
     """The pool rows ``idx`` as a recording."""
     idx = np.asarray(idx, np.int64)
-    return Rows(_take(src.grid, idx), idx)
+    return Rows(rows_of(src.grid, idx), idx)
 
 
 _ROWS_TEACHERS: dict = {}
@@ -469,7 +462,7 @@ def planned_rows(src: Source, chosen: dict, seed: int = 0) -> Rows:
                                  jax.random.fold_in(jax.random.PRNGKey(seed + 4), r)))
     rows = parts[0]
     for p in parts[1:]:
-        rows = _concat(rows, p)
+        rows = concat(rows, p)
     return Rows(rows, None)
 
 
@@ -509,26 +502,16 @@ def _rows_digest(rows: Rows) -> str:
     return array_digest(*(np.asarray(x) for x in rows.sys))
 
 
-def _padded(s: Samples, n: int) -> Samples:
-    """(seeds, B, n) rows padded to ``n`` rows with mask 0 (copies of row 0): every budget's cell
-    then has one shape, so one compiled training program serves them all (a change of
-    execution, not of the training: rows of mask 0 weigh nothing, also in the statistics)."""
-    b = int(s.q.shape[1])
-    if b >= n:
-        return s
-    idx = np.concatenate([np.arange(b), np.zeros(n - b, np.int64)])
-    m = jnp.concatenate([s.mask, jnp.zeros((s.mask.shape[0], n - b), s.mask.dtype)], axis=1)
-    return Samples(s.q[:, idx], s.u[:, idx], s.tau[:, idx], m)
-
-
 def train_cell(pp: Prepared, rows: Rows, theta, out: Path, key: str, pad_to: int = 0):
-    """Every seed on the same rows (padded to ``pad_to`` rows, :func:`_padded`) with teacher
-    samples of ``theta``, in one vmapped call; (cell dict, TrainResult). The members' and the
-    teacher's predictions on every test split go to :func:`members_path` (their digest into
-    the cell)."""
+    """Every seed on the same rows (padded to ``pad_to`` rows with mask 0,
+    :func:`pkd_jax.core.samples.pad`) with teacher samples of ``theta``, in one vmapped call;
+    (cell dict, TrainResult). The members' and the teacher's predictions on every test split go
+    to :func:`members_path` (their digest into the cell)."""
     src, pc = pp.src, pp.pc
     cfg, hp, grid = pp.spec
-    err, _, pred, res, t = train_grid(cfg, hp, grid, pp.init_keys, _padded(repeat(rows.sys, pc.seeds), pad_to),
+    # every budget padded to one row count (mask 0): one compiled program serves all cells
+    sys_ = repeat(pad(rows.sys, max(pad_to, int(rows.sys.q.shape[0]))), pc.seeds)
+    err, _, pred, res, t = train_grid(cfg, hp, grid, pp.init_keys, sys_,
                                       repeat(src.valid, pc.seeds), src.tests, REVOLUTE, teacher_samples(pp, theta),
                                       group=pc.group)
     preds = {k: np.asarray(pred[k][:, 0], np.float32) for k in src.tests}

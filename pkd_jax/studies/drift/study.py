@@ -28,7 +28,7 @@ from pkd_jax.arms.dynamics import make_dynamics
 from pkd_jax.arms.kinematics import tip_pose_fn
 from pkd_jax.arms.mtm import MTM_DH, MTML_TO_SIM
 from pkd_jax.core.sampling import grid_configurations, sample_q, sample_u, within
-from pkd_jax.core.train import config_record, hyper
+from pkd_jax.core.train import OBJECTIVES, config_record, hyper
 from pkd_jax.core.types import Samples
 from pkd_jax.deploy.export import export_model
 from pkd_jax.deploy.numpy_model import load_model
@@ -50,7 +50,7 @@ from pkd_jax.experiment.store import (
     run_cells,
     write_table,
 )
-from pkd_jax.recordings.dfnn4gcc import load_drift_points
+from pkd_jax.recordings.dfnn4gcc import DEFAULT_DATA_DIR, load_drift_points
 from pkd_jax.studies.drift.controllers import exact_model, gravity_only, net_controller, ptm_controller
 from pkd_jax.studies.drift.rollout import DriftConfig, DriftResult, random_drift_points, run_drift, summarise_drift
 from pkd_jax.studies.sim_arms import DEFAULT_ARM, ArmChoice, arm_inputs, mjcf_setup
@@ -192,7 +192,7 @@ def train_members(name: str, spec, theta: PTMParams, data, key, ts: TrainSetup, 
     keys = jnp.stack([jax.random.fold_in(jax.random.fold_in(key, 4), s) for s in range(ts.seeds)])
     sys_s, val_s = stack(trains), stack(valids)
     ptm = None
-    if cfg.objective == "pkd":
+    if OBJECTIVES[cfg.objective].teacher:   # the objective fits teacher samples
         ptm = jax.vmap(lambda k: sample_ptm(k, theta, ts.T_p, arm.limits, psi))(
             jnp.stack([jax.random.fold_in(jax.random.fold_in(key, 5), s) for s in range(ts.seeds)]))
     if len(grid) == 1:
@@ -268,7 +268,7 @@ def train_all(store: CellStore, arm, key, ts: TrainSetup, out: Path, timing: dic
 QUICK = dict(points=4, real_points=1, seeds=1, max_epochs=120, T_p=3000, dense=1200, bias_set=600,
              physics_dt=0.002, settle=0.2)
 """The smoke-run preset (``DriftStudyConfig.quick()``)."""
-DATA_DIR = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "dfnn4gcc"
+DATA_DIR = DEFAULT_DATA_DIR
 """Where the real arms' drift-test poses are looked for by default: the shared data beside the checkout."""
 PAPER_TABLE1 = {"note": "real MTMs, paper Table I: joint drift in deg averaged over 6 joints, mean +- std, MTM 1/2/3",
                 "PTM": [[0.7, 2.4], [2.0, 2.9], [1.3, 0.5]], "LfS": [[6.1, 14.9], [5.5, 12.8], [6.9, 6.7]],
@@ -283,7 +283,7 @@ class DriftStudyConfig(NamedTuple):
     arm: ArmChoice = ArmChoice(arm="ideal")   # the simulated arm (the ideal MTM by default)
     points: int = 400               # random test poses
     real_points: int | None = None  # real drift-test poses per arm (None: all)
-    data_dir: str | None = str(DATA_DIR)   # folder of <ARM>_<SN> folders with drift-test poses (None or absent: none)
+    data_dir: str | None = DATA_DIR        # folder of <ARM>_<SN> folders with drift-test poses (None or absent: none)
     seeds: int = 5
     max_epochs: int = 2000
     T_p: int = 30000                # teacher samples T^p
