@@ -4,7 +4,7 @@
 #   main   the README's main job, the full twin data-efficiency study (paper Fig. 4)
 #   bench  the training benchmark (vmapped vs grouped vs loop) and MJX gravity at 30 k and 1 M
 #   real   the real-arm study with --beyond, 10 seeds, on MTML_34863
-#   pose   the pose-efficiency study, if time is left
+#   pose   the fair pose-efficiency study on the twin (distinct rows, 5 replicates, both teachers), if time is left
 #
 #   OUT=/some/folder DATA=folder-of-arm-folders [WHL=.whl] [BUDGET=540] bash sweeps/gpu_job.sh
 #
@@ -47,5 +47,6 @@ step bench 90 python3 sweeps/benchmark.py --out "$RUN/bench" --seeds 10 --sizes 
   --max-epochs 500 --batches 30000 1000000
 step real 150 python3 sweeps/real_arm.py --arm-dir "$DATA/MTML_34863" --out "$RUN/real" --beyond --seeds 10
 step pose 600 python3 sweeps/pose_efficiency.py --out "$RUN/pose" --data-dir "$DATA" --group all \
-  --arms twin MTML_34863
-(cd "$RUN" && find . -type f -not -name '*.npz' | tar czf "$OUT/all.tgz" -T -)
+  --arms twin --budgets 32 128 512 --policies grid random spacefill planned --teachers json rows --replicates 5
+# the pose study's members files hold only test predictions (its intervals need them); other .npz stay behind
+(cd "$RUN" && find . -type f \( -not -name '*.npz' -o -path './pose/*' \) | tar czf "$OUT/all.tgz" -T -)
