@@ -10,6 +10,12 @@ from pathlib import Path
 import jax
 import pytest
 
+# The tests' programs are small and compiled once each: XLA's backend optimisation costs more
+# than it saves, so the suite compiles without it (measured: a third less wall on two of the
+# slowest tests). Set before the backend starts; an XLA_FLAGS that names the level wins. The
+# tests assert behaviour, never one compilation's float32 summation order.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 jax.config.update("jax_platforms", "cpu")
 
 # One XLA compilation cache for this test session (a fresh folder: nothing carries over between

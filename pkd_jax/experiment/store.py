@@ -326,13 +326,6 @@ def cell_commits(cells: Mapping[str, dict]) -> dict:
     return {"by_commit": by_commit, "mixed": len(by_commit) > 1, "dirty": dirty, "text": text}
 
 
-def add_recompute_option(parser):
-    """Add ``--recompute`` to a study's ``argparse`` parser (pass ``args.recompute`` on to
-    :func:`run_cells`). Returns the parser."""
-    parser.add_argument("--recompute", action="store_true", help="recompute every cell, ignoring OUT/cells")
-    return parser
-
-
 # The folder git runs in to describe the code: this package's checkout.
 GIT_CWD = Path(__file__).resolve().parent
 # Environment variables that change what XLA compiles or computes; recorded in provenance.

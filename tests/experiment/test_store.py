@@ -1,7 +1,6 @@
 """The resumable cell store knows its inputs: a cell is reused only when its configuration and
 the digests of the data it was computed from are the current ones; a commit or XLA_FLAGS change
 is reported; provenance records the environment and counts untracked files as dirty."""
-import argparse
 import json
 import os
 import shutil
@@ -12,7 +11,7 @@ import pytest
 
 from pkd_jax.experiment import store as st
 from pkd_jax.experiment.digests import array_digest, file_digest, files_digest, json_digest, splits_digest
-from pkd_jax.experiment.store import CellStore, add_recompute_option, cell_commits, provenance, run_cells
+from pkd_jax.experiment.store import CellStore, cell_commits, provenance, run_cells
 
 
 # ----------------------------------------------------------------------------- a tiny arm
@@ -157,11 +156,6 @@ def test_store_refuses_malformed_inputs_and_reserved_fields(tmp_path):
         CellStore(tmp_path, ["data"])
     with pytest.raises(ValueError, match="may not hold inputs"):
         CellStore(tmp_path).put("a", {"inputs": {}})
-
-
-def test_recompute_option():
-    ap = add_recompute_option(argparse.ArgumentParser())
-    assert ap.parse_args(["--recompute"]).recompute and not ap.parse_args([]).recompute
 
 
 # ----------------------------------------------------------------------------- digests
