@@ -220,7 +220,8 @@ def test_bad_q(arm):
 
 @pytest.mark.slow
 def test_named_arms_ideal_is_the_packaged_mtm(arm):
-    """``load_named("ideal")`` is bit-identical to ``load_arm()``; the twin keeps the gravity."""
+    """``load_named("ideal")`` is bit-identical to ``load_arm()``; the twin keeps the gravity (to float32
+    rounding: its model compiles to another program)."""
     q = sample_q(jax.random.PRNGKey(11), 40, MTM_LIMITS)
     u = (q > 0).astype(q.dtype)
     ideal = registry.load_named("ideal")
@@ -228,7 +229,8 @@ def test_named_arms_ideal_is_the_packaged_mtm(arm):
     np.testing.assert_array_equal(np.asarray(sim.holding_torque(ideal.arm, q, u)),
                                   np.asarray(sim.holding_torque(arm, q, u)))
     twin = registry.load_named("twin")
-    np.testing.assert_array_equal(np.asarray(sim.gravity(twin.arm, q)), np.asarray(sim.gravity(arm, q)))
+    # the same gravity; two models' programs may round differently (float32, 1 ulp)
+    np.testing.assert_allclose(np.asarray(sim.gravity(twin.arm, q)), np.asarray(sim.gravity(arm, q)), rtol=1e-5, atol=1e-6)
     assert not np.allclose(np.asarray(sim.passive(twin.arm, q)), np.asarray(sim.passive(arm, q)))
     with pytest.raises(ValueError, match="unknown simulated arm"):
         registry.load_named("mtm")

@@ -121,7 +121,7 @@ def test_named_arms():
     from pkd_jax.arms import sim
     g_i, e_i, d_i = (np.asarray(x) for x in sim.static_terms(load_named("ideal").arm, q))
     g_t, e_t, d_t = (np.asarray(x) for x in sim.static_terms(tw.arm, q))
-    np.testing.assert_array_equal(g_i, g_t)                           # same kinematics and gravity
+    np.testing.assert_allclose(g_i, g_t, rtol=1e-5, atol=1e-6)       # same kinematics and gravity (float32 rounding)
     extra = np.asarray(twin.coupled_torque(np.asarray(q, np.float64), twin.coupling(c), xp=np))
     np.testing.assert_allclose(e_t - e_i, extra, atol=1e-5)           # springs + cables + the coupled term
     bad = dict(c, visit_std=[-1.0] * 6)
