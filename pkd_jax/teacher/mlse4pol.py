@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import NamedTuple
 
@@ -38,8 +39,10 @@ def psi_mtm(q: jnp.ndarray, xp=jnp) -> jnp.ndarray:
     return mtm_basis.psi_mtm(q, xp)
 
 
+@functools.partial(jax.jit, static_argnames="psi")
 def gravity_regressor(q: jnp.ndarray, psi=psi_mtm) -> jnp.ndarray:
-    """(..., n, 10): g * dpsi/dq, transposed so that tau_g = regressor @ theta_g."""
+    """(..., n, 10): g * dpsi/dq, transposed so that tau_g = regressor @ theta_g. One compiled
+    program per shape and basis ``psi`` (a hashable callable), not one per primitive."""
     jac = jax.jacfwd(psi)
     f = lambda x: GRAVITY * jac(x).T  # K, n) -> (n, K
     flat = q.reshape(-1, q.shape[-1])
@@ -59,9 +62,10 @@ def ptm_both(theta: PTMParams, q: jnp.ndarray, psi=psi_mtm) -> tuple[jnp.ndarray
             tg + jnp.einsum("...jk,jk->...j", v, theta.theta_neg))
 
 
+@functools.partial(jax.jit, static_argnames="psi")
 def ptm_predict(theta: PTMParams, q: jnp.ndarray, u: jnp.ndarray, psi=psi_mtm) -> jnp.ndarray:
     """tau(q, u) of the teacher (eq. 20 with the direction select of eq. 19), batched over
-    leading axes of q and u."""
+    leading axes of q and u; one compiled program per shape and basis."""
     return select(u, *ptm_both(theta, q, psi))
 
 

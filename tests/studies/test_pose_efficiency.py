@@ -22,6 +22,9 @@ from pkd_jax.experiment.pose_planning import space_filling
 from pkd_jax.studies import pose_efficiency as pe
 from pkd_jax.teacher.mlse4pol import PTMParams, ptm_predict
 
+pytestmark = pytest.mark.xdist_group("pose_study")
+"""One worker runs this module, so its module fixtures (a whole small study) are computed once."""
+
 PC = pe.PoseConfig(seeds=2, budgets=(8, 16), policies=("random", "planned"), teachers=("json", "rows"), replicates=2,
                    T_p=200, max_epochs=12, draws=100)
 
