@@ -50,6 +50,7 @@ class StudySets(NamedTuple):
     valids: list[Samples]   # seeds x (n_valid_max, n) noisy validation measurements
     dense: Samples          # noiseless ground truth for identifying the teacher
     test: Samples           # noiseless test set
+    fresh: Samples | None = None   # noiseless fresh test set (make_study_sets' n_fresh), if asked for
 
 
 def n_valid(t_s: int, frac: float, minimum: int) -> int:
@@ -58,11 +59,13 @@ def n_valid(t_s: int, frac: float, minimum: int) -> int:
 
 
 def make_study_sets(arm: sim.SimArm, key: jax.Array, seeds: int, pool: int, valid: int,
-                    n_dense: int, n_test: int, noise: sim.NoiseLevels | None) -> StudySets:
+                    n_dense: int, n_test: int, noise: sim.NoiseLevels | None, n_fresh: int = 0) -> StudySets:
     """All the simulated data of a study from ONE batched ground-truth call.
 
     Each seed's data come from ``jax.random.fold_in(key, seed)``, so adding seeds does not
     change the data of the others. ``noise`` is added to the pools and validation sets only.
+    ``n_fresh``: also the fresh test set (``FRESH_TEST_SEED``, noiseless, drawn as
+    :func:`pkd_jax.arms.sim.make_samples` draws it) in the same call.
     """
     for name, v in (("seeds", seeds), ("pool", pool), ("valid", valid), ("n_dense", n_dense), ("n_test", n_test)):
         if int(v) < 1:
@@ -75,8 +78,13 @@ def make_study_sets(arm: sim.SimArm, key: jax.Array, seeds: int, pool: int, vali
         kq, ku = jax.random.split(k)
         poses.append((sample_q(kq, n, arm.limits), sample_u(ku, n, arm.n)))
     noise_keys = [jax.random.fold_in(k, 7) if i < 2 * seeds else None for i, k in enumerate(keys)]
+    if n_fresh:   # the fresh test set, drawn as sim.make_samples draws it, in the same MJX call
+        kq, ku, _ = jax.random.split(jax.random.PRNGKey(FRESH_TEST_SEED), 3)
+        poses.append((sample_q(kq, n_fresh, arm.limits, dtype=jnp.float32), sample_u(ku, n_fresh, arm.n, dtype=jnp.float32)))
+        noise_keys.append(None)
     out = sim.measure_sets(arm, poses, noise, noise_keys)
-    return StudySets(out[0:2 * seeds:2], out[1:2 * seeds:2], out[-2], out[-1])
+    fresh = out.pop() if n_fresh else None
+    return StudySets(out[0:2 * seeds:2], out[1:2 * seeds:2], out[-2], out[-1], fresh)
 
 
 def stack_runs(pools: Sequence[Samples], valids: Sequence[Samples], t_s: Sequence[int],
@@ -215,8 +223,8 @@ def prepare_study(arm: sim.SimArm, sc: StudyConfig, psi=psi_mtm, label: str = "s
     progress(f"{label}: simulating {sc.seeds} seeds x ({sc.pool} + {nv_max}) noisy samples, {sc.dense} dense and "
              f"{sc.test} test configurations (one MJX call)")
     t0 = time.time()
-    data = make_study_sets(arm, k_data, sc.seeds, sc.pool, nv_max, sc.dense, sc.test, sc.noise)
-    fresh = sim.make_samples(arm, jax.random.PRNGKey(FRESH_TEST_SEED), sc.test)
+    data = make_study_sets(arm, k_data, sc.seeds, sc.pool, nv_max, sc.dense, sc.test, sc.noise, n_fresh=sc.test)
+    fresh = data.fresh
     t_data = time.time() - t0
     theta_best = identify(data.dense.q, data.dense.u, data.dense.tau, psi=psi)
     best_joint = np.asarray(rrmse(ptm_predict(theta_best, data.test.q, data.test.u, psi), data.test.tau), np.float64)
