@@ -42,6 +42,17 @@ if str(Path(__file__).parent) not in sys.path:
     sys.path.insert(0, str(Path(__file__).parent))
 
 
+def cli_error(capsys, main, argv) -> str:
+    """The one stderr line of a script's ``main`` on bad ``argv`` (exit status 2 asserted, through
+    :func:`pkd_jax.experiment.cli.run_cli` as the script runs it)."""
+    from pkd_jax.experiment.cli import run_cli
+    capsys.readouterr()
+    code = run_cli(main, argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, (code, err)
+    return err[0]
+
+
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     if not DATA.is_dir():

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import cli_error
 from pkd_jax.core.sampling import make_limits, within
 from pkd_jax.core.types import DualNet, Stats
 from pkd_jax.experiment import pose_planning as pp
@@ -337,7 +338,6 @@ def test_rows_of_fixed_direction_are_scored_at_their_own_direction(limits, pool)
 def test_the_plan_config_makes_the_command_lines_checks(tmp_path, capsys, sweep):
     """PlanConfig.validate raises each check of the command line from Python with its message;
     the script reports it as one line, exit 2, and writes nothing."""
-    from pkd_jax.experiment.cli import run_cli
     from pkd_jax.studies.plan_poses import PlanConfig
 
     cfg = tmp_path / "cfg.json"
@@ -363,10 +363,8 @@ def test_the_plan_config_makes_the_command_lines_checks(tmp_path, capsys, sweep)
                       (["--arm-dir", "a", "--limits-json", str(cfg)], "argument --limits-json: not allowed with "
                                                                         "argument --arm-dir"),
                       (["--level", "0.5"], "one of the arguments --arm-dir --limits-json is required")):
-        capsys.readouterr()
-        assert run_cli(script.main, ["--out", str(tmp_path / "o"), *args]) == 2
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and err[0].endswith(f"error: {msg}"), err
+        line = cli_error(capsys, script.main, ["--out", str(tmp_path / "o"), *args])
+        assert line.endswith(f"error: {msg}"), line
     assert not (tmp_path / "o").exists()
 
 

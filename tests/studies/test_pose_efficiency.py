@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import cli_error
 from pkd_jax.arms.mtm import MTM_LIMITS
 from pkd_jax.core.sampling import grid_configurations, make_limits, sample_q, sample_u, within
 from pkd_jax.core.types import Samples
@@ -341,15 +342,12 @@ def test_config_rejects_impossible_settings(tmp_path, capsys, sweep):
     c = pe.PoseConfig(group="all", budgets=[64, 32], arms=["twin"], data_dir=tmp_path).validate()
     assert (c.group, c.budgets, c.arms, c.data_dir) == (None, (64, 32), ("twin",), str(tmp_path))
     assert pe.PoseConfig(group="3").validate().group == 3 and c.validate() == c
-    from pkd_jax.experiment.cli import run_cli
     script = sweep("pose_efficiency")
     for args, msg in ((["--draws", "50"], "--draws must be >= 100, got 50"),
                       (["--real-results", "MTML_1"], "--real-results 'MTML_1': expected ARM=FILE (e.g. "
                                                      "MTML_34863=results/real/MTML_34863/results.json)")):
-        capsys.readouterr()
-        assert run_cli(script.main, ["--out", str(tmp_path / "o"), *args]) == 2
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and err[0].endswith(f"error: {msg}"), err
+        line = cli_error(capsys, script.main, ["--out", str(tmp_path / "o"), *args])
+        assert line.endswith(f"error: {msg}"), line
     assert not (tmp_path / "o").exists()
 
 
