@@ -37,6 +37,7 @@ from pkd_jax.deploy.latency import (
     random_model_file,
 )
 from pkd_jax.experiment.cli import run_cli
+from pkd_jax.experiment.machine import cpu_name
 from pkd_jax.experiment.store import atomic_write_json, progress
 
 
@@ -62,13 +63,15 @@ def main(argv=None) -> dict:
     ensembles = random_ensembles(tmp, m, settings)
     qs, dqs, us = call_inputs(m, a.calls)
 
-    progress(f"timing {a.calls} single-sample calls per predictor on {platform.processor() or platform.machine()}, "
+    cpu = cpu_name()
+    progress(f"timing {a.calls} single-sample calls per predictor on {cpu}, "
              f"JAX {jax.default_backend()}")
     rows = latency_rows(m, ensembles, jx, qs, dqs, us, a.warmup)
     diff = max_command_difference(m, jx["command"], qs, dqs)
     res = {"rows": rows, "numpy_vs_jax_max_abs_diff_Nm": diff, "model": str(path) if a.model else "random init",
            "device": str(jax.devices()[0]), "backend": jax.default_backend(),
-           "machine": {"processor": platform.processor(), "machine": platform.machine(), "python": platform.python_version(),
+           "machine": {"cpu": cpu, "processor": platform.processor(), "machine": platform.machine(),
+                       "python": platform.python_version(),
                        "numpy": np.__version__, "jax": jax.__version__},
            "controller_defaulted": defaulted, "target_us": 50.0, "period_us": 1e6 * m.period}
     atomic_write_json(out / "latency.json", res)

@@ -21,10 +21,11 @@ from pkd_jax.arms.mtm import ARMS, MTM_LIMITS
 from pkd_jax.arms.registry import load_named
 from pkd_jax.core.sampling import sample_q, sample_u
 from pkd_jax.core.types import Samples
+from pkd_jax.experiment.results import parse_arm_files
 from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
 from pkd_jax.studies.twin import calibration as cal
 from pkd_jax.studies.twin import replay as rpl
-from pkd_jax.studies.twin.study import TwinConfig, check_arms, parse_real_results
+from pkd_jax.studies.twin.study import TwinConfig, check_arms
 from pkd_jax.teacher.mlse4pol import identify, ptm_predict
 
 SCRIPT = REPO / "sweeps" / "twin.py"
@@ -281,7 +282,7 @@ def test_config_rejects_impossible_settings(capsys, sweep):
     c = TwinConfig(data="D", arm="MTML_1", real_results={"MTML_1": "r.json"}).validate()
     assert (c.data, c.arm, c.sim, c.real_results) == (Path("D"), ("MTML_1",), ARMS, ("MTML_1=r.json",))
     assert TwinConfig(data="D", leave_out="A").validate().sim == ("twin",)
-    assert parse_real_results(c.real_results) == {"MTML_1": Path("r.json")}
+    assert parse_arm_files(c.real_results) == {"MTML_1": Path("r.json")}
     assert check_arms(TwinConfig(data="D", leave_out="MTML_2").validate(), ["MTMR_3", "MTML_2", "MTML_4"]) == (
         ["MTMR_3", "MTML_4"], "MTML_4")                       # the pattern arm: the first MTML the derivation uses
 

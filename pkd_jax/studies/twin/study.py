@@ -119,18 +119,12 @@ class TwinConfig(NamedTuple):
         rr = self.real_results
         items = tuple(f"{k}={v}" for k, v in rr.items()) if isinstance(rr, Mapping) else _names(rr)
         c = self._replace(data=Path(self.data), arm=_names(self.arm), leave_out=leave_out, sim=sim, real_results=items)
-        parse_real_results(c.real_results)
+        parse_arm_files(c.real_results)
         require(not (c.leave_out and c.pattern_arm == c.leave_out),
                 f"--pattern-arm {c.pattern_arm!r} is the left-out arm; the derivation must not read it")
         if c.arm:
             check_arms(c, list(c.arm))
         return c
-
-
-def parse_real_results(items) -> dict:
-    """``ARM=FILE`` items -> {ARM: Path} (:func:`pkd_jax.experiment.results.parse_arm_files`:
-    ValueError naming a malformed or repeated item)."""
-    return parse_arm_files(items)
 
 
 def load_real_results(paths: dict) -> dict:
@@ -158,7 +152,7 @@ def check_arms(cfg: TwinConfig, names: list) -> tuple[list, str]:
     pattern = cfg.pattern_arm or next((n for n in derive_from if n.upper().startswith("MTML")), derive_from[0])
     if pattern not in names:
         raise ValueError(f"--pattern-arm {pattern!r} is not among the measured arms {names}")
-    bad = [n for n in parse_real_results(cfg.real_results) if n not in names]
+    bad = [n for n in parse_arm_files(cfg.real_results) if n not in names]
     if bad:
         raise ValueError(f"--real-results {bad[0]!r} is not among the measured arms {names}")
     return derive_from, pattern
@@ -232,7 +226,7 @@ def compute(cfg: TwinConfig, out: Path, argv=None) -> dict:
     t0 = time.time()
     dirs = cal.real_arm_dirs(cfg.data, cfg.arm)
     derive_from, pattern = check_arms(cfg, [p.name for p in dirs])
-    refs = load_real_results(parse_real_results(cfg.real_results))
+    refs = load_real_results(parse_arm_files(cfg.real_results))
     arms, real = measure_real_arms(dirs)
     compared = [cfg.leave_out] if cfg.leave_out else list(arms)
     unused = sorted(set(refs) - set(compared))
@@ -385,5 +379,5 @@ def run(cfg: TwinConfig, out: str | Path, *, recompute: bool = False, argv=None)
     return results
 
 
-__all__ = ["QUANTITIES", "TwinConfig", "check_arms", "compute", "load_real_results", "parse_real_results", "report",
+__all__ = ["QUANTITIES", "TwinConfig", "check_arms", "compute", "load_real_results", "report",
            "roles", "run"]
