@@ -80,7 +80,4 @@ def sim_sets(arm: sim.SimArm, noise: sim.NoiseLevels, key: jax.Array, idx, u, n_
 
 
 
-measure_poses = sim.measure_poses
-"""A pose set measured (:func:`pkd_jax.arms.sim.measure_poses`, named here beside the grid)."""
-
-__all__ = ["SimSets", "grid_pattern", "measure_poses", "sim_sets"]
+__all__ = ["SimSets", "grid_pattern", "sim_sets"]

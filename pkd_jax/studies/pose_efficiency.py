@@ -71,8 +71,9 @@ import jax.numpy as jnp
 import numpy as np
 from matplotlib.figure import Figure
 
-from pkd_jax.arms.recorded_grid import grid_pattern, measure_poses, sim_sets
+from pkd_jax.arms.recorded_grid import grid_pattern, sim_sets
 from pkd_jax.arms.registry import load_named
+from pkd_jax.arms.sim import measure_poses
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.samples import concat, pad, repeat
 from pkd_jax.core.samples import rows as rows_of
