@@ -6,7 +6,11 @@
 #   real   the real-arm study with --beyond, 10 seeds, on MTML_34863
 #   pose   the fair pose-efficiency study on the twin (distinct rows, 5 replicates, both teachers), if time is left
 #
-#   OUT=/some/folder DATA=folder-of-arm-folders [WHL=.whl] [BUDGET=540] bash sweeps/gpu_job.sh
+#   OUT=/some/folder DATA=folder-of-arm-folders [WHL=.whl] [BUDGET=540] [STEPS="main bench real pose"] \
+#     [POSE_ARMS="twin"] [POSE_POLICIES="grid random spacefill planned"] [PREV=folder] bash sweeps/gpu_job.sh
+#
+# STEPS names the steps to run (in the order above). PREV: a folder holding an earlier call's
+# pose/ cells (unpacked all.tgz), copied in first so that its cells are reused, not recomputed.
 #
 # Expects carried wheels in $WHL (default .whl/): mujoco, mujoco-core, mujoco-mjx, glfw, pyopengl,
 # trimesh, absl-py, etils and its epath deps; $WHL/mpl/ matplotlib and its pure deps, installed
@@ -16,6 +20,7 @@
 # programs are cached on disk (JAX's persistent cache), so cells of one shape compile once.
 set -u
 : "${OUT:?set OUT}" "${DATA:=../shared/data/dfnn4gcc}" "${WHL:=.whl}" "${BUDGET:=540}"
+: "${STEPS:=main bench real pose}" "${POSE_ARMS:=twin}" "${POSE_POLICIES:=grid random spacefill planned}"
 T0=$(date +%s)
 SITE=/tmp/site
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target "$SITE" "$WHL"/*.whl || exit 1
@@ -35,6 +40,7 @@ mkdir -p "$RUN"
 
 step() {  # name, seconds (capped by what is left of BUDGET), command...
   local name=$1 limit=$2; shift 2
+  case " $STEPS " in *" $name "*) ;; *) return ;; esac
   local left=$(( BUDGET - ($(date +%s) - T0) ))
   [ "$left" -lt "$limit" ] && limit=$left
   if [ "$limit" -lt 20 ]; then echo "$name skipped: ${left}s left" | tee -a "$OUT/steps.txt"; return; fi
@@ -46,7 +52,9 @@ step main 150 python3 sweeps/data_efficiency.py --out "$RUN/sim"
 step bench 90 python3 sweeps/benchmark.py --out "$RUN/bench" --seeds 10 --sizes 10 100 1000 \
   --max-epochs 500 --batches 30000 1000000
 step real 150 python3 sweeps/real_arm.py --arm-dir "$DATA/MTML_34863" --out "$RUN/real" --beyond --seeds 10
+[ -n "${PREV:-}" ] && [ -d "$PREV/pose" ] && cp -r "$PREV/pose" "$RUN/"
+# shellcheck disable=SC2086  # the arm and policy lists are word-split on purpose
 step pose 600 python3 sweeps/pose_efficiency.py --out "$RUN/pose" --data-dir "$DATA" --group all \
-  --arms twin --budgets 32 128 512 --policies grid random spacefill planned --teachers json rows --replicates 5
+  --arms $POSE_ARMS --budgets 32 128 512 --policies $POSE_POLICIES --teachers json rows --replicates 5
 # the pose study's members files hold only test predictions (its intervals need them); other .npz stay behind
 (cd "$RUN" && find . -type f \( -not -name '*.npz' -o -path './pose/*' \) | tar czf "$OUT/all.tgz" -T -)
