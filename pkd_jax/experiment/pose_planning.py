@@ -1,45 +1,35 @@
-"""Which poses to record next on an arm: a batch of K configurations inside the joint limits,
-each with the direction to approach it from, in a short visiting order.
+"""The pieces of a pose plan: candidate poses inside the joint limits, the members' and the
+teacher's torques at them, space-filling designs, the teacher's identification design, and a
+short visiting path that approaches every pose from its chosen directions. The criterion that
+chooses among the candidates with an ensemble is :mod:`pkd_jax.experiment.acquisition`.
 
-Two criteria, one per situation:
-
-- **An ensemble exists** (:func:`ensemble_spread_fn`): score every candidate pose by the
-  ensemble's predictive spread (:mod:`pkd_jax.experiment.uncertainty`, member disagreement
-  plus the student–teacher gap), per joint and per approach direction. Per joint the plan
-  approaches from the direction (u = 1 positive, 0 negative, paper eq. 5) whose spread is the
-  larger: the net of that direction is the one the recording teaches (:func:`pose_scores`).
-  :func:`greedy_batch` takes the candidate of largest score, then multiplies every other
-  candidate's score by 1 - exp(-d^2 / (2 l^2)), d the distance to the nearest pose already
-  recorded or already chosen, in joint coordinates scaled by each joint's range (so 1 is a
-  joint's whole travel), l = :data:`LENGTH_SCALE`; recorded poses penalise from the start.
-  A batch is therefore never K copies of the one region the ensemble is least sure about.
-  Each joint's spread is weighted by :func:`torque_weight`, 1 / RMS of the physical teacher's
-  torque over the candidates, so that joints count as in the RRMSE. :func:`plan_next` is this
-  criterion on given candidates (directions chosen, or fixed for the rows of a recording): the
-  one planner of the pose-efficiency study (:mod:`pkd_jax.studies.pose_efficiency`) and of the
-  shipped tool (:mod:`pkd_jax.studies.plan_poses`, ``sweeps/plan_poses.py``).
-- **Teacher only** (no ensemble yet, :func:`d_optimal`): a greedy D-optimal design on the
+- **Candidates** come from :func:`candidate_pool` (uniform inside the box and the coupling
+  limit, :func:`pkd_jax.core.sampling.sample_q`) or from the caller (a recording's rows).
+- **Torques**: :func:`member_predictions` (every member of an ensemble, paper eq. 5 picking
+  each joint's net by its direction u), :func:`teacher_predictions` and the per-joint weight
+  :func:`torque_weight` (1 / RMS of the teacher's torque, so that joints count as in the RRMSE).
+- **Space filling** (no model): :func:`space_filling`, greedy k-centre over a pool of recorded
+  rows or a scrambled Sobol sequence inside the limits; every prefix of its order is itself
+  spread out, so the designs of several budgets are nested.
+- **Teacher identification** (:func:`d_optimal`): a greedy D-optimal design on the
   identification regressor of the physical teacher (eq. 20: g dpsi/dq and the per-joint,
-  per-direction polynomial terms, as :func:`pkd_jax.teacher.mlse4pol.identify` stacks them).
-  Each step adds the candidate whose rows raise log det of the information matrix the most;
+  per-direction polynomial terms, as :func:`pkd_jax.teacher.mlse4pol.identify` stacks them):
+  each step adds the candidate whose rows raise log det of the information matrix the most;
   per joint its direction is the one whose row has the larger leverage. The information
   matrix starts at ridge * I (plus the rows of poses already recorded), its columns scaled to
-  unit RMS over the candidate pool so that the ridge is relative.
+  unit RMS over the candidate pool so that the ridge is relative. It serves a user who wants
+  the teacher's parameters from few rows; the planner does not use it.
+- **The path**: :func:`visit_order` puts a batch in a short open path from a start pose
+  (nearest neighbour, then 2-opt; Euclidean distance in radians); :func:`approach_path` adds
+  before every pose a waypoint :data:`APPROACH` rad back along each joint's chosen direction,
+  so that the straight move into the pose moves every joint in that direction, and reports the
+  directions the path produces (:func:`path_directions`) and its length with the extra travel.
+- **Outputs**: :func:`write_plan` and :func:`plot_plan` write the CSV (degrees) and the figure.
 
-Without any model, :func:`space_filling` spreads rows over the joint space: greedy k-centre
-over a pool of recorded rows, or a scrambled Sobol sequence inside the limits; every prefix of
-its order is itself spread out, so the designs of several budgets are nested.
-
-Candidates come from :func:`candidate_pool` (uniform inside the box and the coupling limit,
-:func:`pkd_jax.core.sampling.sample_q`) or from the caller (a grid). :func:`visit_order` puts
-the batch in a short open path from a start pose (nearest neighbour, then 2-opt; Euclidean
-distance in radians). :func:`plan_poses` runs it all (a pool drawn inside the limits, then
-:func:`plan_next` or, without an ensemble, the D-optimal start); :func:`write_plan` and :func:`plot_plan`
-write the CSV (degrees) and the figure. Arrays in, arrays out; host numpy in float64.
+Arrays in, arrays out; host numpy in float64.
 """
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from types import SimpleNamespace
 from typing import NamedTuple
@@ -54,29 +44,26 @@ from scipy.spatial import cKDTree
 from scipy.stats import qmc
 
 from pkd_jax.core.jaxutil import CompileCache
-from pkd_jax.core.sampling import check_within, sample_q, within
+from pkd_jax.core.sampling import sample_q, within
 from pkd_jax.core.types import JointLimits
 from pkd_jax.experiment.results import predict_runs
 from pkd_jax.experiment.store import atomic_write_csv
-from pkd_jax.experiment.uncertainty import GAP_WEIGHT, ensemble_spread
 from pkd_jax.recordings.dfnn4gcc import CONFIG_NAME, read_limits_config
-from pkd_jax.teacher.mlse4pol import DEGREE, gravity_regressor, psi_mtm, ptm_both, ptm_predict
+from pkd_jax.teacher.mlse4pol import DEGREE, gravity_regressor, psi_mtm, ptm_predict
 
-LENGTH_SCALE = 0.2
-"""Length l of the distance penalty, in range-normalised joint coordinates (a fifth of each
-joint's travel): a candidate at distance l from a chosen or recorded pose keeps 39 % of its
-score, one at 2 l keeps 86 %."""
 RIDGE = 1e-6
 """Ridge of the D-optimal information matrix (its columns have unit RMS over the pool)."""
 N_POOL = 4000
 """Default number of candidate poses drawn inside the limits."""
+APPROACH = 0.05
+"""Radians each joint travels in its chosen direction on the way into a pose (about 3 degrees,
+more than the dVRK MTM's backlash; :func:`approach_path`)."""
 SAME_TOL = 0.05
 """Rows of a pool within this many radians in every joint are one configuration
 (:func:`space_filling`): a recorded grid pose visited twice differs by less than 0.02 rad, two
 grid levels by far more."""
 
 _gravity_jit = jax.jit(gravity_regressor, static_argnums=1)
-_ptm_both_jit = jax.jit(ptm_both, static_argnums=2)
 _ptm_predict_jit = jax.jit(ptm_predict, static_argnums=3)
 _POOL_DRAWS = CompileCache(maxsize=4)
 
@@ -123,48 +110,7 @@ def normalise(q, limits: JointLimits) -> np.ndarray:
     return (np.asarray(q, np.float64) - limits.lower) / (limits.upper - limits.lower)
 
 
-# ------------------------------------------------------------------ ensemble criterion
-def direction_spreads(pos, neg, ptm_pos=None, ptm_neg=None, gap_weight: float = GAP_WEIGHT) -> np.ndarray:
-    """(Nc, n, 2) spread per pose, joint and direction, index 0 = negative (u = 0), 1 = positive.
-
-    ``pos``, ``neg`` (M, Nc, n): the members' tau+ / tau- at the candidates; ``ptm_pos``,
-    ``ptm_neg`` (Nc, n): the teacher's, for the gap term (both or neither)
-    (:func:`pkd_jax.experiment.uncertainty.ensemble_spread`).
-    """
-    if (ptm_pos is None) != (ptm_neg is None):
-        raise ValueError("direction_spreads: give both ptm_pos and ptm_neg, or neither")
-    _, s_pos = ensemble_spread(pos, ptm_pos, gap_weight)
-    _, s_neg = ensemble_spread(neg, ptm_neg, gap_weight)
-    if s_pos.shape != s_neg.shape:
-        raise ValueError(f"direction_spreads: pos gives {s_pos.shape}, neg {s_neg.shape}")
-    return np.stack([s_neg, s_pos], axis=-1)
-
-
-def pose_scores(spreads, reduce: str = "max", weight=None) -> tuple[np.ndarray, np.ndarray]:
-    """(score (Nc,), u (Nc, n)) from per-direction spreads (Nc, n, 2) (:func:`direction_spreads`).
-
-    Per joint u = the direction of the larger spread (positive on a tie) and that spread,
-    times ``weight`` (n,) (e.g. 1 / RMS torque per joint, so that joints of small torques
-    count as much as in the RRMSE, or calibrated scale / RMS torque); ``reduce`` over joints:
-    "max" (the worst joint decides) or "mean".
-    """
-    s = np.asarray(spreads, np.float64)
-    if s.ndim != 3 or s.shape[-1] != 2:
-        raise ValueError(f"pose_scores: spreads must have shape (Nc, n, 2), got {s.shape}")
-    if not np.all(np.isfinite(s)) or np.any(s < 0):
-        raise ValueError("pose_scores: spreads must be finite and >= 0")
-    if reduce not in ("max", "mean"):
-        raise ValueError(f"pose_scores: reduce must be 'max' or 'mean', got {reduce!r}")
-    u = (s[..., 1] >= s[..., 0]).astype(np.float64)
-    per = s.max(-1)
-    if weight is not None:
-        w = np.asarray(weight, np.float64)
-        if w.shape != (s.shape[1],) or not np.all(np.isfinite(w)) or np.any(w < 0):
-            raise ValueError(f"pose_scores: weight must be ({s.shape[1]},) finite and >= 0, got {w.shape}")
-        per = per * w
-    return (per.max(-1) if reduce == "max" else per.mean(-1)), u
-
-
+# ------------------------------------------------------------------ ensemble and teacher
 def member_predictions(params, stats, revolute, q, u, base=None, psi=psi_mtm) -> np.ndarray:
     """(M, N, n) every member's tau(q, u) in N*m, float64: ``params`` / ``stats`` with a
     leading member axis (a vmapped TrainResult's, or a loaded model file's
@@ -185,35 +131,6 @@ def teacher_predictions(theta, q, u, psi=psi_mtm) -> np.ndarray:
     return np.asarray(_ptm_predict_jit(theta, qj, uj, psi), np.float64)
 
 
-def ensemble_spread_fn(params, stats, revolute, teacher=None, base=None, gap_weight: float = GAP_WEIGHT,
-                       psi=psi_mtm) -> Callable[..., np.ndarray]:
-    """``spread_fn(q) -> (Nc, n, 2)`` of an ensemble (:func:`member_predictions`; M >= 2
-    members, or one member with a ``teacher``) for :func:`plan_next` / :func:`plan_poses`;
-    ``spread_fn(q, u) -> (Nc, n)``: the spread at the given directions only (rows whose
-    direction is fixed, e.g. a recording's), the members and the teacher evaluated at (q, u).
-
-    ``teacher`` (PTMParams or None): the physical teacher of the gap term; ``base``: a residual
-    student's PTM base, added to every member.
-    """
-
-    def spread_fn(q, u=None) -> np.ndarray:
-        q = np.asarray(q, np.float64)
-        if u is not None:
-            preds = member_predictions(params, stats, revolute, q, u, base, psi)
-            t = None if teacher is None else teacher_predictions(teacher, q, u, psi)
-            return ensemble_spread(preds, t, gap_weight)[1]
-        one, zero = np.ones_like(q), np.zeros_like(q)
-        pos = member_predictions(params, stats, revolute, q, one, base, psi)
-        neg = member_predictions(params, stats, revolute, q, zero, base, psi)
-        tp = tn = None
-        if teacher is not None:
-            qj = jnp.asarray(q, jnp.float32)
-            tp, tn = (np.asarray(t, np.float64) for t in _ptm_both_jit(teacher, qj, psi))
-        return direction_spreads(pos, neg, tp, tn, gap_weight)
-
-    return spread_fn
-
-
 def torque_weight(theta, q, u, psi=psi_mtm) -> np.ndarray:
     """(n,) the per-joint weight of a spread: 1 / RMS over the rows (q, u) of the physical
     teacher ``theta``'s torque (:func:`teacher_predictions`), so that a joint's spread counts
@@ -221,42 +138,6 @@ def torque_weight(theta, q, u, psi=psi_mtm) -> np.ndarray:
     :func:`pkd_jax.core.metrics.rrmse`)."""
     t = teacher_predictions(theta, q, u, psi)
     return 1.0 / np.maximum(np.sqrt((t ** 2).mean(0)), 1e-12)
-
-
-def greedy_batch(cand, score, k: int, limits: JointLimits, recorded=None,
-                 length_scale: float = LENGTH_SCALE) -> tuple[np.ndarray, np.ndarray]:
-    """(index (k,), penalised score at the pick (k,)): k distinct candidates, greedily.
-
-    ``cand`` (Nc, n) radians, ``score`` (Nc,) >= 0, ``recorded`` (N0, n) poses already
-    measured. Step i takes the candidate of the largest score x (1 - exp(-d^2 / (2 l^2))),
-    d its distance to the nearest recorded or already chosen pose in range-normalised
-    coordinates (:func:`normalise`), l = ``length_scale``.
-    """
-    c = _q2(cand, "cand", limits.lower.size)
-    sc = np.asarray(score, np.float64)
-    if sc.shape != (len(c),):
-        raise ValueError(f"greedy_batch: score must have shape ({len(c)},), got {sc.shape}")
-    if not np.all(np.isfinite(sc)) or np.any(sc < 0):
-        raise ValueError("greedy_batch: score must be finite and >= 0")
-    if not 1 <= k <= len(c):
-        raise ValueError(f"greedy_batch: k must be in [1, {len(c)}] (the candidates), got {k}")
-    if not length_scale > 0:
-        raise ValueError(f"greedy_batch: length_scale must be > 0, got {length_scale}")
-    z = normalise(c, limits)
-    d2 = np.full(len(c), np.inf)
-    if recorded is not None:
-        r = _q2(recorded, "recorded", limits.lower.size)
-        if len(r):
-            d2 = cKDTree(normalise(r, limits)).query(z, k=1)[0] ** 2
-    taken = np.zeros(len(c), bool)
-    idx, got = np.empty(k, np.int64), np.empty(k)
-    for i in range(k):
-        pen = sc * -np.expm1(-d2 / (2.0 * length_scale ** 2))
-        pen[taken] = -np.inf
-        j = int(np.argmax(pen))
-        idx[i], got[i], taken[j] = j, pen[j], True
-        d2 = np.minimum(d2, ((z - z[j]) ** 2).sum(-1))
-    return idx, got
 
 
 # ---------------------------------------------------------------- teacher criterion
@@ -583,127 +464,78 @@ def visit_order(q, start=None, limits: JointLimits | None = None) -> np.ndarray:
     return np.asarray(best[1][1:], np.int64) - 1
 
 
-# ----------------------------------------------------------------------------- the plan
-class Plan(NamedTuple):
-    """K poses to record, in visiting order (:func:`plan_poses`, :func:`plan_next`; in pick
-    order where :func:`plan_next` was asked for no path)."""
+class Visit(NamedTuple):
+    """A batch on its path (:func:`approach_path`), in visiting order."""
 
-    q: np.ndarray          # (K, n) radians
-    u: np.ndarray          # (K, n) direction to approach each joint from, 1 positive / 0 negative
-    score: np.ndarray      # (K,) "ensemble-spread": the pose's score (pose_scores); "d-optimal": its log-det gain
-    criterion: str         # "ensemble-spread" or "d-optimal"
-    log_det: np.ndarray    # "d-optimal": (K + 1,) log det before and after each pick (pick order); else empty
-    path_length: float     # radians, start -> the poses in order
-    start: np.ndarray      # (n,) the start pose of the path
-    pool_size: int         # candidates considered
-    index: np.ndarray | None = None   # (K,) each pose's row of the candidates
-    score_max: float | None = None    # the largest score over the candidates ("d-optimal": the first pick's gain)
+    q: np.ndarray          # (K, n) the poses, radians
+    u: np.ndarray          # (K, n) the directions the path produces at each pose
+    approach: np.ndarray   # (K, n) the waypoint just before each pose
+    order: np.ndarray      # (K,) each pose's row of the given batch
+    path_length: float     # radians: start -> approach 1 -> pose 1 -> approach 2 -> ...
+    extra_travel: float    # radians of that length the approach waypoints add to the plain path
+    start: np.ndarray      # (n,)
 
 
-def _weight_at(weight, cand: np.ndarray, u: np.ndarray, n: int) -> np.ndarray | None:
-    """``weight`` as an (n,) array: None, an array, or a rule ``weight(q, u) -> (n,)`` (e.g.
-    :func:`torque_weight` of a teacher) evaluated on the candidates as they would be recorded."""
-    if weight is None:
-        return None
-    w = np.asarray(weight(cand, u) if callable(weight) else weight, np.float64)
-    if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ValueError(f"plan_next: the joint weight must be ({n},) finite and >= 0, got shape {w.shape}")
-    return w
+def path_directions(waypoints, at, fallback) -> np.ndarray:
+    """(K, n) the direction (1 positive, 0 negative) in which each joint last moved before
+    reaching the waypoints ``at`` (K,) of the path ``waypoints`` (P, n); a joint that has not
+    moved yet keeps ``fallback`` (K, n)."""
+    w = _q2(waypoints, "waypoints")
+    step = np.diff(w, axis=0)
+    last = np.full(w.shape[1], np.nan)
+    out = np.asarray(fallback, np.float64).copy()
+    at = np.asarray(at, np.int64)
+    seen = {int(p): i for i, p in enumerate(at)}
+    for p in range(1, len(w)):
+        moved = np.abs(step[p - 1]) > 1e-12
+        last[moved] = (step[p - 1][moved] > 0).astype(np.float64)
+        if p in seen:
+            i = seen[p]
+            out[i] = np.where(np.isnan(last), out[i], last)
+    return out
 
 
-def plan_next(cand, k: int, limits: JointLimits, spread_fn: Callable, recorded=None, cand_u=None, weight=None,
-              reduce: str = "max", length_scale: float = LENGTH_SCALE, start=None, visit: bool = True) -> Plan:
-    """The next k poses among the candidates ``cand`` (Nc, n, radians) by an ensemble's spread.
-
-    Directions chosen (``cand_u`` None): ``spread_fn(cand) -> (Nc, n, 2)``
-    (:func:`ensemble_spread_fn`), per joint the direction of the larger spread
-    (:func:`pose_scores`). Directions fixed (``cand_u`` (Nc, n), the rows of a recording):
-    ``spread_fn(cand, cand_u) -> (Nc, n)``, the spread at those directions. Per joint the spread
-    is multiplied by ``weight``: None, an (n,) array, or a rule ``weight(q, u) -> (n,)``
-    evaluated on the candidates with their directions (u = 1 where the plan chooses them), e.g.
-    ``lambda q, u: torque_weight(theta, q, u)`` (1 / RMS teacher torque, the pose-efficiency
-    study's rule); ``reduce`` over joints ("max" or "mean"). :func:`greedy_batch` then picks
-    k candidates spread out from each other and from the ``recorded`` poses (N0, n).
-
-    The candidates are taken as given (:func:`plan_poses` draws, checks and de-duplicates a
-    pool). ``visit``: the batch in :func:`visit_order` from ``start`` (default: the zero pose
-    clipped into the limits); False: in pick order (the order of the greedy choice).
-    """
-    c = _q2(cand, "cand", limits.lower.size)
-    n = c.shape[1]
-    if cand_u is None:
-        sp = np.asarray(spread_fn(c), np.float64)
-        if sp.shape != (len(c), n, 2):
-            raise ValueError(f"plan_next: spread_fn returned shape {sp.shape}, want ({len(c)}, {n}, 2)")
-        raw, u_all = pose_scores(sp, reduce, _weight_at(weight, c, np.ones_like(c), n))
-    else:
-        u_all = _u2(cand_u, c.shape, "cand_u")
-        sp = np.asarray(spread_fn(c, u_all), np.float64)
-        if sp.shape != c.shape:
-            raise ValueError(f"plan_next: spread_fn(cand, cand_u) returned shape {sp.shape}, want {c.shape}")
-        if not np.all(np.isfinite(sp)) or np.any(sp < 0):
-            raise ValueError("plan_next: spreads must be finite and >= 0")
-        if reduce not in ("max", "mean"):
-            raise ValueError(f"plan_next: reduce must be 'max' or 'mean', got {reduce!r}")
-        w = _weight_at(weight, c, u_all, n)
-        per = sp if w is None else sp * w
-        raw = per.max(-1) if reduce == "max" else per.mean(-1)
-    idx, _ = greedy_batch(c, raw, k, limits, recorded, length_scale)
-    q, u, score = c[idx], u_all[idx], raw[idx]
-    s = _start(start, limits, n)
-    order = visit_order(q, s) if visit else np.arange(len(idx))
-    return Plan(q[order], u[order], score[order], "ensemble-spread", np.zeros(0), path_length(q, order, s), s, len(c),
-                idx[order], float(raw.max()))
-
-
-def plan_poses(limits: JointLimits, k: int, spread_fn: Callable | None = None, recorded=None, recorded_u=None,
-               pool=None, n_pool: int = N_POOL, seed: int = 0, start=None, length_scale: float = LENGTH_SCALE,
-               reduce: str = "max", weight=None, ridge: float = RIDGE, psi=psi_mtm) -> Plan:
-    """Plan the next k poses inside ``limits``.
-
-    ``spread_fn(q (Nc, n)) -> (Nc, n, 2)`` (:func:`ensemble_spread_fn`): the ensemble
-    criterion (:func:`plan_next` with ``reduce`` / ``weight``, an (n,) array or a rule
-    ``weight(q, u)``); None: the teacher-only D-optimal start (:func:`d_optimal` with ``ridge``
-    and basis ``psi``). ``recorded`` (N0, n) / ``recorded_u`` (N0, n): poses already measured
-    (both directions of each when ``recorded_u`` is None). ``pool`` (Nc, n) the candidates
-    (every row inside the limits; duplicates dropped), else ``n_pool`` drawn with ``seed``
-    (:func:`candidate_pool`). The batch is put in :func:`visit_order` from ``start``.
-    """
-    n = limits.lower.size
-    if isinstance(k, bool) or int(k) != k or k < 1:
-        raise ValueError(f"plan_poses: k must be an integer >= 1, got {k}")
-    k = int(k)
-    if pool is None:
-        cand = candidate_pool(limits, n_pool, seed)
-    else:
-        cand = _q2(pool, "pool", n)
-        check_within(cand, limits, "plan_poses: pool")
-        _, first = np.unique(cand, axis=0, return_index=True)
-        cand = cand[np.sort(first)]
-    if len(cand) < k:
-        raise ValueError(f"plan_poses: the pool has {len(cand)} distinct poses, fewer than k = {k}")
-    rec = None if recorded is None else _q2(recorded, "recorded", n)
-    if spread_fn is not None:
-        return plan_next(cand, k, limits, spread_fn, rec, weight=weight, reduce=reduce, length_scale=length_scale,
-                         start=start)
-    des = d_optimal(cand, k, rec, recorded_u, ridge, psi)
-    gain = np.diff(des.log_det)
-    q = cand[des.index]
-    s = _start(start, limits, n)
-    order = visit_order(q, s)
-    return Plan(q[order], des.u[order], gain[order], "d-optimal", des.log_det, path_length(q, order, s), s, len(cand),
-                des.index[order], float(gain[0]))
+def approach_path(q, u, limits: JointLimits, start=None, delta: float = APPROACH) -> Visit:
+    """The poses q (K, n) in :func:`visit_order` from ``start``, each preceded by the waypoint
+    q - delta (2 u - 1): the straight move into the pose moves joint j up where u_j = 1 and down
+    where u_j = 0. A waypoint is clipped into the joint box; where it leaves the coupling
+    limit, its coupled joints stay at the pose's values (they do not move on the way in). The
+    directions reported are those the path produces (:func:`path_directions`): the chosen ones
+    wherever a joint moves into the pose."""
+    q = _q2(q, "q", limits.lower.size)
+    u = _u2(u, q.shape, "u")
+    if not delta > 0:
+        raise ValueError(f"approach_path: delta must be > 0, got {delta}")
+    s = _start(start, limits, q.shape[1])
+    order = visit_order(q, s, limits)
+    qo, uo = q[order], u[order]
+    a = np.clip(qo - delta * (2.0 * uo - 1.0), limits.lower, limits.upper)
+    if limits.coupling is not None and len(a):
+        out = ~within(a, limits)
+        cj = list(limits.coupling)
+        a[np.ix_(out, cj)] = qo[np.ix_(out, cj)]
+    pts = np.vstack([s, np.stack([a, qo], 1).reshape(-1, q.shape[1])]) if len(q) else s[None]
+    produced = path_directions(pts, 2 + 2 * np.arange(len(q)), uo)
+    length = path_length(pts)
+    return Visit(qo, produced, a, order, length, length - path_length(qo, start=s), s)
 
 
 # ------------------------------------------------------------------------------ outputs
-def write_plan(path_csv: str | Path, q, u, comment: str | None = None) -> Path:
-    """CSV of the plan in visiting order: header q1_deg..qn_deg, u1..un; angles in DEGREES
-    (4 decimals), u as 0 / 1. ``comment`` becomes a first line ``# ...``. Atomic."""
+def write_plan(path_csv: str | Path, q, u, comment: str | None = None, approach=None) -> Path:
+    """CSV of the plan in visiting order: header q1_deg..qn_deg, u1..un (and, given
+    ``approach`` (K, n), the waypoints a1_deg..an_deg to pass just before each pose); angles in
+    DEGREES (4 decimals), u as 0 / 1. ``comment`` becomes a first line ``# ...``. Atomic."""
     q = _q2(q, "q")
     u = _u2(u, q.shape, "u")
     n = q.shape[1]
+    a = None if approach is None else _q2(approach, "approach", n)
+    if a is not None and a.shape != q.shape:
+        raise ValueError(f"write_plan: approach must have shape {q.shape}, got {a.shape}")
     header = [f"q{j + 1}_deg" for j in range(n)] + [f"u{j + 1}" for j in range(n)]
-    rows = [header] + [[f"{x:.4f}" for x in np.degrees(qi)] + [str(int(x)) for x in ui] for qi, ui in zip(q, u)]
+    header += [] if a is None else [f"a{j + 1}_deg" for j in range(n)]
+    rows = [header] + [[f"{x:.4f}" for x in np.degrees(qi)] + [str(int(x)) for x in ui]
+                       + ([] if a is None else [f"{x:.4f}" for x in np.degrees(a[i])])
+                       for i, (qi, ui) in enumerate(zip(q, u))]
     return atomic_write_csv(path_csv, rows, comment)
 
 
@@ -759,9 +591,7 @@ def plot_plan(png: str | Path, q_recorded, q_planned, limits: JointLimits, title
     return Path(png)
 
 
-__all__ = ["CONFIG_NAME", "Design", "Fill", "LENGTH_SCALE", "N_POOL", "Plan", "RIDGE", "SAME_TOL", "candidate_pool",
-           "d_optimal",
-           "direction_spreads", "ensemble_spread_fn", "greedy_batch", "identification_rows", "member_predictions",
-           "teacher_predictions",
-           "information_log_det", "limits_from_config", "normalise", "path_length", "plan_next", "plan_poses", "plot_plan",
-           "pose_scores", "space_filling", "torque_weight", "visit_order", "write_plan"]
+__all__ = ["APPROACH", "CONFIG_NAME", "Design", "Fill", "N_POOL", "RIDGE", "SAME_TOL", "Visit",
+           "approach_path", "candidate_pool", "d_optimal", "identification_rows", "information_log_det",
+           "limits_from_config", "member_predictions", "normalise", "path_directions", "path_length", "plot_plan",
+           "space_filling", "teacher_predictions", "torque_weight", "visit_order", "write_plan"]

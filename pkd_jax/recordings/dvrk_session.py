@@ -68,6 +68,11 @@ SPLIT_RULE = ("whole sweeps: within each (joint, direction), files in time order
               "-> session/valid, i % every == 4 -> session/select, the rest -> session/train")
 
 
+SECONDS_PER_POSE = 0.96
+"""Recording time per pose of the dVRK tool's own sessions: the shared MTMR_28002 session, 6718
+poses in 6447 s by its files' timestamps (10 readings after 0.5 s settling; docs/dvrk-session.md).
+The planners' and the pose-efficiency study's recording-time estimates use it."""
+
 class DvrkSession(NamedTuple):
     """One session of the dVRK tool: rows of all sweeps in collection-time order."""
 
@@ -419,6 +424,6 @@ def session_splits(session: DvrkSession, every: int = 5, samples: Samples | None
     return {name: Samples(*(np.asarray(a)[row_role == name] for a in s)) for name in SPLITS + ((TEST_SPLIT,) if test else ())}
 
 
-__all__ = ["CHECKS", "DRIFT_MAX_DEG", "DvrkSession", "Flag", "SPLITS", "SPLIT_RULE", "SessionReport", "TEST_SPLIT",
+__all__ = ["CHECKS", "DRIFT_MAX_DEG", "DvrkSession", "Flag", "SECONDS_PER_POSE", "SPLITS", "SPLIT_RULE", "SessionReport", "TEST_SPLIT",
            "TRACKING_MAX_DEG", "UNSTEADY_Z", "check_session", "exclude_flagged", "read_session",
            "session_splits", "thresholds"]

@@ -6,22 +6,28 @@
 
 Limits from the arm folder's ``dataCollection_config_customized.json`` (or the one given); the
 poses already recorded are the arm's training split ``uniform/N4``. ``model``: an exported
-ensemble (:mod:`pkd_jax.deploy.export`) whose members score every candidate by their spread
-plus the gap to the teacher (the model's PTM base, else the arm's ``gc-*.json``;
-:func:`pkd_jax.experiment.pose_planning.ensemble_spread_fn`), each joint weighted by 1 / RMS of
-that teacher's torque over the candidates (:func:`pkd_jax.experiment.pose_planning.torque_weight`),
-and :func:`pkd_jax.experiment.pose_planning.plan_next` picks the batch: the planner and the
-weight rule that the pose-efficiency study measures (:mod:`pkd_jax.studies.pose_efficiency`).
-Without a teacher the spread is unweighted; without a model, or with one member and no teacher,
-the plan is the teacher-only D-optimal start.
+ensemble (:mod:`pkd_jax.deploy.export`) whose members choose among the candidates by the
+integrated variance reduction over a uniform reference sample inside the limits, a quarter of
+the batch space-filling (:func:`pkd_jax.experiment.acquisition.next_rows`, the planner the
+pose-efficiency study measures, :mod:`pkd_jax.studies.pose_efficiency`): joints weighted by 1 /
+RMS of the teacher's torque (the model's PTM base, else the arm's ``gc-*.json``), the noise
+the ensemble's residual on the early-stopping rows of the arm's validation split. The study
+trains its members on bootstrap resamples of the rows; an exported ensemble's members differ
+by their seeds, so their covariance is the narrower one. Without a model every pose is
+space-filling: the candidate farthest from the recorded poses and those chosen. A model plans
+at most :data:`pkd_jax.experiment.acquisition.MAX_BATCH` poses: record them, retrain, plan again.
+
+The poses are visited in a short path from the home pose, each approached through a waypoint
+a few degrees back along its chosen directions (:func:`pkd_jax.experiment.pose_planning.approach_path`);
+the CSV's u are the directions that path produces.
 
 Where the arm has a validation split with enough selection rows, ``plan.json`` also holds the
 calibration report of the ensemble's band at ``level``
 (:func:`pkd_jax.experiment.uncertainty.calibration_report`): information on the model only, the
 plan does not use it (a calibrated band was measured no better than a constant one).
 
-Writes OUT/plan.csv (degrees, visiting order), OUT/plan.png and OUT/plan.json (settings, poses,
-weights, calibration, timing and CPU, provenance).
+Writes OUT/plan.csv (degrees, visiting order, approach waypoints), OUT/plan.png and OUT/plan.json
+(settings, poses, the acquisition's gains, the path, calibration, timing and CPU, provenance).
 """
 from __future__ import annotations
 
@@ -35,16 +41,18 @@ import numpy as np
 
 from pkd_jax.deploy.numpy_model import load_model
 from pkd_jax.experiment import pose_planning as pp
+from pkd_jax.experiment.acquisition import MAX_BATCH, next_rows
 from pkd_jax.experiment.cli import UserError
 from pkd_jax.experiment.config import Opt, check_positive, require
 from pkd_jax.experiment.machine import cpu_name
 from pkd_jax.experiment.store import atomic_write_json, progress, provenance
 from pkd_jax.experiment.uncertainty import GAP_WEIGHT, calibration_report, min_rows
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+from pkd_jax.recordings.dvrk_session import SECONDS_PER_POSE
 from pkd_jax.recordings.splits import pick_splits, validation_roles
 from pkd_jax.teacher.mlse4pol import PTMParams, from_dvrk_json, psi_mtm
 
-__all__ = ["Ensemble", "PlanConfig", "joint_weight_rule", "load_ensemble", "run"]
+__all__ = ["Ensemble", "PlanConfig", "load_ensemble", "run"]
 
 
 class PlanConfig(NamedTuple):
@@ -55,13 +63,12 @@ class PlanConfig(NamedTuple):
     arm_dir: str | None = None          # an <ARM>_<SN> folder: limits and the recorded uniform/N4
     limits_json: str | None = None      # a dVRK collection config: limits only, nothing recorded
     k: int = 20
-    model: str | None = None            # an exported ensemble (.npz); None: the teacher-only D-optimal start
+    model: str | None = None            # an exported ensemble (.npz); None: space-filling poses
     pool: int = pp.N_POOL
     seed: int = 0
-    length_scale: float = pp.LENGTH_SCALE
-    reduce: str = "max"
-    gap_weight: float = GAP_WEIGHT
+    gap_weight: float = GAP_WEIGHT      # the calibration report's band only
     level: float = 0.9
+    seconds_per_pose: float = SECONDS_PER_POSE
 
     OPTIONS = {
         "arm_dir": Opt("an <ARM>_<SN> folder of the DFNN4GCC layout (limits, recorded poses uniform/N4)"),
@@ -69,10 +76,9 @@ class PlanConfig(NamedTuple):
         "k": Opt("poses to plan"),
         "model": Opt("an exported ensemble model file (.npz) whose members score the poses"),
         "pool": Opt("candidate poses drawn inside the limits"),
-        "seed": Opt("seed of the candidate pool"),
-        "length_scale": Opt("distance penalty length, range-normalised joint units"),
-        "reduce": Opt("spread over joints: worst joint or mean", choices=("max", "mean")),
-        "gap_weight": Opt("weight of the squared student-teacher gap"),
+        "seed": Opt("seed of the candidate pool and of the reference poses"),
+        "gap_weight": Opt("weight of the squared student-teacher gap in the calibration report's band"),
+        "seconds_per_pose": Opt("recording time per pose for plan.json's estimate (the dVRK tool's sessions: 0.96 s)"),
         "level": Opt("coverage level of the calibration report (information in plan.json; the plan does not use it)"),
     }
 
@@ -91,10 +97,12 @@ class PlanConfig(NamedTuple):
             require(isinstance(v, (int, np.integer)) and not isinstance(v, bool), f"--{f} must be an integer, got {v!r}")
         check_positive(self, "k")
         require(self.pool >= self.k, f"--pool must be >= --k = {self.k}, got {self.pool}")
-        require(self.length_scale > 0, f"--length-scale must be > 0, got {self.length_scale}")
+        require(self.model is None or self.k <= MAX_BATCH,
+                f"--k must be at most {MAX_BATCH} with a --model (one trained ensemble plans one batch: record it, "
+                f"retrain, plan again), got {self.k}")
         require(self.gap_weight >= 0, f"--gap-weight must be >= 0, got {self.gap_weight}")
         require(0 < self.level < 1, f"--level must be in (0, 1), got {self.level}")
-        require(self.reduce in ("max", "mean"), f"--reduce must be 'max' or 'mean', got {self.reduce!r}")
+        require(self.seconds_per_pose > 0, f"--seconds-per-pose must be > 0, got {self.seconds_per_pose}")
         path = lambda p: None if p is None else str(p)
         return self._replace(arm_dir=path(self.arm_dir), limits_json=path(self.limits_json), model=path(self.model),
                              k=int(self.k), pool=int(self.pool), seed=int(self.seed))
@@ -133,15 +141,6 @@ def load_ensemble(path: str, n: int, arm_teacher=None) -> Ensemble:
     return Ensemble(params, stats, m.revolute, teacher, base, psi, info)
 
 
-def joint_weight_rule(ens: Ensemble):
-    """The per-joint weight rule of the spread, ``weight(q, u) -> (n,)``: 1 / RMS of the gap
-    teacher's torque (:func:`pkd_jax.experiment.pose_planning.torque_weight`, the rule of the
-    pose-efficiency study's planned policy); None (unweighted) without a teacher."""
-    if ens.teacher is None:
-        return None
-    return lambda q, u: pp.torque_weight(ens.teacher, q, u, ens.psi)
-
-
 def _calibration(arm, ens: Ensemble, level: float, gap_weight: float) -> dict | None:
     """The calibration report of the ensemble's band on the arm's validation split (scale from
     its selection rows, :func:`pkd_jax.recordings.splits.validation_roles`) and first test split;
@@ -170,67 +169,80 @@ def _calibration(arm, ens: Ensemble, level: float, gap_weight: float) -> dict | 
     return rep
 
 
+def _early_stopping_rows(arm):
+    """The even rows of the arm's validation split (the rows the noise is measured on), or None."""
+    try:
+        valid_name, _ = pick_splits(arm.splits)
+    except ValueError:
+        return None
+    return validation_roles(arm.splits[valid_name])[0]
+
+
 def run(cfg: PlanConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
     """Plan ``cfg.k`` poses (the Config validated here) and write OUT/plan.csv, plan.png and
     plan.json. A plan has no cells: it is always computed (``recompute`` changes nothing);
     ``argv`` only for the provenance. Returns plan.json's dict."""
     cfg = cfg.validate()
     out = Path(out)
-    recorded = recorded_u = arm_teacher = arm = None
+    recorded = recorded_u = arm_teacher = arm = valid = None
     if cfg.arm_dir:
         arm = load_arm_dir(cfg.arm_dir)
         limits, source = arm.limits, f"{arm.name}: {arm.limits_source}"
         train = arm.splits["uniform/N4"]
         recorded, recorded_u = np.asarray(train.q, np.float64), np.asarray(train.u, np.float64)
         arm_teacher = from_dvrk_json(arm.gc_json) if arm.gc_json is not None else None
+        valid = _early_stopping_rows(arm)
     else:
         limits, source = pp.limits_from_config(cfg.limits_json), str(cfg.limits_json)
     n = limits.lower.size
-    model = spread_fn = weight = calib = None
-    rule = "none: no ensemble"
+    model = predict = ens = calib = None
     if cfg.model:
         ens = load_ensemble(cfg.model, n, arm_teacher)
         model = ens.info
-        if ens.info["members"] < 2 and ens.teacher is None:
-            progress(f"{cfg.model}: one member and no teacher give no spread; using the teacher-only D-optimal start")
+        if ens.info["members"] < 2:
+            progress(f"{cfg.model}: one member has no spread; planning space-filling poses")
         else:
-            spread_fn = pp.ensemble_spread_fn(ens.params, ens.stats, ens.revolute, ens.teacher, ens.base,
-                                              cfg.gap_weight, ens.psi)
-            weight = joint_weight_rule(ens)
-            rule = ("none: no teacher, the spread unweighted" if weight is None else
-                    f"1 / RMS torque of the gap teacher ({ens.info['gap_teacher']}) over the candidates with u = 1 "
-                    f"(pose_planning.torque_weight, the pose-efficiency study's rule)")
+            predict = lambda q, u: pp.member_predictions(ens.params, ens.stats, ens.revolute, q, u, ens.base, ens.psi)
             if arm is not None:
                 calib = _calibration(arm, ens, cfg.level, cfg.gap_weight)
-    progress(f"limits from {source}; {0 if recorded is None else len(recorded)} poses recorded; "
-             f"criterion {'ensemble spread' if spread_fn else 'teacher-only D-optimal'}; joint weight {rule}")
+    criterion = "integrated variance reduction" if predict else "space filling"
+    progress(f"limits from {source}; {0 if recorded is None else len(recorded)} poses recorded; criterion {criterion}")
     t0 = time.perf_counter()
     cand = pp.candidate_pool(limits, cfg.pool, cfg.seed)
-    plan = pp.plan_poses(limits, cfg.k, spread_fn, recorded, recorded_u, pool=cand, length_scale=cfg.length_scale,
-                         reduce=cfg.reduce, weight=weight)
+    teacher = None if ens is None else ens.teacher
+    acq = next_rows(predict, cand, cfg.k, limits, teacher=teacher, valid=valid if predict else None,
+                    recorded=recorded, recorded_u=recorded_u, seed=cfg.seed, psi=None if ens is None else ens.psi)
+    visit = pp.approach_path(cand[acq.index], acq.u, limits)
     seconds = time.perf_counter() - t0
-    w = None if weight is None else weight(cand, np.ones_like(cand))
     cpu = cpu_name()
     out.mkdir(parents=True, exist_ok=True)
-    pp.write_plan(out / "plan.csv", plan.q, plan.u)
-    pp.plot_plan(out / "plan.png", recorded, plan.q, limits, f"{cfg.k} planned poses ({plan.criterion})")
+    pp.write_plan(out / "plan.csv", visit.q, visit.u, approach=visit.approach)
+    pp.plot_plan(out / "plan.png", recorded, visit.q, limits, f"{cfg.k} planned poses ({criterion})")
+    o = visit.order
     results = {
-        "criterion": plan.criterion, "k": cfg.k, "limits_source": source,
+        "criterion": criterion, "k": cfg.k, "limits_source": source,
         "limits_deg": {"lower": np.degrees(limits.lower).tolist(), "upper": np.degrees(limits.upper).tolist(),
                        "coupling": None if limits.coupling is None else [c + 1 for c in limits.coupling],
                        "coupling_range": [float(np.degrees(limits.coupling_lower)),
                                           float(np.degrees(limits.coupling_upper))]},
         "recorded": 0 if recorded is None else int(len(recorded)),
-        "pool": plan.pool_size, "seed": cfg.seed, "length_scale": cfg.length_scale, "reduce": cfg.reduce,
-        "gap_weight": cfg.gap_weight, "joint_weight": None if w is None else w.tolist(), "joint_weight_rule": rule,
-        "model": model, "calibration": calib,
-        "q_deg": np.degrees(plan.q).round(4).tolist(), "u": plan.u.astype(int).tolist(),
-        "score": plan.score.tolist(), "log_det": plan.log_det.tolist(),
-        "start_deg": np.degrees(plan.start).tolist(), "path_length_rad": plan.path_length,
+        "pool": int(len(cand)), "seed": cfg.seed, "model": model, "calibration": calib,
+        "joint_weight": acq.weight.tolist(), "noise": acq.noise.tolist(),
+        "joint_weight_rule": ("1 / RMS torque of the teacher over the reference poses" if teacher is not None and predict
+                              else "1 / RMS of the ensemble mean over the reference poses" if predict else "none"),
+        "q_deg": np.degrees(visit.q).round(4).tolist(), "u": visit.u.astype(int).tolist(),
+        "u_chosen": acq.u[o].astype(int).tolist(), "approach_deg": np.degrees(visit.approach).round(4).tolist(),
+        "kind": acq.kind[o].tolist(), "gain": acq.gain[o].tolist(),
+        "integrated_variance": [float(acq.integrated_variance[0]), float(acq.integrated_variance[-1])],
+        "start_deg": np.degrees(visit.start).tolist(), "path_length_rad": visit.path_length,
+        "approach_extra_rad": visit.extra_travel,
+        "recording_s": round(cfg.k * cfg.seconds_per_pose, 1), "seconds_per_pose": cfg.seconds_per_pose,
         "planning_s": round(seconds, 3), "cpu": cpu, "config": cfg._asdict(), "provenance": provenance(argv),
     }
     atomic_write_json(out / "plan.json", results)
-    print(f"planned {cfg.k} poses ({plan.criterion}, {plan.pool_size} candidates) in {seconds:.2f} s "
+    print(f"planned {cfg.k} poses ({criterion}, {len(cand)} candidates) in {seconds:.2f} s "
           f"(drawing the pool, scoring and JIT compilation included) on {cpu}; path "
-          f"{np.degrees(plan.path_length):.0f} deg; wrote {out / 'plan.csv'}, plan.png, plan.json")
+          f"{np.degrees(visit.path_length):.0f} deg ({np.degrees(visit.extra_travel):.0f} deg of approach); about "
+          f"{results['recording_s']:.0f} s to record at {cfg.seconds_per_pose} s a pose; wrote {out / 'plan.csv'}, "
+          f"plan.png, plan.json")
     return results

@@ -11,17 +11,17 @@ same B rows, and a cell records ``distinct_rows`` (= B, checked). The policies:
   k-centre over the candidates in the encoded (sin q, cos q) space (deterministic, one
   replicate), on a simulated arm a scrambled Sobol sequence inside the limits (replicate r:
   scrambling seed [seed, r]);
-- ``planned``: rounds. The first budget is the teacher-only D-optimal design on the teacher's
-  identification regressor (eq. 20, :func:`pkd_jax.experiment.pose_planning.d_optimal`); before
-  each larger budget, the previous round's seed ensemble scores every candidate not yet
-  recorded by its predictive spread (member disagreement plus the gap to the cell's teacher,
-  :mod:`pkd_jax.experiment.uncertainty`), per joint relative to the teacher's RMS torque
-  (:func:`pkd_jax.experiment.pose_planning.torque_weight`), and its greedy batch records the
-  next rows, spread out (:func:`pkd_jax.experiment.pose_planning.plan_next`, the planner
-  ``sweeps/plan_poses.py`` ships).
+- ``planned``: the space-filling design's first budget (the ``spacefill`` replicate's rows),
+  then rounds of at most :data:`pkd_jax.experiment.acquisition.MAX_BATCH` rows up to each
+  larger budget: members trained on bootstrap resamples of the rows recorded so far
+  (:func:`bootstrap_members`) choose among the candidates not yet recorded by the integrated
+  variance reduction over a uniform reference sample inside the limits, a quarter of each
+  batch space-filling (:func:`plan_round`, :func:`pkd_jax.experiment.acquisition.plan_batch`,
+  the planner ``sweeps/plan_poses.py`` ships). Its settings were fixed before it ran, not tuned.
 
-``grid`` and ``planned`` are deterministic and have one replicate; ``random`` (and ``spacefill``
-on a simulated arm) has :attr:`PoseConfig.replicates`, each replicate a cell of its own.
+``grid`` is deterministic and has one replicate; ``random`` (and on a simulated arm
+``spacefill`` and ``planned``) has :attr:`PoseConfig.replicates`, each replicate a cell of its
+own; on a pool, k-centre and the planner from it are deterministic (one replicate).
 
 The teacher of a cell (:func:`cell_teacher`):
 
@@ -80,6 +80,15 @@ from pkd_jax.core.samples import rows as rows_of
 from pkd_jax.core.sampling import within
 from pkd_jax.core.train import config_record
 from pkd_jax.core.types import JointLimits, Samples
+from pkd_jax.experiment.acquisition import (
+    DIRECTION_DISTANCE,
+    FILL_SHARE,
+    LOCALISATION,
+    MAX_BATCH,
+    REFERENCE_POSES,
+    bootstrap_masks,
+    next_rows,
+)
 from pkd_jax.experiment.config import Opt, check_group, check_positive, require
 from pkd_jax.experiment.digests import array_digest, json_digest, splits_digest
 from pkd_jax.experiment.intervals import (
@@ -90,16 +99,7 @@ from pkd_jax.experiment.intervals import (
     row_errors,
 )
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid
-from pkd_jax.experiment.pose_planning import (
-    candidate_pool,
-    d_optimal,
-    ensemble_spread_fn,
-    plan_next,
-    plot_plan,
-    space_filling,
-    torque_weight,
-    write_plan,
-)
+from pkd_jax.experiment.pose_planning import candidate_pool, member_predictions, plot_plan, space_filling, write_plan
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.experiment.results import parse_arm_files, read_real_results
 from pkd_jax.experiment.runner import describe_timing
@@ -118,6 +118,7 @@ from pkd_jax.experiment.store import (
     write_table,
 )
 from pkd_jax.recordings.dfnn4gcc import DEFAULT_DATA_DIR, REVOLUTE, ArmData, load_arm_dir
+from pkd_jax.recordings.dvrk_session import SECONDS_PER_POSE
 from pkd_jax.recordings.quality import check_arm, exclude
 from pkd_jax.recordings.splits import pick_splits, training_split, validation_roles
 from pkd_jax.studies.sim_arms import arm_inputs
@@ -130,9 +131,10 @@ squares of the cell's own rows (:func:`cell_teacher`)."""
 BUDGETS = (32, 64, 128, 256, 512, 2048)
 """Distinct recorded rows per cell (the full grid, 8192 rows on the MTMs, is one more cell per
 teacher, ``full_<teacher>``)."""
-SECONDS_PER_ROW = 4 * 3600 / (8192 + 600)
-"""Recording time per row (s) for the saving figure: the paper's protocol, about four hours for
-the grid walked out and back (8192 rows) and some 600 random poses, about 1.6 s a row."""
+SECONDS_PER_ROW = SECONDS_PER_POSE
+"""Recording time per row (s) for the hours axis: the dVRK tool's own sessions, 0.96 s a pose
+(:data:`pkd_jax.recordings.dvrk_session.SECONDS_PER_POSE`; the paper's protocol took about 1.6 s
+a row, four hours for the 8192 grid rows and some 600 random poses)."""
 PAIRS = (("planned", "random"), ("planned", "grid"), ("random", "grid"), ("spacefill", "random"),
          ("spacefill", "grid"), ("planned", "spacefill"))
 """The paired differences between policies reported at every budget."""
@@ -419,51 +421,70 @@ def _theta_digest(theta) -> str:
     return array_digest(*(np.asarray(x) for x in theta))
 
 
-def planned_start(src: Source, b: int) -> dict:
-    """The first planned round: the teacher-only D-optimal ``b`` rows (pool: among the usable grid
-    rows, their recorded direction fixed; sim: among the candidates, directions chosen). The
-    design uses the teacher's regressor, not its parameters: the same for every teacher."""
+def _candidates_left(src: Source, recorded: dict) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """(candidate poses (Nc, n), their fixed directions or None, their ids) not yet recorded: a
+    pool's usable rows (ids: row indices), a simulated arm's candidates (ids: candidate rows)."""
     if src.kind == "pool":
-        ok = _ok_rows(src.grid)
-        des = d_optimal(np.asarray(src.grid.q, np.float64)[ok], b, cand_u=np.asarray(src.grid.u, np.float64)[ok])
-        return {"index": ok[des.index].tolist(), "log_det": des.log_det[[0, -1]].tolist()}
-    des = d_optimal(src.candidates, b)
-    return {"q": src.candidates[des.index].tolist(), "u": des.u.tolist(), "log_det": des.log_det[[0, -1]].tolist()}
+        left = np.setdiff1d(_ok_rows(src.grid), np.asarray(recorded["index"], np.int64))
+        return (np.asarray(src.grid.q, np.float64)[left], np.asarray(src.grid.u, np.float64)[left], left)
+    taken = {tuple(r) for r in np.asarray(recorded["q"], np.float64).round(9).tolist()}
+    left = np.asarray([i for i, c in enumerate(src.candidates.round(9).tolist()) if tuple(c) not in taken], np.int64)
+    return src.candidates[left], None, left
 
 
-def planned_next(src: Source, res, recorded: dict, k: int, theta=None) -> dict:
-    """The next ``k`` planned rows from the trained members ``res`` (a vmapped TrainResult), the
-    rows ``recorded`` so far ({"index"} or {"q", "u"}) and the cell's teacher ``theta`` (None:
-    the source's)."""
-    theta = src.theta if theta is None else theta
-    spread_fn = ensemble_spread_fn(res.params, res.stats, REVOLUTE, teacher=theta)
-    weight = lambda q, u: torque_weight(theta, q, u)
+def bootstrap_members(pp: Prepared, rows: Rows, theta, seed, pad_to: int = 0) -> tuple:
+    """The planner's ensemble: every seed on its own bootstrap resample of ``rows``
+    (:func:`pkd_jax.experiment.acquisition.bootstrap_masks` with ``seed``; padded to ``pad_to``
+    rows as the cells are, so that one program serves both) with teacher samples of ``theta``,
+    in one vmapped call; (TrainResult, timing)."""
+    src, pc = pp.src, pp.pc
+    cfg, hp, grid = pp.spec
+    sys_ = pad(rows.sys, max(pad_to, int(rows.sys.q.shape[0])))
+    masks = bootstrap_masks(np.asarray(sys_.mask), pc.seeds, seed)
+    sys_ = repeat(sys_, pc.seeds)._replace(mask=jnp.asarray(masks, sys_.mask.dtype))
+    _, _, _, res, t = train_grid(cfg, hp, grid, pp.init_keys, sys_, repeat(src.valid, pc.seeds), {}, REVOLUTE,
+                                 teacher_samples(pp, theta), group=pc.group)
+    return res, t
+
+
+def plan_round(pp: Prepared, rows: Rows, recorded: dict, theta, k: int, seed, pad_to: int = 0) -> dict:
+    """The next ``k`` planned rows after ``rows``: bootstrap members (:func:`bootstrap_members`)
+    score the candidates not yet recorded by integrated variance reduction over a uniform
+    reference sample inside the limits, a quarter of the batch space-filling
+    (:func:`pkd_jax.experiment.acquisition.plan_batch`, the planner of ``sweeps/plan_poses.py``);
+    the noise s_j^2 is the members' residual on the early-stopping rows, the joint weight 1 / RMS
+    of the teacher's torque over the reference. Returns {"index"} (pool) or {"q", "u"} (sim), with
+    the batch's kinds, gains and timing."""
+    src = pp.src
+    res, t = bootstrap_members(pp, rows, theta, seed, pad_to)
+    predict = lambda q, u: member_predictions(res.params, res.stats, REVOLUTE, q, u)
+    cand, cand_u, ids = _candidates_left(src, recorded)
+    t0 = time.perf_counter()
+    acq = next_rows(predict, cand, k, src.limits, teacher=theta, valid=src.valid, cand_u=cand_u,
+                    recorded=np.asarray(rows.sys.q, np.float64), recorded_u=np.asarray(rows.sys.u, np.float64),
+                    seed=int(np.sum(np.asarray(seed))) + 11)
+    info = {"kinds": {kind: int((acq.kind == kind).sum()) for kind in ("ivr", "fill")},
+            "integrated_variance": [float(acq.integrated_variance[0]), float(acq.integrated_variance[-1])],
+            "noise": acq.noise.tolist(), "weight": acq.weight.tolist(), "candidates": int(len(cand)),
+            "select_s": round(time.perf_counter() - t0, 2), "timing": t,
+            "stop_epoch": np.asarray(res.stop_epoch).tolist()}
     if src.kind == "pool":
-        ok = _ok_rows(src.grid)
-        left = np.setdiff1d(ok, np.asarray(recorded["index"], np.int64))
-        q, u = (np.asarray(x, np.float64)[left] for x in (src.grid.q, src.grid.u))
-        rec_q = np.asarray(src.grid.q, np.float64)[np.asarray(recorded["index"], np.int64)]
-        plan = plan_next(q, k, src.limits, spread_fn, rec_q, cand_u=u, weight=weight, visit=False)
-        return {"index": left[plan.index].tolist(), "score_max": plan.score_max}
-    rec_q = np.asarray(recorded["q"], np.float64)
-    taken = {tuple(r) for r in rec_q.round(12).tolist()}
-    left = np.asarray([i for i, c in enumerate(src.candidates.round(12).tolist()) if tuple(c) not in taken])
-    plan = plan_next(src.candidates[left], k, src.limits, spread_fn, rec_q, weight=weight, visit=False)
-    return {"q": plan.q.tolist(), "u": plan.u.tolist(), "score_max": plan.score_max}
+        return {"index": ids[acq.index].tolist(), **info}
+    return {"q": cand[acq.index].tolist(), "u": acq.u.tolist(), **info}
 
 
-def planned_rows(src: Source, chosen: dict, seed: int = 0) -> Rows:
-    """The planned rows so far as a recording: pool rows read, simulated rows measured (round r
-    with key ``fold_in(PRNGKey(seed + 4), r)``, so a resumed chain measures the same rows)."""
+def planned_rows(src: Source, chosen: dict, seed: int = 0, replicate: int = 0, b_max: int | None = None) -> Rows:
+    """The planned rows so far as a recording: the space-filling start (the ``spacefill``
+    policy's replicate's first rows, :func:`spacefill_rows`), then the planned rounds, pool rows
+    read, simulated rows measured (round r with key ``fold_in(PRNGKey(seed + 4), [replicate, r])``,
+    so a resumed chain measures the same rows)."""
+    start = spacefill_rows(src, int(chosen["start"]), replicate, seed, b_max)
     if src.kind == "pool":
-        return grid_index_rows(src, chosen["index"])
-    parts = []
+        return grid_index_rows(src, np.concatenate([start.index, np.asarray(chosen["index"], np.int64)]))
+    rows = start.sys
     for r, (q, u) in enumerate(zip(chosen["q_rounds"], chosen["u_rounds"])):
-        parts.append(src.measure(np.asarray(q, np.float32), np.asarray(u, np.float32),
-                                 jax.random.fold_in(jax.random.PRNGKey(seed + 4), r)))
-    rows = parts[0]
-    for p in parts[1:]:
-        rows = concat(rows, p)
+        key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed + 4), replicate), r)
+        rows = concat(rows, src.measure(np.asarray(q, np.float32), np.asarray(u, np.float32), key))
     return Rows(rows, None)
 
 
@@ -594,18 +615,37 @@ class _Runner:
         self.order.append(key)
         return got[key]
 
-    def alias(self, key: str, same_as: str, teacher: str, info: dict) -> dict:
-        """``key`` is the cell ``same_as`` (the same rows and the same teacher parameters)."""
-        self.done[key] = {**self.done[same_as], "teacher": teacher, "teacher_info": info, "same_as": same_as}
+    def plan(self, key: str, teacher: str, replicate: int, size: int, rows: Rows, recorded: dict, k: int) -> dict:
+        """The planning round ``key`` (:func:`plan_round`): its next ``k`` rows, stored like a cell
+        (keyed by the configuration, the teacher, the rows and the acquisition's settings)."""
+        theta, info = cell_teacher(self.pp.src, rows, teacher)
+        seed = [int(self.pp.pc.seed), 7, int(replicate), int(size), TEACHERS.index(teacher)]
+        conf = {**self.pp.base, "policy": "plan", "teacher": teacher, "replicate": int(replicate), "size": int(size),
+                "k": int(k), "rows": _rows_digest(rows), "teacher_params": _theta_digest(theta),
+                "bootstrap_seed": seed, "acquisition": {"reference": REFERENCE_POSES, "localisation": LOCALISATION,
+                                                        "direction_distance": DIRECTION_DISTANCE,
+                                                        "fill_share": FILL_SHARE}}
+        got = run_cells(self.store, [(key, conf)],
+                        lambda _k: {**plan_round(self.pp, rows, recorded, theta, k, seed, self.pad_to),
+                                    "teacher_info": info},
+                        lambda _k: (f"{self.pp.pc.seeds} bootstrap members on the {size} planned rows, teacher "
+                                    f"{teacher}; the next {k} rows"),
+                        recompute=self.recompute, prov=self.prov)
+        return got[key]
+
+    def alias(self, key: str, same_as: str, teacher: str, info: dict, **meta) -> dict:
+        """``key`` is the cell ``same_as`` (the same rows and the same teacher parameters);
+        ``meta`` overrides its policy or replicate."""
+        self.done[key] = {**self.done[same_as], "teacher": teacher, "teacher_info": info, "same_as": same_as, **meta}
         progress(f"{key}: the same rows and teacher parameters as {same_as}; its cell is reused")
         return self.done[key]
 
 
 def replicates_of(src: Source, pc: PoseConfig, policy: str) -> int:
-    """How many replicates a policy has: ``random`` pc.replicates, ``spacefill`` pc.replicates
-    on a simulated arm (Sobol scramblings) and 1 on a pool (k-centre is deterministic), the
-    deterministic ``grid`` and ``planned`` 1."""
-    if policy == "random" or (policy == "spacefill" and src.kind == "sim"):
+    """How many replicates a policy has: ``random`` pc.replicates; ``spacefill`` and ``planned``
+    (which starts from it) pc.replicates on a simulated arm (Sobol scramblings) and 1 on a pool
+    (k-centre is deterministic); the deterministic ``grid`` 1."""
+    if policy == "random" or (policy in ("spacefill", "planned") and src.kind == "sim"):
         return int(pc.replicates)
     return 1
 
@@ -642,33 +682,46 @@ def cells(pp: Prepared, out: Path, recompute: bool = False) -> tuple[dict, list,
                     for b in budgets:
                         run.cell(f"{policy}_{t}_r{r}_{b}", policy, t, r, b, first(design, b))
         elif policy == "planned":
-            start = planned_start(src, budgets[0])
-            for t in pc.teachers:
-                planned[t] = _planned_chain(run, src, pc, t, budgets, start)
+            for r in range(replicates_of(src, pc, policy)):
+                for t in pc.teachers:
+                    planned.setdefault(t, {}).update(_planned_chain(run, src, pc, t, budgets, r))
         else:
             raise ValueError(f"unknown policy {policy!r}; known: {list(POLICIES)}")
     return run.done, run.order, planned
 
 
-def _planned_chain(run: _Runner, src: Source, pc: PoseConfig, teacher: str, budgets: list, start: dict) -> dict:
-    chosen = ({"index": start["index"]} if src.kind == "pool" else {"q_rounds": [start["q"]], "u_rounds": [start["u"]]})
-    planned = {}
-    for i, b in enumerate(budgets):
-        rows = planned_rows(src, chosen, pc.seed)
-        recorded = ({"index": chosen["index"]} if src.kind == "pool"
-                    else {"q": sum(chosen["q_rounds"], []), "u": sum(chosen["u_rounds"], [])})
-        nxt = budgets[i + 1] - b if i + 1 < len(budgets) else 0
-        after = ((lambda res, theta, rec=recorded, k=nxt: {"next": planned_next(src, res, rec, k, theta)})
-                 if nxt else None)
-        c = run.cell(f"planned_{teacher}_r0_{b}", "planned", teacher, 0, b, rows, after)
-        planned[b] = recorded
-        if nxt:
-            if src.kind == "pool":
-                chosen = {"index": chosen["index"] + c["next"]["index"]}
+def _planned_chain(run: _Runner, src: Source, pc: PoseConfig, teacher: str, budgets: list, replicate: int) -> dict:
+    """The planned policy's cells of one teacher and replicate: the space-filling start (the
+    ``spacefill`` cell of that replicate, reused where it ran), then rounds of at most
+    :data:`pkd_jax.experiment.acquisition.MAX_BATCH` rows (:meth:`_Runner.plan`) up to each
+    budget, whose cell trains on the rows planned so far. Returns {budget: the rows recorded}
+    for the first replicate (the plan's CSV and PNG)."""
+    b_max = max(budgets)
+    chosen = {"start": budgets[0], "index": []} if src.kind == "pool" else {
+        "start": budgets[0], "q_rounds": [], "u_rounds": []}
+    size, planned = budgets[0], {}
+    while True:
+        rows = planned_rows(src, chosen, pc.seed, replicate, b_max)
+        recorded = ({"index": np.asarray(rows.index).tolist()} if src.kind == "pool"
+                    else {"q": np.asarray(rows.sys.q, np.float64).tolist()})
+        if size in budgets:
+            key, same = f"planned_{teacher}_r{replicate}_{size}", f"spacefill_{teacher}_r{replicate}_{size}"
+            if size == budgets[0] and same in run.done:
+                run.alias(key, same, teacher, run.done[same]["teacher_info"], policy="planned")
             else:
-                chosen = {"q_rounds": chosen["q_rounds"] + [c["next"]["q"]],
-                          "u_rounds": chosen["u_rounds"] + [c["next"]["u"]]}
-    return planned
+                run.cell(key, "planned", teacher, replicate, size, rows)
+            if replicate == 0:
+                planned[size] = ({"index": recorded["index"]} if src.kind == "pool" else
+                                 {"q": recorded["q"], "u": np.asarray(rows.sys.u, np.float64).tolist()})
+        if size >= b_max:
+            return planned
+        k = min(MAX_BATCH, min(b for b in budgets if b > size) - size)
+        nxt = run.plan(f"plan_{teacher}_r{replicate}_{size}", teacher, replicate, size, rows, recorded, k)
+        if src.kind == "pool":
+            chosen["index"] = chosen["index"] + nxt["index"]
+        else:
+            chosen["q_rounds"], chosen["u_rounds"] = chosen["q_rounds"] + [nxt["q"]], chosen["u_rounds"] + [nxt["u"]]
+        size += k
 
 
 # ------------------------------------------------------------------------------------ results
@@ -968,9 +1021,9 @@ def run(cfg: PoseConfig, out: str | Path, *, recompute: bool = False, argv=None)
     return summary
 
 
-__all__ = ["BUDGETS", "DATA_DIR", "PAIRS", "POLICIES", "PoseConfig", "SECONDS_PER_ROW", "Source", "TEACHERS",
+__all__ = ["BUDGETS", "bootstrap_members", "DATA_DIR", "PAIRS", "POLICIES", "PoseConfig", "SECONDS_PER_ROW", "Source", "TEACHERS",
            "assemble", "cell_teacher", "cells", "distinct_rows", "first", "grid_index_rows", "grid_rows",
-           "members_path", "planned_next", "planned_rows", "planned_start", "plot_budgets", "prepare", "random_rows",
+           "members_path", "plan_round", "planned_rows", "plot_budgets", "prepare", "random_rows",
            "real_references", "real_source", "reference_from_results", "replicates_of", "run", "run_source",
            "spacefill_rows", "study_arms", "targets", "teacher_predictions_of", "teacher_samples", "twin_source",
            "walk_pattern"]

@@ -1,17 +1,15 @@
-"""The pose planner (pkd_jax.experiment.pose_planning), its study (pkd_jax.studies.plan_poses)
-and script: planned poses respect the box and the coupling limit, a batch spreads out instead
-of piling onto one peak, rows of fixed direction are scored at their own direction, the
-D-optimal start raises log det at every pick and beats random designs, the visiting order is
-a short permutation, the spread is weighted by 1 / RMS teacher torque whatever the calibration,
-the Config makes the command line's checks, and the outputs (CSV in degrees, PNG, JSON) are
-written."""
+"""The pose plan's pieces (pkd_jax.experiment.pose_planning), the planner's study
+(pkd_jax.studies.plan_poses) and its script: limits from the collection config, the D-optimal
+design raises log det at every pick and beats random designs, the visiting order is a short
+permutation, the approach path produces the chosen directions (and says which it cannot), the
+script plans with the acquisition's next_rows from the model's members, its calibration report
+is information only, the Config makes the command line's checks, and the outputs (CSV in
+degrees, PNG, JSON) are written."""
 from __future__ import annotations
 
 import csv
 import json
-import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -21,8 +19,7 @@ from pkd_jax.core.sampling import make_limits, within
 from pkd_jax.core.types import DualNet, Stats
 from pkd_jax.experiment import pose_planning as pp
 from pkd_jax.experiment.results import predict_runs
-from pkd_jax.experiment.uncertainty import ensemble_spread
-from pkd_jax.teacher.mlse4pol import PTMParams, ptm_both
+from pkd_jax.teacher.mlse4pol import PTMParams
 
 LOWER = [-9.0, -14.0, -34.0, -190.0, -85.0, -40.0]      # the MTML_34863 collection config (degrees)
 UPPER = [18.0, 9.0, 34.0, 80.0, 175.0, 40.0]
@@ -42,21 +39,6 @@ def pool(limits):
     return pp.candidate_pool(limits, 3000, seed=1)
 
 
-def _peak_spread(limits, centre, width=0.05):
-    """spread_fn with one narrow peak at ``centre`` (range-normalised), positive direction larger
-    on the even joints."""
-    z0 = pp.normalise(centre, limits)
-
-    def fn(q):
-        z = pp.normalise(q, limits)
-        s = 0.1 + np.exp(-((z - z0) ** 2).sum(-1) / (2 * width ** 2))
-        out = np.repeat(s[:, None, None], 2, axis=-1).repeat(limits.lower.size, axis=1)
-        out[:, ::2, 1] *= 1.5
-        return out
-
-    return fn
-
-
 def test_limits_from_the_collection_config(limits, tmp_path):
     want = make_limits(LOWER, UPPER, (1, 2), -11, 9)
     np.testing.assert_allclose(limits.lower, np.radians(LOWER))
@@ -68,52 +50,6 @@ def test_limits_from_the_collection_config(limits, tmp_path):
         pp.limits_from_config(bad)
     with pytest.raises(FileNotFoundError):
         pp.limits_from_config(tmp_path / "missing.json")
-
-
-@pytest.mark.parametrize("criterion", ["ensemble-spread", "d-optimal"])
-def test_every_planned_pose_is_inside_the_limits_and_distinct(limits, criterion):
-    # the coupling binds: most poses of the joint box violate q2 + q3 in [-11, 9] deg
-    box = np.random.default_rng(0).uniform(limits.lower, limits.upper, (20000, 6))
-    assert within(box, limits).mean() < 0.5
-    fn = _peak_spread(limits, np.zeros(6)) if criterion == "ensemble-spread" else None
-    plan = pp.plan_poses(limits, 15, fn, n_pool=3000, seed=3)     # the pool fixture's size: one compile
-    assert plan.criterion == criterion
-    assert plan.q.shape == (15, 6) and plan.u.shape == (15, 6)
-    assert within(plan.q, limits).all()
-    assert len(np.unique(plan.q, axis=0)) == 15
-    assert set(np.unique(plan.u)) <= {0.0, 1.0}
-    # a given pool: outside rows are refused, duplicates collapse
-    with pytest.raises(ValueError, match="outside the joint limits"):
-        pp.plan_poses(limits, 2, fn, pool=np.full((3, 6), 3.0))
-    dup = np.repeat(plan.q[:4], 3, axis=0)
-    with pytest.raises(ValueError, match="4 distinct poses, fewer than k = 5"):
-        pp.plan_poses(limits, 5, fn, pool=dup)
-
-
-def test_a_batch_spreads_out_around_a_narrow_peak(limits, pool):
-    fn = _peak_spread(limits, pool[17])
-    score, u = pp.pose_scores(fn(pool))
-    k = 10
-    idx, got = pp.greedy_batch(pool, score, k, limits)
-    assert idx[0] == np.argmax(score) and got[0] == score.max()
-    z = pp.normalise(pool, limits)
-
-    def min_pair(ix):
-        d = np.linalg.norm(z[ix][:, None] - z[ix][None], axis=-1)
-        return d[np.triu_indices(len(ix), 1)].min()
-
-    top = np.argsort(-score)[:k]
-    assert min_pair(idx) > 3 * min_pair(top)
-    assert min_pair(idx) > pp.LENGTH_SCALE
-    # recorded poses repel too: with the peak recorded, the first pick leaves its neighbourhood
-    idx_r, _ = pp.greedy_batch(pool, score, 1, limits, recorded=pool[17:18])
-    assert np.linalg.norm(z[idx_r[0]] - z[17]) > 0.1
-    # per joint the direction of the larger spread: positive on even joints, ties -> positive
-    np.testing.assert_array_equal(u[0], np.ones(6))
-    s = np.array([[[1.0, 2.0], [3.0, 1.0]]])                # joint 1: pos larger, joint 2: neg larger
-    sc, uu = pp.pose_scores(s)
-    np.testing.assert_array_equal(uu, [[1.0, 0.0]])
-    assert sc[0] == 3.0 and pp.pose_scores(s, "mean", weight=[1.0, 0.5])[0][0] == pytest.approx(1.75)
 
 
 def test_d_optimal_raises_log_det_at_every_pick_and_beats_random_poses(limits, pool):
@@ -175,30 +111,34 @@ def _theta():
         rng.normal(0, 0.05, 10), rng.normal(0, 0.02, (6, 5)), rng.normal(0, 0.02, (6, 5)))))
 
 
-def test_planning_from_a_ten_member_ensemble(limits, pool):
-    params, stats = _ensemble(10)
-    theta = _theta()
-    fn = pp.ensemble_spread_fn(params, stats, (True,) * 6, teacher=theta)
-    cand, recorded = pool, pool[2000:2500]        # recorded poses in the pool score 0 there
-    t0 = time.perf_counter()
-    plan = pp.plan_poses(limits, 20, fn, recorded=recorded, pool=cand)
-    print(f"K=20 from 10 members over {len(cand)} candidates (incl. compile): {time.perf_counter() - t0:.2f} s")
-    assert within(plan.q, limits).all() and len(np.unique(plan.q, axis=0)) == 20
-    # the spread is the members' disagreement plus the teacher gap, per direction
-    sp = fn(cand)
-    res = type("Members", (), {"params": params, "stats": stats})
-    pos = np.asarray(predict_runs(res, cand, np.ones_like(cand), (True,) * 6))
-    tp, _ = jax.jit(ptm_both)(theta, jnp.asarray(cand, jnp.float32))
-    np.testing.assert_allclose(sp[..., 1], ensemble_spread(pos, np.asarray(tp))[1], rtol=1e-5, atol=1e-7)
-    # each pose is approached per joint from the direction of the larger spread, scored by it
-    at = np.array([np.flatnonzero((cand == qi).all(1))[0] for qi in plan.q])
-    np.testing.assert_array_equal(plan.u, (sp[at, :, 1] >= sp[at, :, 0]).astype(float))
-    np.testing.assert_allclose(plan.score, sp[at].max(-1).max(-1))
-    # no pose of the batch sits on a recorded one; the path begins at the MTM's home (zero)
-    z, zr = pp.normalise(plan.q, limits), pp.normalise(recorded, limits)
-    assert np.linalg.norm(z[:, None] - zr[None], axis=-1).min() > 0.02
-    assert np.allclose(plan.start, 0.0)
-    assert plan.path_length == pytest.approx(pp.path_length(plan.q, None, plan.start))
+def test_the_approach_path_produces_the_chosen_directions(limits, pool):
+    """Every pose is entered from a waypoint APPROACH back along its chosen directions, so the
+    path produces them; where a waypoint would leave the coupling limit its coupled joints do not
+    move in, and the directions reported are those the path gives; the extra travel is counted."""
+    rng = np.random.default_rng(3)
+    q = pool[:15]
+    u = (rng.random(q.shape) < 0.5).astype(float)
+    v = pp.approach_path(q, u, limits)
+    np.testing.assert_array_equal(v.q, q[v.order])
+    np.testing.assert_array_equal(pp.visit_order(q, v.start, limits), v.order)
+    assert within(v.approach, limits).all()
+    moved = np.abs(v.approach - v.q) > 1e-12
+    np.testing.assert_array_equal(v.u[moved], u[v.order][moved])            # every joint that moves in: its u
+    np.testing.assert_array_equal((v.q - v.approach > 0)[moved], u[v.order][moved] > 0.5)
+    pts = np.vstack([v.start, np.stack([v.approach, v.q], 1).reshape(-1, 6)])
+    assert v.path_length == pytest.approx(pp.path_length(pts))
+    assert v.extra_travel == pytest.approx(v.path_length - pp.path_length(v.q, start=v.start)) and v.extra_travel > 0
+    # a pose on the coupling's lower bound (q2 + q3 = -11 deg) entered from below on every joint:
+    # the waypoint would leave the coupling limit, so q2 and q3 do not move in, and their
+    # directions are those of the move from home to the waypoint
+    low = np.radians([5.0, -5.0, -6.0, 10.0, 10.0, 10.0])
+    w = pp.approach_path(low[None], np.ones((1, 6)), limits)
+    np.testing.assert_array_equal(w.approach[0, 1:3], low[1:3])
+    np.testing.assert_array_equal(w.u[0, [0, 3, 4, 5]], 1.0)
+    np.testing.assert_array_equal(w.u[0, 1:3], 0.0)                          # home (0) -> -5, -6 deg: down
+    # path_directions by hand: joint 0 goes up then down, joint 1 never moves (fallback kept)
+    got = pp.path_directions(np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.0]]), [1, 2], np.array([[7.0, 7.0]] * 2))
+    np.testing.assert_array_equal(got, [[1.0, 7.0], [0.0, 7.0]])
 
 
 def test_write_plan_and_plot_plan(limits, pool, tmp_path):
@@ -222,7 +162,8 @@ def test_the_script_writes_the_plan_and_reports_bad_input(tmp_path, capsys, swee
     cfg.write_text(json.dumps(CONFIG))
     mod = sweep("plan_poses")
     res = mod.main(["--limits-json", str(cfg), "--k", "6", "--pool", "3000", "--out", str(tmp_path / "out")])
-    assert res["criterion"] == "d-optimal" and len(res["q_deg"]) == 6 and res["cpu"]
+    assert res["criterion"] == "space filling" and len(res["q_deg"]) == 6 and res["cpu"]
+    assert res["kind"] == ["fill"] * 6 and within(np.radians(res["q_deg"]), pp.limits_from_config(cfg)).all()
     for f in ("plan.csv", "plan.png", "plan.json"):
         assert (tmp_path / "out" / f).is_file()
     saved = json.loads((tmp_path / "out" / "plan.json").read_text())
@@ -267,72 +208,47 @@ def _arm_folder(root, sizes=(40, 20)):
     return arm, len(grid)
 
 
-def test_the_script_weights_the_spread_by_the_teachers_rms_torque_not_by_the_calibration(tmp_path, sweep):
+def test_the_script_plans_with_next_rows_and_the_calibration_is_information_only(tmp_path, sweep):
     from pkd_jax.deploy.export import export_ensemble
     from pkd_jax.deploy.settings import settings_from_dvrk
+    from pkd_jax.experiment.acquisition import next_rows
     from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+    from pkd_jax.recordings.splits import validation_roles
 
     arm_dir, n_grid = _arm_folder(tmp_path)
     arm = load_arm_dir(arm_dir)
-    params, stats = _ensemble(10)     # the shapes (and pool) of the tests above: their compiled programs
+    params, stats = _ensemble(10)
     settings, _ = settings_from_dvrk(arm.gc_controller)
     model = export_ensemble(tmp_path / "ens.npz", params, stats, (True,) * 6, arm.limits, settings, base=_theta())
-    argv = ["--arm-dir", str(arm_dir), "--model", str(model), "--k", "5", "--pool", "3000", "--out", str(tmp_path / "out")]
+    argv = ["--arm-dir", str(arm_dir), "--model", str(model), "--k", "5", "--pool", "600", "--out", str(tmp_path / "out")]
     res = sweep("plan_poses").main(argv)
-    assert res["criterion"] == "ensemble-spread" and res["recorded"] == 2 * n_grid
+    assert res["criterion"] == "integrated variance reduction" and res["recorded"] == 2 * n_grid
     assert res["model"]["members"] == 10 and res["model"]["gap_teacher"] == "the model's PTM base"
+    assert res["kind"].count("fill") == 1 and res["recording_s"] == pytest.approx(5 * 0.96)
     cal = res["calibration"]
     assert cal["selection_split"] == "random/N20 (odd rows)" and cal["test_split"] == "random/N40"
-    # 10 selection rows at level 0.9: the 10th smallest ratio, so every selection row is covered
-    assert cal["selection"]["coverage_per_joint"] == [1.0] * 6
-    # the joint weight is the pose-efficiency study's rule: 1 / RMS of the gap teacher's torque (here
-    # the model's PTM base) over the candidates approached with u = 1
-    cand = pp.candidate_pool(arm.limits, 3000, 0)
-    tau = np.asarray(jax.jit(ptm_both)(_theta(), jnp.asarray(cand, jnp.float32))[0], np.float64)
-    np.testing.assert_allclose(res["joint_weight"], 1 / np.sqrt((tau ** 2).mean(0)), rtol=1e-5)
-    # the rows are plan_next's with that rule, the members plus their base, the recorded grid
-    fn = pp.ensemble_spread_fn(params, stats, (True,) * 6, teacher=_theta(), base=_theta())
-    plan = pp.plan_next(cand, 5, arm.limits, fn, np.asarray(arm.splits["uniform/N4"].q, np.float64),
-                        weight=lambda q, u: pp.torque_weight(_theta(), q, u))
-    np.testing.assert_allclose(np.radians(res["q_deg"]), plan.q, atol=1e-6)
-    assert res["u"] == plan.u.astype(int).tolist() and within(plan.q, arm.limits).all()
+    assert cal["selection"]["coverage_per_joint"] == [1.0] * 6   # 10 rows at 0.9: the 10th ratio covers all
+    # the rows are next_rows' from the members plus their base, weighted by that base's torque,
+    # the noise on the early-stopping rows of random/N20, the recorded grid kept away from
+    members = type("Members", (), {"params": params, "stats": stats})
+
+    def predict(q, u):
+        return np.asarray(predict_runs(members, q, u, (True,) * 6), np.float64) + pp.teacher_predictions(_theta(), q, u)
+
+    cand = pp.candidate_pool(arm.limits, 600, 0)
+    train = arm.splits["uniform/N4"]
+    want = next_rows(predict, cand, 5, arm.limits, teacher=_theta(), valid=validation_roles(arm.splits["random/N20"])[0],
+                     recorded=np.asarray(train.q, np.float64), recorded_u=np.asarray(train.u, np.float64), seed=0)
+    visit = pp.approach_path(cand[want.index], want.u, arm.limits)
+    np.testing.assert_allclose(np.radians(res["q_deg"]), visit.q, atol=1e-6)
+    assert res["u"] == visit.u.astype(int).tolist() and res["u_chosen"] == want.u[visit.order].astype(int).tolist()
+    np.testing.assert_allclose(res["joint_weight"], want.weight, rtol=1e-6)
+    rows = list(csv.reader((tmp_path / "out" / "plan.csv").read_text().splitlines()))
+    assert rows[0][12:] == [f"a{j}_deg" for j in range(1, 7)] and len(rows) == 6
     # the calibration is information only: another level changes the report, never the plan
     res2 = sweep("plan_poses").main(argv[:-1] + [str(tmp_path / "out2"), "--level", "0.5"])
     assert res2["calibration"]["scale"] != cal["scale"] and res2["calibration"]["level"] == 0.5
     assert (res2["q_deg"], res2["u"], res2["joint_weight"]) == (res["q_deg"], res["u"], res["joint_weight"])
-
-
-def test_rows_of_fixed_direction_are_scored_at_their_own_direction(limits, pool):
-    """plan_next on a recording's rows (directions given): each row's spread at its own direction
-    times the weight, the worst joint, then the greedy batch; pick order without a path."""
-    params, stats = _ensemble(10)
-    theta = _theta()
-    fn = pp.ensemble_spread_fn(params, stats, (True,) * 6, teacher=theta)
-    cand, recorded = pool[:1200], pool[2000:2300]
-    u = (np.random.default_rng(8).random(cand.shape) < 0.5).astype(float)
-    weight = lambda q, uu: pp.torque_weight(theta, q, uu)
-    plan = pp.plan_next(cand, 12, limits, fn, recorded, cand_u=u, weight=weight, visit=False)
-    res = type("Members", (), {"params": params, "stats": stats})
-    preds = np.asarray(predict_runs(res, cand, u, (True,) * 6), np.float64)
-    t = pp.teacher_predictions(theta, cand, u)          # the teacher at each row's own direction
-    both = jax.jit(ptm_both)(theta, jnp.asarray(cand, jnp.float32))
-    np.testing.assert_allclose(t, np.where(u > 0.5, *(np.asarray(b, np.float64) for b in both)), rtol=1e-6, atol=1e-7)
-    w = 1 / np.sqrt((t ** 2).mean(0))
-    score = (ensemble_spread(preds, t)[1] * w).max(-1)
-    np.testing.assert_allclose(pp.torque_weight(theta, cand, u), w, rtol=1e-12)
-    assert plan.score_max == pytest.approx(score.max(), rel=1e-5)
-    want, _ = pp.greedy_batch(cand, score, 12, limits, recorded)
-    np.testing.assert_array_equal(plan.index, want)
-    np.testing.assert_array_equal(plan.q, cand[want])
-    np.testing.assert_array_equal(plan.u, u[want])        # the rows' own directions, never re-chosen
-    np.testing.assert_allclose(plan.score, score[want], rtol=1e-5)
-    # with the path: the same rows in visit_order from the start pose
-    walk = pp.plan_next(cand, 12, limits, fn, recorded, cand_u=u, weight=weight)
-    order = pp.visit_order(plan.q, walk.start)
-    np.testing.assert_array_equal(walk.index, want[order])
-    assert walk.path_length == pytest.approx(pp.path_length(plan.q, order, walk.start))
-    with pytest.raises(ValueError, match=r"joint weight must be \(6,\)"):
-        pp.plan_next(cand, 2, limits, fn, cand_u=u, weight=lambda q, uu: np.ones(5))
 
 
 def test_the_plan_config_makes_the_command_lines_checks(tmp_path, capsys, sweep):
@@ -346,10 +262,11 @@ def test_the_plan_config_makes_the_command_lines_checks(tmp_path, capsys, sweep)
            "--k must be >= 1, got 0": dict(limits_json=cfg, k=0),
            "--k must be an integer, got 2.5": dict(limits_json=cfg, k=2.5),
            "--pool must be >= --k = 20, got 19": dict(limits_json=cfg, pool=19),
-           "--length-scale must be > 0, got 0.0": dict(limits_json=cfg, length_scale=0.0),
+           "--k must be at most 128 with a --model (one trained ensemble plans one batch: record it, retrain, plan "
+           "again), got 129": dict(limits_json=cfg, model="m.npz", k=129, pool=200),
+           "--seconds-per-pose must be > 0, got 0.0": dict(limits_json=cfg, seconds_per_pose=0.0),
            "--gap-weight must be >= 0, got -1.0": dict(limits_json=cfg, gap_weight=-1.0),
-           "--level must be in (0, 1), got 1.0": dict(limits_json=cfg, level=1.0),
-           "--reduce must be 'max' or 'mean', got 'sum'": dict(limits_json=cfg, reduce="sum")}
+           "--level must be in (0, 1), got 1.0": dict(limits_json=cfg, level=1.0)}
     for msg, kw in bad.items():
         with pytest.raises(ValueError) as e:
             PlanConfig(**kw).validate()
@@ -382,8 +299,8 @@ def test_the_command_line_builds_the_config_of_python(tmp_path, sweep, monkeypat
     script.main(["--quick", "--limits-json", "L.json", "--seed", "3", "--out", "OUT"])
     assert seen[-1][0] == PlanConfig.quick(limits_json="L.json", seed=3) == PlanConfig(limits_json="L.json", k=5,
                                                                                         pool=500, seed=3)
-    full = ["--arm-dir", "ARM", "--k", "7", "--model", "M.npz", "--pool", "900", "--seed", "2", "--length-scale", "0.3",
-            "--reduce", "mean", "--gap-weight", "0.5", "--level", "0.8", "--out", "OUT"]
+    full = ["--arm-dir", "ARM", "--k", "7", "--model", "M.npz", "--pool", "900", "--seed", "2", "--gap-weight", "0.5",
+            "--level", "0.8", "--seconds-per-pose", "1.5", "--out", "OUT"]
     script.main(full)
-    assert seen[-1][0] == PlanConfig(arm_dir="ARM", k=7, model="M.npz", pool=900, seed=2, length_scale=0.3,
-                                     reduce="mean", gap_weight=0.5, level=0.8)
+    assert seen[-1][0] == PlanConfig(arm_dir="ARM", k=7, model="M.npz", pool=900, seed=2, gap_weight=0.5, level=0.8,
+                                     seconds_per_pose=1.5)

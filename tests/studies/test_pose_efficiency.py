@@ -67,19 +67,27 @@ def sim_source(source):
 
 @pytest.fixture(scope="module")
 def study(source, tmp_path_factory):
-    """The study's cells, with the rows every computed cell was trained on (train_grid's sys)."""
+    """The study's cells, with the rows every computed cell was trained on (train_grid's sys;
+    the planner's bootstrap members, trained without test sets, apart in ``seen.boot``)."""
     out = tmp_path_factory.mktemp("pose")
     pp = pe.prepare(source, PC)
     seen, train_grid = [], pe.train_grid
+    boot = []
 
-    def spy(cfg, hp, grid, keys, sys, *a, **k):
-        seen.append(Samples(*(np.asarray(x) for x in sys)))
-        return train_grid(cfg, hp, grid, keys, sys, *a, **k)
+    def spy(cfg, hp, grid, keys, sys, valid, tests, *a, **k):
+        (seen if tests else boot).append(Samples(*(np.asarray(x) for x in sys)))
+        return train_grid(cfg, hp, grid, keys, sys, valid, tests, *a, **k)
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(pe, "train_grid", spy)
         done, order, planned = pe.cells(pp, out)
+    seen = Seen(seen)
+    seen.boot = boot
     return out, pp, done, order, planned, seen
+
+
+class Seen(list):
+    """The cells' training sets, in order, and ``boot``: the bootstrap members' of every round."""
 
 
 @pytest.mark.slow
@@ -458,19 +466,20 @@ def test_run_source_resumes_the_cells_and_reports(source, study, monkeypatch):
     assert row.endswith(",2,16.0")                                 # 16 rows at an hour a row, 2 replicates
 
 
-def test_the_planned_policy_and_the_shipped_planner_plan_the_same_rows(tmp_path):
-    """The study's planned policy (planned_next on a simulated arm: every candidate, directions
+def test_the_planned_policy_and_the_shipped_planner_plan_the_same_rows(tmp_path, monkeypatch):
+    """The study's planning round (plan_round on a simulated arm: every candidate, directions
     chosen) and the shipped planner (pkd_jax.studies.plan_poses.run, sweeps/plan_poses.py) plan the
-    same rows from the same ensemble, recorded rows, candidates and seed; run walks them in
-    visiting order from the start pose."""
+    same rows from the same members, recorded rows, early-stopping rows, candidates, teacher and
+    seed; run walks them in its approach path from the home pose."""
     from types import SimpleNamespace
 
     from pkd_jax.core.types import DualNet, Stats
     from pkd_jax.deploy.export import export_ensemble
     from pkd_jax.deploy.numpy_model import load_model
     from pkd_jax.deploy.settings import settings_from_dvrk
-    from pkd_jax.experiment.pose_planning import candidate_pool, visit_order
+    from pkd_jax.experiment.pose_planning import approach_path, candidate_pool
     from pkd_jax.recordings.dfnn4gcc import load_arm_dir
+    from pkd_jax.recordings.splits import pick_splits, validation_roles
     from pkd_jax.studies import plan_poses
     from pkd_jax.teacher.mlse4pol import from_dvrk_json
     from synthetic_arm import write_arm
@@ -489,16 +498,20 @@ def test_the_planned_policy_and_the_shipped_planner_plan_the_same_rows(tmp_path)
     settings, _ = settings_from_dvrk(arm.gc_controller)
     path = export_ensemble(tmp_path / "ens.npz", DualNet(net(), net()), stats, (True,) * 6, arm.limits, settings)
     model = load_model(path)
-    k, n_pool, seed = 12, 1500, 4
-    src = pe.Source(arm.name, "sim", None, None, {}, from_dvrk_json(arm.gc_json), {}, arm.limits, {}, None,
-                    candidate_pool(arm.limits, n_pool, seed))
+    k, n_pool = 12, 1500
+    seed = [3, 7, 0, 0, 0]                      # plan_round's reference seed: sum + 11 = 21
+    valid = validation_roles(arm.splits[pick_splits(arm.splits)[0]])[0]
+    src = pe.Source(arm.name, "sim", None, valid, {}, from_dvrk_json(arm.gc_json), {}, arm.limits, {}, None,
+                    candidate_pool(arm.limits, n_pool, 21))
     train = arm.splits["uniform/N4"]
-    got = pe.planned_next(src, SimpleNamespace(params=model.params, stats=model.stats),
-                          {"q": np.asarray(train.q).tolist(), "u": np.asarray(train.u).tolist()}, k)
-    res = plan_poses.run(plan_poses.PlanConfig(arm_dir=arm_dir, model=path, k=k, pool=n_pool, seed=seed), tmp_path / "p")
-    assert res["criterion"] == "ensemble-spread" and res["model"]["gap_teacher"] == "the arm's gc json"
+    pp = pe.Prepared(src, PC, None, None, None, {})
+    members = SimpleNamespace(params=model.params, stats=model.stats, stop_epoch=np.zeros(m))
+    monkeypatch.setattr(pe, "bootstrap_members", lambda *a, **kw: (members, {}))
+    got = pe.plan_round(pp, pe.Rows(train, None), {"q": np.asarray(train.q).tolist()}, src.theta, k, seed)
+    res = plan_poses.run(plan_poses.PlanConfig(arm_dir=arm_dir, model=path, k=k, pool=n_pool, seed=21), tmp_path / "p")
+    assert res["criterion"] == "integrated variance reduction" and res["model"]["gap_teacher"] == "the arm's gc json"
     q, u = np.asarray(got["q"]), np.asarray(got["u"])
-    order = visit_order(q, np.radians(res["start_deg"]))
-    np.testing.assert_allclose(np.radians(res["q_deg"]), q[order], atol=1e-6)
-    assert res["u"] == u[order].astype(int).tolist()
-    assert len(np.unique(q, axis=0)) == k
+    visit = approach_path(q, u, arm.limits)
+    np.testing.assert_allclose(np.radians(res["q_deg"]), visit.q, atol=1e-6)
+    assert res["u_chosen"] == u[visit.order].astype(int).tolist()
+    assert len(np.unique(q, axis=0)) == k and got["kinds"] == {"ivr": 9, "fill": 3}
