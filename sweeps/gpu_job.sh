@@ -7,9 +7,10 @@
 #   pose   the fair pose-efficiency study on the twin (distinct rows, 5 replicates, both teachers), if time is left
 #
 #   OUT=/some/folder DATA=folder-of-arm-folders [WHL=.whl] [BUDGET=540] [STEPS="main bench real pose"] \
-#     [POSE_ARMS="twin"] [POSE_POLICIES="grid random spacefill planned"] [PREV=folder] bash sweeps/gpu_job.sh
+#     [POSE_ARMS="twin"] [POSE_POLICIES="grid random spacefill planned"] [POSE_EXTRA="--teacher-samples 10000"] \
+#     [PREV=folder] bash sweeps/gpu_job.sh
 #
-# STEPS names the steps to run (in the order above). PREV: a folder holding an earlier call's
+# STEPS names the steps to run (in the order above); POSE_EXTRA: more options of the pose study. PREV: a folder holding an earlier call's
 # pose/ cells (unpacked all.tgz), copied in first so that its cells are reused, not recomputed.
 #
 # Expects carried wheels in $WHL (default .whl/): mujoco, mujoco-core, mujoco-mjx, glfw, pyopengl,
@@ -55,6 +56,6 @@ step real 150 python3 sweeps/real_arm.py --arm-dir "$DATA/MTML_34863" --out "$RU
 [ -n "${PREV:-}" ] && [ -d "$PREV/pose" ] && cp -r "$PREV/pose" "$RUN/"
 # shellcheck disable=SC2086  # the arm and policy lists are word-split on purpose
 step pose 600 python3 sweeps/pose_efficiency.py --out "$RUN/pose" --data-dir "$DATA" --group all \
-  --arms $POSE_ARMS --budgets 32 128 512 --policies $POSE_POLICIES --teachers json rows --replicates 5
+  --arms $POSE_ARMS --budgets 32 128 512 --policies $POSE_POLICIES --teachers json rows --replicates 5 ${POSE_EXTRA:-}
 # the pose study's members files hold only test predictions (its intervals need them); other .npz stay behind
 (cd "$RUN" && find . -type f \( -not -name '*.npz' -o -path './pose/*' \) | tar czf "$OUT/all.tgz" -T -)
