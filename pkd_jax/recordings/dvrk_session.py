@@ -424,6 +424,7 @@ def session_splits(session: DvrkSession, every: int = 5, samples: Samples | None
     return {name: Samples(*(np.asarray(a)[row_role == name] for a in s)) for name in SPLITS + ((TEST_SPLIT,) if test else ())}
 
 
-__all__ = ["CHECKS", "DRIFT_MAX_DEG", "DvrkSession", "Flag", "SECONDS_PER_POSE", "SPLITS", "SPLIT_RULE", "SessionReport", "TEST_SPLIT",
+__all__ = ["CHECKS", "DRIFT_MAX_DEG", "DvrkSession", "Flag", "SECONDS_PER_POSE", "SPLITS", "SPLIT_RULE", "SessionReport",
+           "TEST_SPLIT",
            "TRACKING_MAX_DEG", "UNSTEADY_Z", "check_session", "exclude_flagged", "read_session",
            "session_splits", "thresholds"]

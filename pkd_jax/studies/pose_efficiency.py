@@ -808,35 +808,36 @@ def assemble(pp: Prepared, done: dict, out: Path, reference: dict | None = None)
     return res
 
 
-def targets(split_res: dict, within: float = 0.5, small: int = 128, compare_up_to: int = 256) -> dict:
-    """The study's targets on one test split, whatever they show: (1) the planned ensemble within
-    ``within`` points of the full-grid reference (the ``selected`` row where given, else the
-    full-grid PKD ensemble) with <= ``small`` rows; (2) planned no worse than random at every
-    budget <= ``compare_up_to`` (the difference <= 0), (3) with the interval of the difference
-    below 0 at one budget at least. Also, per policy, the smallest budget whose seed ensemble is
-    within ``within`` points of the full grid's (``smallest_budget_within``, None if none is)."""
-    lines, curves = split_res["lines"], split_res["curves"]
-    ref_name = "full-grid selected" if "full-grid selected" in lines else "full-grid PKD ensemble"
-    ref = lines[ref_name]["value"]
-    out = {"reference": ref_name, "reference_value": ref}
-    if "planned" in curves:
-        small_b = [b for b in curves["planned"] if int(b) <= small]
-        if small_b:
-            best = min(small_b, key=lambda b: curves["planned"][b]["ensemble"]["value"])
-            gap = curves["planned"][best]["ensemble"]["value"] - ref
-            out["planned_within"] = {"budget": int(best), "value": curves["planned"][best]["ensemble"]["value"],
-                                     "minus_reference": round(gap, 3), "met": bool(gap <= within)}
-    full = lines["full-grid PKD ensemble"]["value"]
-    out["smallest_budget_within"] = {
-        pol: next((int(b) for b in sorted(cur, key=int) if cur[b]["ensemble"]["value"] - full <= within), None)
-        for pol, cur in curves.items()}
-    d = split_res["differences"].get("planned - random", {})
-    ds = {b: v["ensemble"] for b, v in d.items() if int(b) <= compare_up_to}
-    if ds:
-        out["planned_vs_random"] = {
-            "differences": {b: {"value": v["value"], "ci95": v["ci95"]} for b, v in ds.items()},
-            "no_worse_everywhere": bool(all(v["value"] <= 0 for v in ds.values())),
-            "better_with_interval_at": [int(b) for b, v in ds.items() if v["ci95"][1] < 0]}
+def targets(split_res: dict, within: float = 0.5, compare_up_to: int = 512, need: int = 2,
+            seconds_per_row: float = SECONDS_PER_ROW) -> dict:
+    """The study's targets on one test split and teacher, whatever they show. Per opponent of
+    the planner (``random``, ``spacefill``): the planned seed ensemble minus the opponent's at
+    every budget <= ``compare_up_to`` (paired differences with their intervals), ``no_worse_everywhere``
+    (every difference <= 0), ``better_with_interval_at`` (the budgets whose interval lies below
+    0) and ``met`` (no worse everywhere and below 0 at ``need`` budgets at least). Per policy,
+    ``smallest_budget_within``: the smallest budget whose ensemble minus the full grid's ensemble
+    is at most ``within`` points (the paired difference, its interval, the recording time at
+    ``seconds_per_row``), None if none is."""
+    lines, diffs = split_res["lines"], split_res["differences"]
+    out = {"reference": "full-grid PKD ensemble", "reference_value": lines["full-grid PKD ensemble"]["value"]}
+    for opp in ("random", "spacefill"):
+        d = {b: v["ensemble"] for b, v in diffs.get(f"planned - {opp}", {}).items() if int(b) <= compare_up_to}
+        if d:
+            better = [int(b) for b, v in d.items() if v["ci95"][1] < 0]
+            worse = bool(any(v["value"] > 0 for v in d.values()))
+            out[f"planned_vs_{opp}"] = {"differences": {b: {"value": v["value"], "ci95": v["ci95"]} for b, v in d.items()},
+                                        "no_worse_everywhere": not worse, "better_with_interval_at": better,
+                                        "met": bool(not worse and len(better) >= need)}
+    smallest = {}
+    for name, d in diffs.items():
+        if not name.endswith(" - full grid"):
+            continue
+        hit = next(((b, v["ensemble"]) for b, v in sorted(d.items(), key=lambda x: int(x[0]))
+                    if v["ensemble"]["value"] <= within), None)
+        smallest[name[:-len(" - full grid")]] = None if hit is None else {
+            "budget": int(hit[0]), "difference": hit[1]["value"], "ci95": hit[1]["ci95"],
+            "recording_min": round(int(hit[0]) * seconds_per_row / 60, 1)}
+    out["smallest_budget_within"] = smallest
     return out
 
 
@@ -908,19 +909,18 @@ def report(results: dict, out: Path) -> str:
                 lines.append(f"    {name} (ensemble): " + "  ".join(
                     f"{b}: {v['ensemble']['value']:+.1f} {_ci(v['ensemble'])}" for b, v in d.items()))
             tg = results["targets"].get(k, {}).get(t, {})
-            if "planned_within" in tg:
-                w = tg["planned_within"]
-                lines.append(f"    target: planned within 0.5 of {tg['reference']} ({tg['reference_value']:.1f}) with "
-                             f"<= 128 rows: {'met' if w['met'] else 'missed'} (best {w['value']:.1f} at {w['budget']} "
-                             f"rows, {w['minus_reference']:+.1f})")
             if tg.get("smallest_budget_within"):
-                lines.append("    smallest budget within 0.5 of the full-grid PKD ensemble: " + ", ".join(
-                    f"{p} {b if b is not None else 'none'}" for p, b in tg["smallest_budget_within"].items()))
-            if "planned_vs_random" in tg:
-                v = tg["planned_vs_random"]
-                lines.append(f"    target: planned no worse than random at every budget <= 256: "
-                             f"{'met' if v['no_worse_everywhere'] else 'missed'}; interval below 0 at "
-                             f"{v['better_with_interval_at'] or 'no budget'}")
+                lines.append("    smallest budget within 0.5 of the full-grid PKD ensemble: " + "; ".join(
+                    f"{p} " + ("none" if v is None else f"{v['budget']} ({v['difference']:+.1f} "
+                                                         f"[{v['ci95'][0]:+.1f}, {v['ci95'][1]:+.1f}], "
+                                                         f"{v['recording_min']:.0f} min)")
+                    for p, v in tg["smallest_budget_within"].items()))
+            for opp in ("random", "spacefill"):
+                if f"planned_vs_{opp}" in tg:
+                    v = tg[f"planned_vs_{opp}"]
+                    lines.append(f"    target: planned no worse than {opp} at every budget <= 512 and below it with "
+                                 f"the interval at 2 budgets: {'met' if v['met'] else 'missed'} (interval below 0 at "
+                                 f"{v['better_with_interval_at'] or 'no budget'})")
             plot_budgets(out / f"pose_efficiency_{k}_{t}.png", r,
                          f"{results['arm']}: test split {k}, teacher {t}, PKD by recording policy", sec)
     for key, tm in results["timing"].items():
@@ -950,7 +950,8 @@ def run_source(src: Source, pc: PoseConfig, out: str | Path, argv=None, recomput
     done, order, planned = cells(pp, out, recompute)
     splits = assemble(pp, done, out, reference)
     results = {"arm": src.name, "kind": src.kind, "splits": splits,
-               "targets": {k: {t: targets(v) for t, v in per.items()} for k, per in splits.items()},
+               "targets": {k: {t: targets(v, seconds_per_row=seconds_per_row) for t, v in per.items()}
+                           for k, per in splits.items()},
                "cells": {k: _cell_summary(c) for k, c in done.items()},
                "timing": {k: done[k]["timing"] for k in order},
                "stop_epoch": {k: done[k]["stop_epoch"] for k in order},

@@ -280,21 +280,26 @@ def test_intervals_and_targets_read_the_cells(source, study):
 
 
 def test_targets_state_what_the_numbers_show():
-    cur = lambda v: {"PKD": {"value": v + 1, "ci95": [v, v + 2]}, "ensemble": {"value": v, "ci95": [v - 1, v + 1]}}
     diff = lambda v, lo, hi: {"PKD": {}, "ensemble": {"value": v, "ci95": [lo, hi]}}
     res = {"lines": {"PTM": {"value": 30.0}, "full-grid PKD ensemble": {"value": 27.0}},
-           "curves": {"planned": {"32": cur(28.0), "128": cur(27.4), "512": cur(26.0)},
-                      "random": {"32": cur(29.0), "128": cur(27.6), "512": cur(27.2)}},
            "differences": {"planned - random": {"32": diff(-0.5, -1.0, -0.1), "128": diff(0.2, -0.3, 0.7),
-                                                "512": diff(-2.0, -3.0, -1.0)}}}
-    t = pe.targets(res)
-    assert t["reference"] == "full-grid PKD ensemble"
-    assert t["planned_within"] == {"budget": 128, "value": 27.4, "minus_reference": 0.4, "met": True}
-    assert t["planned_vs_random"]["no_worse_everywhere"] is False          # +0.2 at 128 rows
-    assert t["planned_vs_random"]["better_with_interval_at"] == [32]       # 512 is beyond 256
-    assert t["smallest_budget_within"] == {"planned": 128, "random": 512}
-    res["lines"]["full-grid selected"] = {"value": 26.5}
-    assert pe.targets(res)["planned_within"]["met"] is False               # 27.4 - 26.5 > 0.5
+                                                "512": diff(-2.0, -3.0, -1.0), "2048": diff(0.9, 0.5, 1.3)},
+                           "planned - spacefill": {"32": diff(-0.3, -0.6, -0.1), "128": diff(-0.1, -0.4, 0.2),
+                                                   "512": diff(-0.4, -0.7, -0.2)},
+                           "planned - full grid": {"32": diff(1.2, 0.8, 1.6), "128": diff(0.4, 0.1, 0.7),
+                                                   "512": diff(-0.2, -0.5, 0.1)},
+                           "random - full grid": {"32": diff(2.0, 1.5, 2.5), "128": diff(0.8, 0.5, 1.1)}}}
+    t = pe.targets(res, seconds_per_row=1.5)
+    assert t["reference"] == "full-grid PKD ensemble" and t["reference_value"] == 27.0
+    r = t["planned_vs_random"]
+    assert r["no_worse_everywhere"] is False and r["met"] is False          # +0.2 at 128 rows (2048 is beyond 512)
+    assert r["better_with_interval_at"] == [32, 512] and "2048" not in r["differences"]
+    s = t["planned_vs_spacefill"]
+    assert s["no_worse_everywhere"] is True and s["better_with_interval_at"] == [32, 512] and s["met"] is True
+    assert t["smallest_budget_within"] == {"planned": {"budget": 128, "difference": 0.4, "ci95": [0.1, 0.7],
+                                                       "recording_min": 3.2},
+                                           "random": None}
+    assert pe.targets(res, need=3)["planned_vs_spacefill"]["met"] is False
 
 
 def test_a_reference_file_is_read_or_refused_by_name(tmp_path):
