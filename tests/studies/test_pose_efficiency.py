@@ -106,6 +106,27 @@ def test_every_member_of_a_cell_trains_on_the_same_distinct_rows(source, study):
 
 
 @pytest.mark.slow
+def test_the_planners_members_are_bootstrap_resamples_of_the_rows_recorded_so_far(source, study):
+    """Each planning round trains its members on the rows recorded so far, every member with its
+    own bootstrap counts of them (summing to their number) as the mask; the planned cell of the
+    next budget trains on those rows plus the round's new pool rows."""
+    _, _, done, _, _, seen = study
+    assert len(seen.boot) == len(PC.teachers)                     # budgets 8, 16: one round per teacher
+    grid_q = np.asarray(source.grid.q)
+    for t, sys in zip(PC.teachers, seen.boot):
+        start = done[f"planned_{t}_r0_8"]["index"]
+        counts = np.asarray(sys.mask)
+        for x in (sys.q, sys.u, sys.tau):                         # the same padded rows for every member
+            np.testing.assert_array_equal(x, np.broadcast_to(x[:1], x.shape))
+        np.testing.assert_array_equal(sys.q[0][:8], grid_q[start])
+        assert counts.shape == (PC.seeds, 16) and np.all(counts[:, 8:] == 0)
+        assert np.all(counts == np.round(counts)) and np.all(counts.sum(1) == 8)
+        assert not np.array_equal(counts[0], counts[1])           # the members resample differently
+        big = done[f"planned_{t}_r0_16"]["index"]
+        assert big[:8] == start and len(set(big)) == 16 and 5 not in big     # row 5 is flagged
+
+
+@pytest.mark.slow
 def test_every_training_row_is_a_pool_row_and_never_a_test_pose(source, study):
     _, _, done, order, planned, _ = study
     cells = [f"random_{t}_r{r}_{b}" for r in range(2) for t in ("json", "rows") for b in (8, 16)]
