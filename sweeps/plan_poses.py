@@ -8,14 +8,16 @@
 Give --arm-dir or --limits-json (one of them). Limits from the arm folder's
 ``dataCollection_config_customized.json`` (or the one given); the poses already recorded are
 the arm's training split ``uniform/N4``. With ``--model`` (an exported ensemble,
-``pkd_jax.deploy.export``) the candidates are scored by the members' spread plus the gap to the
-teacher (the model's PTM base, else the arm's ``gc-*.json``), weighted per joint by 1 / RMS of
-that teacher's torque over the candidates: the planner the pose-efficiency study measures
-(``pkd_jax.experiment.pose_planning.plan_next``). Without a model, or with one member and no
-teacher, the plan is the teacher-only D-optimal start. The calibration report (``--level``, on
-the selection rows of the validation split) is written as information; the plan does not use it.
-Writes OUT/plan.csv (degrees, visiting order), OUT/plan.png and OUT/plan.json (settings, poses,
-weights, calibration, timing, CPU, provenance).
+``pkd_jax.deploy.export``) the members choose the poses by the integrated variance reduction
+over uniform reference poses inside the limits, a quarter space-filling
+(``pkd_jax.experiment.acquisition.next_rows``, the planner the pose-efficiency study measures);
+``--k`` is then at most 128 (record, retrain, plan again). Without a model, or with one member,
+every pose is space-filling. Each pose is approached through a waypoint a few degrees back
+along its chosen directions; the CSV's u are the directions that path produces. The calibration
+report (``--level``, on the selection rows of the validation split) is written as information;
+the plan does not use it. Writes OUT/plan.csv (degrees, visiting order, approach waypoints),
+OUT/plan.png and OUT/plan.json (settings, poses, gains, the path, the recording time at
+``--seconds-per-pose``, calibration, timing, CPU, provenance).
 """
 from __future__ import annotations
 
