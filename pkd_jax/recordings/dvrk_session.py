@@ -70,7 +70,7 @@ SPLIT_RULE = ("whole sweeps: within each (joint, direction), files in time order
 
 SECONDS_PER_POSE = 0.96
 """Recording time per pose of the dVRK tool's own sessions: the shared MTMR_28002 session, 6718
-poses in 6447 s by its files' timestamps (10 readings after 0.5 s settling; docs/dvrk-session.md).
+poses in 6447 s by its files' timestamps (10 readings after 0.5 s settling; docs/dvrk-tool.md).
 The planners' and the pose-efficiency study's recording-time estimates use it."""
 
 class DvrkSession(NamedTuple):

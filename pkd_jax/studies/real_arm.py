@@ -110,7 +110,8 @@ class RealConfig(NamedTuple):
                           "tau1..taun (N m), split = train / valid / test...", type=Path, metavar="FILE"),
         "dvrk_session": Opt("a session folder of the dVRK gravity-compensation tool (dataCollection_info.json, "
                             "gc-<ARM>-<SN>.json, Train_Joint<k>/data_pos|data_neg/*.mat): train on its sweeps "
-                            "(pkd_jax.recordings.dvrk_session)", type=Path, metavar="DIR"),
+                            "(pkd_jax.recordings.dvrk_session)", type=Path, metavar="DIR",
+                            flags=("--dvrk-session", "--dvrk-recording")),
         "mjcf": Opt("with --recordings: the arm's MJCF (hinge joints in the recordings' order); the teacher's "
                     "gravity basis is derived from it (default: the MTM's basis, for 6 joints)", type=Path),
         "limits_json": Opt("with --recordings: a dVRK dataCollection_config_customized.json with the joint limits "
@@ -262,7 +263,7 @@ def prepare_session(session: DvrkSession, arm: ArmData | None, rc: RealConfig) -
     sweeps); the session's select sweeps train too; tests are the arm folder's other random
     splits. Without: the selected row on the held-out sweeps ``session/select``, tests on
     ``session/test``. Held-out sweeps are lines through the same few poses as the training
-    sweeps, so a choice on them favours what fits those lines (docs/dvrk-session.md measures
+    sweeps, so a choice on them favours what fits those lines (docs/dvrk-tool.md measures
     this). Rows flagged by :func:`~pkd_jax.recordings.dvrk_session.check_session` leave
     training and selection."""
     if session.gc_json is None:

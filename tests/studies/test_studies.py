@@ -250,6 +250,8 @@ def test_the_real_arm_command_line_builds_the_python_config(sweep, monkeypatch):
     s = cli("--dvrk-session", "SESSION", "--arm-dir", "ARM", "--export", "models", "--export-dvrk-json", "--group", "3")
     assert s == real_arm.RealConfig(dvrk_session="SESSION", arm_dir="ARM", export="models", export_dvrk_json=True,
                                     group=3).validate()
+    assert cli("--dvrk-recording", "SESSION", "--arm-dir", "ARM", "--export", "models", "--export-dvrk-json",
+               "--group", "3") == s                                        # the flag's other name
     sweep("real_arm").main(["--out", "OUT", "--arm-dir", "ARM", "--recompute"])
     assert seen.pop()[1:] == ("OUT", True)
 
