@@ -38,6 +38,7 @@ import numpy as np
 
 from pkd_jax.core.sampling import sample_q
 from pkd_jax.core.types import JointLimits, Samples
+from pkd_jax.deploy.console import LIMIT_FIELDS, MODES, Console, mode_output, weight
 from pkd_jax.experiment.store import atomic_write_text
 from pkd_jax.teacher.mlse4pol import DEGREE, PTMParams, design_matrix, gravity_regressor, identify, ptm_both
 from pkd_jax.teacher.mtm_basis import N_GRAVITY
@@ -392,12 +393,45 @@ def _scorer(s: Samples, who: str) -> Callable[[np.ndarray], np.ndarray]:
     return score
 
 
+MIN_SELECT_ROWS = 40
+"""Selection rows (poses with any weight) :func:`choose_export` needs to choose anything but the
+tool's json unchanged."""
+
+
+def _summary(e: dict) -> dict:
+    out = {k: e[k] for k in ("select_avg_rrmse", "select_rrmse")}
+    if "select_console" in e:
+        out["select_console"] = e["select_console"]
+    return out
+
+
+def _console_scorer(s: Samples, console: Console, export_limits, who: str) -> Callable[[np.ndarray, bool], dict]:
+    """(x, is_tool) -> {mode: per-joint RRMSE (fraction)} of the console's output on the rows of
+    ``s`` in each of :data:`pkd_jax.deploy.console.MODES`, the tool clamped by ``console``'s
+    limits, any other json by ``export_limits`` ((lower, upper); None: the same)."""
+    q, u, tau, w = _rows(s.q, s.u, s.tau, s.mask, who)
+    den = (w * tau ** 2).sum(axis=0)
+    if not np.all(den > 0):
+        j = int(np.argmin(den > 0))
+        raise ValueError(f"{who}: joint {j + 1} has no weighted nonzero torque to score RRMSE on")
+    parts = _regressor_parts(q)
+    other = console if export_limits is None else console._replace(
+        lower=np.asarray(export_limits[0], np.float64), upper=np.asarray(export_limits[1], np.float64))
+
+    def score(x: np.ndarray, tool: bool = False) -> dict:
+        tp, tn = _both64(x, parts)
+        c = console if tool else other
+        return {m: np.sqrt((w * (mode_output(c, m, tp, tn, u) - tau) ** 2).sum(axis=0) / den) for m in MODES}
+    return score
+
+
 def choose_export(theta_tool: PTMParams, model_both: PredictBoth, train: Samples, select: Samples,
                   limits: JointLimits, *, lams: Sequence[float] = EXPORT_LAMS,
                   mixes: Sequence[float] = EXPORT_MIXES,
                   degree_sets: Sequence[Sequence[int] | None] = EXPORT_DEGREE_SETS,
                   template_degrees: Sequence[int] | None = None, n_poses: int = 20000,
-                  seed: int = 0) -> tuple[PTMParams, dict]:
+                  seed: int = 0, console: Console | None = None, export_limits=None,
+                  min_select_rows: int = MIN_SELECT_ROWS) -> tuple[PTMParams, dict]:
     """The dVRK json (eq. 20 parameters) to export for a learned model, chosen on the selection
     rows among fits towards the tool's json and the tool's json unchanged.
 
@@ -465,6 +499,30 @@ def choose_export(theta_tool: PTMParams, model_both: PredictBoth, train: Samples
     rms = np.sqrt((tr[3] * tr[2] ** 2).sum(axis=0) / wsum)
     rms = _check_rms(rms, f"{who}: the training rows' torque")
     score = _scorer(select, f"{who}: select")
+    n_select = int(np.count_nonzero(_row_weights(select.mask, len(select.q), who).any(axis=1)))
+    modes = _console_scorer(select, console, export_limits, f"{who}: select") if console is not None else None
+
+    def entry(x, tool=False, **settings):
+        r = score(x)
+        e = {**settings, "select_avg_rrmse": float(r.mean()), "select_rrmse": [float(v) for v in r]}
+        if modes is not None:
+            m = modes(x, tool)
+            e["select_console"] = {k: {"avg": float(v.mean()), "per_joint": [float(y) for y in v]}
+                                   for k, v in m.items()}
+            eq = e["select_console"]["eq20"]
+            e["select_avg_rrmse"], e["select_rrmse"] = eq["avg"], eq["per_joint"]
+        return e
+
+    xs = [x_tool]
+    candidates = [entry(x_tool, tool=True, lam="inf", mix=None, degrees=None, targets=None)]
+    if n_select < min_select_rows:
+        report = {"candidates": candidates, "chosen": {"index": 0, "lam": "inf", "mix": None, "degrees": None,
+                                                       "targets": None},
+                  "fallback_joints": [], "tool": _summary(candidates[0]), "final": _summary(candidates[0]),
+                  "n_select_rows": n_select,
+                  "note": f"{n_select} selection rows, fewer than {min_select_rows}: the tool's json unchanged",
+                  "rms_Nm": [float(v) for v in rms], "n_poses": int(n_poses), "seed": int(seed)}
+        return _params64(x_tool), report
 
     normals = {}
     if any(m < 1 for m in mixes):
@@ -473,52 +531,78 @@ def choose_export(theta_tool: PTMParams, model_both: PredictBoth, train: Samples
         q2 = np.concatenate([np.asarray(q, np.float64)] * 2)
         u2 = np.concatenate([np.ones(tp.shape), np.zeros(tn.shape)])
         normals["model"] = _normal_equations(q2, u2, np.concatenate([tp, tn]), np.ones(q2.shape), rms)
+        if console is not None:   # the console's two parts: the mean at rest, the blend at saturation
+            q1 = np.asarray(q, np.float64)
+            w_pos = weight(console, np.broadcast_to(console.saturation, q1.shape))
+            w_neg = weight(console, np.broadcast_to(-console.saturation, q1.shape))
+            qc = np.concatenate([q1] * 3)
+            uc = np.concatenate([np.full(q1.shape, 0.5), w_pos, w_neg])
+            tc = np.concatenate([0.5 * (tp + tn), w_pos * tp + (1 - w_pos) * tn, w_neg * tp + (1 - w_neg) * tn])
+            normals["parts"] = _normal_equations(qc, uc, tc, np.ones(qc.shape), rms)
     if any(m > 0 for m in mixes):
         normals["train"] = _normal_equations(*tr, rms)
+    kinds = ["eq20"] + (["console"] if "parts" in normals else [])
 
-    def entry(x, **settings):
-        r = score(x)
-        return {**settings, "select_avg_rrmse": float(r.mean()), "select_rrmse": [float(v) for v in r]}
+    for kind in kinds:
+        for m in mixes:
+            if kind == "console" and m >= 1:
+                continue   # the measured rows alone: the same fit as the eq. 20 kind
+            src = normals["model" if kind == "eq20" else "parts"] if m < 1 else None
+            h = (1 - m) * src[0] if m < 1 else 0.0
+            c = (1 - m) * src[1] if m < 1 else 0.0
+            if m > 0:
+                h, c = h + m * normals["train"][0], c + m * normals["train"][1]
+            for o in orders:
+                solve = _solver(x_tool, h, c, np.asarray(o))
+                for lam in lams:
+                    x = solve(lam)
+                    xs.append(x)
+                    candidates.append(entry(x, lam=lam, mix=m, degrees=list(o), targets=kind))
 
-    xs = [x_tool]
-    candidates = [entry(x_tool, lam="inf", mix=None, degrees=None)]
-    for m in mixes:
-        h = (1 - m) * normals["model"][0] if m < 1 else 0.0
-        c = (1 - m) * normals["model"][1] if m < 1 else 0.0
-        if m > 0:
-            h, c = h + m * normals["train"][0], c + m * normals["train"][1]
-        for o in orders:
-            solve = _solver(x_tool, h, c, np.asarray(o))
-            for lam in lams:
-                x = solve(lam)
-                xs.append(x)
-                candidates.append(entry(x, lam=lam, mix=m, degrees=list(o)))
+    def key(cand) -> float:
+        if "select_console" in cand:
+            return sum(v["avg"] for v in cand["select_console"].values())
+        return cand["select_avg_rrmse"]
+
+    def admissible(cand) -> bool:
+        if "select_console" not in cand:
+            return True
+        tool = candidates[0]["select_console"]
+        return all(cand["select_console"][k]["avg"] <= tool[k]["avg"] + SCORE_TIE for k in tool)
+
+    for cand in candidates:
+        if "select_console" in cand:
+            cand["admissible"] = admissible(cand)
     best = 0
     for i, cand in enumerate(candidates):
-        if cand["select_avg_rrmse"] < candidates[best]["select_avg_rrmse"] - SCORE_TIE:
+        if admissible(cand) and key(cand) < key(candidates[best]) - SCORE_TIE:
             best = i
 
     x = xs[best].copy()
-    r = score(x)
-    r_tool = np.asarray(candidates[0]["select_rrmse"])
+    cur = candidates[best]
     p = DOF * (DEGREE + 1)
     fallbacks = []
+    tool_entry = candidates[0]
+    per_joint = lambda e: ([np.asarray(v["per_joint"]) for v in e["select_console"].values()]  # noqa: E731
+                           if "select_console" in e else [np.asarray(e["select_rrmse"])])
     for j in range(DOF):
-        if not r[j] > r_tool[j]:
+        if not any(a[j] > b[j] for a, b in zip(per_joint(cur), per_joint(tool_entry))):
             continue
         y = x.copy()
         for start in (N_GRAVITY, N_GRAVITY + p):
             sl = slice(start + j * (DEGREE + 1), start + (j + 1) * (DEGREE + 1))
             y[sl] = x_tool[sl]
-        ry = score(y)
-        if ry.mean() <= r.mean():
-            x, r = y, ry
+        ey = entry(y)
+        if admissible(ey) and key(ey) <= key(cur):
+            x, cur = y, ey
             fallbacks.append(j + 1)
     report = {"candidates": candidates,
-              "chosen": {"index": best, **{k: candidates[best][k] for k in ("lam", "mix", "degrees")}},
-              "fallback_joints": fallbacks,
-              "tool": {k: candidates[0][k] for k in ("select_avg_rrmse", "select_rrmse")},
-              "final": {"select_avg_rrmse": float(r.mean()), "select_rrmse": [float(v) for v in r]},
+              "chosen": {"index": best, **{k: candidates[best][k] for k in ("lam", "mix", "degrees", "targets")}},
+              "fallback_joints": fallbacks, "tool": _summary(tool_entry), "final": _summary(cur),
+              "n_select_rows": n_select,
+              "rule": ("lowest sum of the console's eq20, rest and moving avg RRMSE on the selection rows among the "
+                       "candidates not worse than the tool's json in any of the three" if console is not None else
+                       "lowest eq. 20 avg RRMSE on the selection rows"),
               "rms_Nm": [float(v) for v in rms], "n_poses": int(n_poses), "seed": int(seed)}
     return _params64(x), report
 
@@ -549,6 +633,54 @@ def max_difference(theta_a: PTMParams, theta_b: PTMParams, limits: JointLimits, 
             "max_abs_neg_Nm": [float(v) for v in dn.max(axis=0)],
             "at_q_deg": [[float(v) for v in np.degrees(q[i])] for i in at],
             "n_poses": int(n_poses), "seed": int(seed)}
+
+
+def safe_limits(rows: Samples, lower, upper) -> tuple[np.ndarray, np.ndarray]:
+    """The dVRK tool's rule for the console's safe torque limits (its ``mlse.m``: the min / max of
+    the torques it was identified from) over measured ``rows`` (the rows an export learned from;
+    mask (N,) or (N, 6), only weighted entries count), per joint, never narrower than (``lower``,
+    ``upper``) (the tool json's limits): (min(lower, min tau), max(upper, max tau)), N*m."""
+    who = "safe_limits"
+    _, _, tau, w = _rows(rows.q, rows.u, rows.tau, rows.mask, who)
+    lo, hi = (np.broadcast_to(np.asarray(x, np.float64), (DOF,)) for x in (lower, upper))
+    t_lo = np.where(w > 0, tau, np.inf).min(axis=0)
+    t_hi = np.where(w > 0, tau, -np.inf).max(axis=0)
+    return np.minimum(lo, t_lo), np.maximum(hi, t_hi)
+
+
+def departure(theta: PTMParams, theta_ref: PTMParams, q) -> np.ndarray:
+    """(6,) per joint the largest |tau - tau_ref| (N*m) of two eq. 20 parameter sets over poses q
+    (N, 6), after positive and after negative motion (0 where q is empty)."""
+    who = "departure"
+    q = np.asarray(q, np.float64).reshape(-1, DOF)
+    if not len(q):
+        return np.zeros(DOF)
+    dp, dn = (np.abs(t) for t in _both64(_theta64(theta, who) - _theta64(theta_ref, who), _regressor_parts(q)))
+    return np.maximum(dp, dn).max(axis=0)
+
+
+def fall_back_outside(theta: PTMParams, theta_tool: PTMParams, q_outside, band) -> tuple[PTMParams, dict]:
+    """Joints whose json departs from the tool's by more than half the safe band ``band`` (6,) N*m
+    (upper - lower of the tool's json) on poses ``q_outside`` (the console's travel outside the
+    recorded box, where no measured row checked the export) get the tool's polynomials
+    (theta_pos[j], theta_neg[j]; theta_g, shared by every joint, stays). Returns (theta, report:
+    per joint the departure before and after, in N*m and as a fraction of the band, and the joints
+    that fell back)."""
+    band = np.broadcast_to(np.asarray(band, np.float64), (DOF,))
+    before = departure(theta, theta_tool, q_outside)
+    x, x_tool = _theta64(theta, "fall_back_outside"), _theta64(theta_tool, "fall_back_outside")
+    p = DOF * (DEGREE + 1)
+    joints = [j + 1 for j in range(DOF) if before[j] > 0.5 * band[j]]
+    for j in joints:
+        for start in (N_GRAVITY, N_GRAVITY + p):
+            sl = slice(start + (j - 1) * (DEGREE + 1), start + j * (DEGREE + 1))
+            x[sl] = x_tool[sl]
+    out = _params64(x)
+    after = departure(out, theta_tool, q_outside)
+    r = lambda a: [round(float(v), 6) for v in a]  # noqa: E731
+    return out, {"poses": int(np.asarray(q_outside).reshape(-1, DOF).shape[0]), "band_Nm": r(band),
+                 "max_abs_Nm": r(before), "fraction_of_band": r(before / band), "fallback_joints": joints,
+                 "after_max_abs_Nm": r(after), "after_fraction_of_band": r(after / band)}
 
 
 # ------------------------------------------------------------------- the template's text
@@ -684,7 +816,8 @@ def _theta_vectors(theta: PTMParams) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([g, tp.reshape(-1)]), np.concatenate([g, tn.reshape(-1)])
 
 
-def write_dvrk_json(theta: PTMParams, template: str | Path, out_path: str | Path, origin: dict) -> Path:
+def write_dvrk_json(theta: PTMParams, template: str | Path, out_path: str | Path, origin: dict,
+                    limits: tuple | None = None) -> Path:
     """Write ``theta`` into a copy of the arm's dVRK json ``template`` at ``out_path`` (atomic).
 
     Only ``GC_controller.gc_dynamic_params_pos`` / ``_neg`` get new numbers (theta_g then
@@ -701,6 +834,11 @@ def write_dvrk_json(theta: PTMParams, template: str | Path, out_path: str | Path
     Raises ValueError for a template that is not a JSON object, lacks ``GC_controller`` or its
     two lists, or whose lists do not hold 40 numbers; for theta of the wrong shape or with NaN /
     inf; and for an origin that is not a JSON-serialisable dict.
+
+    ``limits``: (lower, upper), 6 numbers each (N*m), written over the first 6 entries of
+    ``GC_controller.safe_lower_torque_limit`` / ``safe_upper_torque_limit`` (the 7th, the
+    gripper's, kept), e.g. :func:`safe_limits`; ValueError where the template lacks those lists or
+    lower > upper.
     """
     template, out_path = Path(template), Path(out_path)
     pos, neg = _theta_vectors(theta)
@@ -733,6 +871,21 @@ def write_dvrk_json(theta: PTMParams, template: str | Path, out_path: str | Path
     expected = json.loads(text)
     expected["GC_controller"]["gc_dynamic_params_pos"] = [float(x) for x in pos]
     expected["GC_controller"]["gc_dynamic_params_neg"] = [float(x) for x in neg]
+    if limits is not None:
+        lo, hi = (np.asarray(x, np.float64).reshape(-1) for x in limits)
+        if lo.shape != (DOF,) or hi.shape != (DOF,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ValueError(f"write_dvrk_json: limits must be two lists of {DOF} finite numbers (N m)")
+        if np.any(lo > hi):
+            raise ValueError(f"write_dvrk_json: safe lower limits above the upper: {lo.tolist()} vs {hi.tolist()}")
+        for f, vec in zip(LIMIT_FIELDS, (lo, hi)):
+            old_list = gc.get(f)
+            if not (isinstance(old_list, list) and len(old_list) >= DOF
+                    and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in old_list)):
+                raise ValueError(f"{template}: 'GC_controller.{f}' must be a list of at least {DOF} numbers")
+            full = np.concatenate([vec, np.asarray(old_list[DOF:], np.float64)])
+            a, b = _span(gc_members, f)
+            edits.append((a, b, _list_text(text[a:b], full)))
+            expected["GC_controller"][f] = [float(x) for x in full]
     lse = d.get("lse")
     if isinstance(lse, dict) and _span(top, "lse") is not None:
         lse_members, _ = _members(text, _span(top, "lse")[0], f"{template}: lse")
@@ -765,6 +918,7 @@ def write_dvrk_json(theta: PTMParams, template: str | Path, out_path: str | Path
     return atomic_write_text(out_path, out)
 
 
-__all__ = ["DOF", "EXPORT_DEGREE_SETS", "EXPORT_LAMS", "EXPORT_MIXES", "N_PARAMS", "N_UNKNOWNS", "ORIGIN_FIELD",
-           "PARAM_FIELDS", "SCORE_TIE", "UNEXCITED", "choose_export", "dvrk_json_name", "fit_error", "fit_mlse4pol",
-           "fit_towards", "max_difference", "template_degrees", "write_dvrk_json"]
+__all__ = ["DOF", "EXPORT_DEGREE_SETS", "EXPORT_LAMS", "EXPORT_MIXES", "MIN_SELECT_ROWS", "N_PARAMS", "N_UNKNOWNS",
+           "ORIGIN_FIELD", "PARAM_FIELDS", "SCORE_TIE", "UNEXCITED", "choose_export", "departure", "dvrk_json_name",
+           "fall_back_outside", "fit_error", "fit_mlse4pol", "fit_towards", "max_difference", "safe_limits",
+           "template_degrees", "write_dvrk_json"]

@@ -29,9 +29,20 @@ from pkd_jax.arms.mjcf import load_mjcf_arm
 from pkd_jax.arms.mtm import MTM_LIMITS, MTML_TO_SIM
 from pkd_jax.core.files import read_json
 from pkd_jax.core.metrics import rrmse
+from pkd_jax.core.sampling import sample_q
 from pkd_jax.core.train import config_record, init_params
-from pkd_jax.core.types import JointLimits, Samples, Stats, encoded_dim, row_mask
-from pkd_jax.deploy.dvrk_json import choose_export, dvrk_json_name, fit_error, max_difference, template_degrees, write_dvrk_json
+from pkd_jax.core.types import JointLimits, Samples, Stats, encoded_dim, joint_mask, row_mask
+from pkd_jax.deploy import console
+from pkd_jax.deploy.dvrk_json import (
+    choose_export,
+    dvrk_json_name,
+    fall_back_outside,
+    fit_error,
+    max_difference,
+    safe_limits,
+    template_degrees,
+    write_dvrk_json,
+)
 from pkd_jax.deploy.export import export_ensemble
 from pkd_jax.deploy.numpy_model import load_model
 from pkd_jax.deploy.settings import default_settings, settings_from_dvrk
@@ -624,55 +635,126 @@ def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, cho
 
 
 def console_limits(arm: ArmData) -> JointLimits:
-    """The travel over which the dVRK console evaluates the json: the MTM's joint ranges
-    (:data:`pkd_jax.arms.mtm.MTM_LIMITS`, a right arm; an MTML's mirrored, joints 1, 4, 6), widened
-    to the arm's own collection box where that reaches further."""
+    """The travel over which the dVRK console evaluates the json: the MTM's joint ranges and its
+    joint 2 + joint 3 coupling (:data:`pkd_jax.arms.mtm.MTM_LIMITS`, a right arm; an MTML's
+    mirrored, joints 1, 4, 6; the coupling's joints are not mirrored), each widened to the arm's
+    own collection box (and its coupling limit) where that reaches further."""
     lo, hi = np.asarray(MTM_LIMITS.lower, np.float64), np.asarray(MTM_LIMITS.upper, np.float64)
     if arm.name.upper().startswith("MTML"):
         lo, hi = np.where(MTML_TO_SIM < 0, -hi, lo), np.where(MTML_TO_SIM < 0, -lo, hi)
-    return arm.limits._replace(lower=np.minimum(lo, arm.limits.lower), upper=np.maximum(hi, arm.limits.upper))
+    box = arm.limits
+    c_lo, c_hi = MTM_LIMITS.coupling_lower, MTM_LIMITS.coupling_upper
+    if box.coupling is not None and tuple(box.coupling) == tuple(MTM_LIMITS.coupling):
+        c_lo, c_hi = min(c_lo, box.coupling_lower), max(c_hi, box.coupling_upper)
+    return JointLimits(np.minimum(lo, box.lower), np.maximum(hi, box.upper), MTM_LIMITS.coupling, float(c_lo),
+                       float(c_hi))
 
 
 def outside_box(limits: JointLimits, q) -> np.ndarray:
-    """Rows of ``q`` (N, n) with a joint outside the box ``limits`` (the collection box)."""
+    """Rows of ``q`` (N, n) outside ``limits`` (e.g. the collection box): a joint outside its
+    range, or the coupled joints' sum (joint 2 + joint 3 of an MTM) outside the coupling limit."""
     q = np.asarray(q, np.float64)
-    return np.any((q < np.asarray(limits.lower) - 1e-9) | (q > np.asarray(limits.upper) + 1e-9), axis=1)
+    out = np.any((q < np.asarray(limits.lower) - 1e-9) | (q > np.asarray(limits.upper) + 1e-9), axis=1)
+    if limits.coupling is not None:
+        i, j = limits.coupling
+        t = q[:, i] + q[:, j]
+        out |= (t < limits.coupling_lower - 1e-9) | (t > limits.coupling_upper + 1e-9)
+    return out
+
+
+CONSOLE_TRAVEL_POSES = 20000
+"""Poses drawn over the console's travel (:func:`console_limits`) to find where an export departs
+from the tool's json outside the recorded box."""
+
+
+def _per_joint_fraction(flags: np.ndarray, mask: np.ndarray) -> list:
+    """Per joint the fraction of weighted entries (mask (N,) or (N, n)) where ``flags`` (N, n) holds."""
+    w = np.broadcast_to(joint_mask(np.asarray(mask, np.float64), 2), flags.shape) > 0
+    return [round(float(v), 4) for v in (flags & w).sum(0) / np.maximum(w.sum(0), 1)]
+
+
+def console_scores(s, tool, exported, model_both, draws: int) -> dict:
+    """One test split ``s`` in the console's terms (:data:`pkd_jax.deploy.console.MODES`): per mode
+    the avg RRMSE (%) of the tool's json (its :class:`~pkd_jax.deploy.console.Console` ``tool``),
+    the exported json (``exported``) and the selected model (``model_both`` = its (tau+, tau-) at
+    the split's poses, through the exported json's blend and limits: at rest its eq. 23 with
+    xi = 0), the paired 95 % intervals of exported - tool and selected - tool, and per joint the
+    fraction of entries each json's clamp changes; also the fraction of the measured torques
+    outside each json's safe limits."""
+    q, u, tau, mask = (np.asarray(x, np.float64) for x in (s.q, s.u, s.tau, s.mask))
+    dirs = {"tool": console.directions(tool, q), "exported": console.directions(exported, q), "model": model_both}
+    cons = {"tool": tool, "exported": exported, "model": exported}
+    out = {}
+    for mode in console.MODES:
+        pred = {k: console.mode_output(cons[k], mode, *dirs[k], u) for k in dirs}
+        raw = {k: console.mode_output(cons[k], mode, *dirs[k], u, clamp=False) for k in ("tool", "exported")}
+        errs = {k: row_errors(p, tau, mask) for k, p in pred.items()}
+        score = lambda k: round(float(100 * np.mean(np.asarray(rrmse(jnp.asarray(pred[k]), s.tau, s.mask)))), 3)  # noqa: E731
+        out[mode] = {"exported_json": score("exported"), "dvrk_tool_json": score("tool"),
+                     "selected_model": score("model"),
+                     "exported - tool": bootstrap_difference(errs["exported"], errs["tool"], draws, seed=3),
+                     "selected - tool": bootstrap_difference(errs["model"], errs["tool"], draws, seed=3),
+                     "clamped_fraction": {"exported_json": _per_joint_fraction(console.clamped(exported, raw["exported"]), mask),
+                                          "dvrk_tool_json": _per_joint_fraction(console.clamped(tool, raw["tool"]), mask)}}
+    out["measured_outside_limits"] = {"exported_json": _per_joint_fraction(console.clamped(exported, tau), mask),
+                                      "dvrk_tool_json": _per_joint_fraction(console.clamped(tool, tau), mask)}
+    return out
 
 
 def export_dvrk(st: RealStudy, model_path: Path, n_poses: int = 20000, draws: int | None = None) -> dict:
-    """The selected model as the dVRK console's gc json, chosen so that it cannot be worse than
-    the dVRK tool's json on the selection rows (:func:`pkd_jax.deploy.dvrk_json.choose_export`):
-    a correction of the tool's parameters fitted with the per-joint weights of avg RRMSE to the
-    model's torques on ``n_poses`` poses inside the limits and to the measured training rows,
-    its penalty, target mix and orders chosen on the selection rows with "the tool's json
-    unchanged" among the candidates. Written (float64) into a copy of the arm's own json
+    """The selected model as the dVRK console's gc json, chosen for what the console applies
+    (:func:`pkd_jax.deploy.dvrk_json.choose_export` with the tool json's
+    :class:`~pkd_jax.deploy.console.Console`): fits towards the tool's parameters in the per-joint
+    weights of avg RRMSE, to the model's eq. 20 torques or to the console's two parts of the model
+    (its mean at rest, its blend at the saturation velocity), on ``n_poses`` poses inside the
+    limits, mixed with the measured training rows; chosen on the selection rows by the console's
+    ``eq20``, ``rest`` and ``moving`` scores, none worse than the tool's json, "the tool's json
+    unchanged" among the candidates (fewer than 40 selection rows: the tool's json). Safe torque
+    limits by the tool's rule over the training rows (:func:`pkd_jax.deploy.dvrk_json.safe_limits`);
+    a joint departing from the tool's json by more than half the safe band on the console's
+    travel outside the recorded box (:func:`console_limits`, :func:`outside_box`) falls back to
+    the tool's polynomials. Written (float64) into a copy of the arm's own json
     (``<export>/gc-<ARM>-<SN>.json``), read back with the project's reader, and scored on every
-    test split beside the model and the tool's json, with the paired bootstrap interval of
-    (exported - tool); also on the test rows outside the collection box, and the largest
-    difference to the tool's json over the console's travel (:func:`console_limits`)."""
+    test split beside the model and the tool's json: eq. 20 as before (``test_avg_rrmse``,
+    ``intervals``) and in the console's terms (``console.<mode>.<split>``, :func:`console_scores`);
+    also on the test rows outside the collection box, and the largest difference to the tool's
+    json over the console's travel."""
     if st.arm.gc_json is None:
         raise ValueError(f"{st.arm.name}: --export-dvrk-json needs the arm's gc-*.json as the template (none found)")
     m = load_model(model_path)
     both = lambda q: tuple(np.stack(x) for x in zip(*(m.predict_both(qi) for qi in np.asarray(q, np.float64))))  # noqa: E731
     degrees = template_degrees(st.arm.gc_json)
+    tool = console.make_console(st.theta, read_json(st.arm.gc_json, "the arm's gc json"), str(st.arm.gc_json))
+    limits = safe_limits(st.train, tool.lower, tool.upper)
     theta, choice = choose_export(st.theta, both, st.train, st.select, st.arm.limits, template_degrees=degrees,
-                                  n_poses=n_poses, seed=0)
-    fit = fit_error(theta, both, st.arm.limits)
+                                  n_poses=n_poses, seed=0, console=tool, export_limits=limits)
+    if "note" in choice:
+        progress(f"{st.arm.name}: exported json: {choice['note']}")
     travel = console_limits(st.arm)
+    q_travel = np.asarray(sample_q(jax.random.PRNGKey(3), CONSOLE_TRAVEL_POSES, travel), np.float64)
+    q_out = q_travel[outside_box(st.arm.limits, q_travel)]
+    theta, off_travel = fall_back_outside(theta, st.theta, q_out, tool.upper - tool.lower)
+    fit = fit_error(theta, both, st.arm.limits)
     diff = max_difference(theta, st.theta, travel)
     path = Path(st.rc.export) / dvrk_json_name(st.arm.name)
-    chosen = {k: choice[k] for k in ("chosen", "fallback_joints", "tool", "final", "rms_Nm", "n_poses", "seed")}
+    chosen = {k: choice[k] for k in ("chosen", "fallback_joints", "tool", "final", "rms_Nm", "n_poses", "seed",
+                                     "n_select_rows", "rule", "note") if k in choice}
+    safe = {"lower": [float(v) for v in limits[0]], "upper": [float(v) for v in limits[1]],
+            "rule": "per joint min / max of the measured training torques, never narrower than the tool json's"}
     write_dvrk_json(theta, st.arm.gc_json, path, {"model": Path(model_path).name, "row": m.meta.get("row"),
                                                    "rule": "choose_export on the selection rows", "choice": chosen,
-                                                   "fit_rrmse_vs_model": fit})
+                                                   "safe_limits": safe, "outside_box_fallback": off_travel,
+                                                   "fit_rrmse_vs_model": fit}, limits=limits)
     back = from_dvrk_json(path)
-    scores, intervals, outside = {}, {}, {}
+    exported = console.make_console(back, read_json(path, "the exported gc json"), str(path))
+    scores, intervals, outside, on_console = {}, {}, {}, {mode: {} for mode in console.MODES}
     draws = st.rc.draws if draws is None else draws
     for k, s in st.tests.items():
         if float(np.asarray(s.mask).sum()) < 1:
             continue
         q, u, tau = (np.asarray(x, np.float64) for x in (s.q, s.u, s.tau))
-        pm = np.stack([np.where(ui > 0.5, *m.predict_both(qi)) for qi, ui in zip(q, u)])
+        mb = both(q)
+        pm = np.where(u > 0.5, *mb)
         pj, pt = np.asarray(ptm_predict(back, s.q, s.u)), np.asarray(ptm_predict(st.theta, s.q, s.u))
         row = lambda pred: round(float(100 * np.mean(np.asarray(rrmse(pred, s.tau, s.mask)))), 3)  # noqa: E731
         scores[k] = {"exported_json": row(jnp.asarray(pj)), "dvrk_tool_json": row(jnp.asarray(pt)),
@@ -680,19 +762,32 @@ def export_dvrk(st: RealStudy, model_path: Path, n_poses: int = 20000, draws: in
         ej, et = row_errors(pj, tau, np.asarray(s.mask)), row_errors(pt, tau, np.asarray(s.mask))
         intervals[k] = {"exported_json": bootstrap_row(ej, draws), "dvrk_tool_json": bootstrap_row(et, draws),
                         "exported - tool": bootstrap_difference(ej, et, draws)}
+        cs = console_scores(s, tool, exported, mb, draws)
+        for mode in console.MODES:
+            on_console[mode][k] = cs[mode]
+        on_console.setdefault("measured_outside_limits", {})[k] = cs["measured_outside_limits"]
         off = outside_box(st.arm.limits, q) & (row_mask(np.asarray(s.mask), 2) > 0)
         if off.any():
             avg = lambda p: round(float(100 * np.mean(np.sqrt(((p - tau)[off] ** 2).sum(0) / (tau[off] ** 2).sum(0)))), 3)  # noqa: E731
             outside[k] = {"rows": int(off.sum()), "exported_json": avg(pj), "dvrk_tool_json": avg(pt)}
     progress(f"exported the selected model as {path} (choice on the selection rows: {choice['chosen']}, "
-             f"fallback joints {choice['fallback_joints']}; selection {choice['final']['select_avg_rrmse'] * 100:.1f} % "
+             f"fallback joints {choice['fallback_joints']}, outside the box {off_travel['fallback_joints']}; "
+             f"selection {choice['final']['select_avg_rrmse'] * 100:.1f} % "
              f"vs the tool's {choice['tool']['select_avg_rrmse'] * 100:.1f} %): " + "; ".join(
                  f"{k} exported json {v['exported_json']:.1f} %, dVRK json {v['dvrk_tool_json']:.1f} %, "
                  f"model {v['selected_model']:.1f} %" for k, v in scores.items()))
+    for k in scores:
+        progress(f"  {k} on the console: " + "; ".join(
+            f"{mode} exported {on_console[mode][k]['exported_json']:.1f} % / tool {on_console[mode][k]['dvrk_tool_json']:.1f} %"
+            f" / model {on_console[mode][k]['selected_model']:.1f} %" for mode in console.MODES))
     return {"path": str(path), "fit_rrmse_vs_model": fit, "test_avg_rrmse": scores, "intervals": intervals,
+            "console": on_console, "safe_limits": safe,
             "choice": {**chosen, "candidates": choice["candidates"]}, "outside_collection_box": outside,
             "console_travel_deg": {"lower": np.degrees(travel.lower).round(2).tolist(),
-                                   "upper": np.degrees(travel.upper).round(2).tolist()},
+                                   "upper": np.degrees(travel.upper).round(2).tolist(),
+                                   "coupling_q2_plus_q3": [round(float(np.degrees(travel.coupling_lower)), 2),
+                                                           round(float(np.degrees(travel.coupling_upper)), 2)]},
+            "outside_box_departure": off_travel,
             "max_difference_to_tool_over_console_travel": diff}
 
 
@@ -862,6 +957,13 @@ def report(results: dict, out: Path) -> str:
             if d:
                 lines.append(f"    exported - tool json: {d['value']:+.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
                              f"{'' if d['excludes_0'] else '  (includes 0)'}")
+        for mode in console.MODES:
+            for k, v in ex.get("console", {}).get(mode, {}).items():
+                d = v["exported - tool"]
+                lines.append(f"  {k} on the console, {mode}: exported gc json {v['exported_json']:.1f} %, the tool's json "
+                             f"{v['dvrk_tool_json']:.1f} %, the selected model {v['selected_model']:.1f} %; exported - tool "
+                             f"{d['value']:+.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]; clamped per joint: exported "
+                             f"{v['clamped_fraction']['exported_json']}, tool {v['clamped_fraction']['dvrk_tool_json']}")
         if "choice" in ex:
             c = ex["choice"]
             lines.append(f"  exported json chosen on the selection rows: {c['chosen']}, fallback joints "

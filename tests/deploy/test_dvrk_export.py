@@ -11,7 +11,18 @@ import pytest
 
 from pkd_jax.core.sampling import make_limits, sample_q, sample_u
 from pkd_jax.core.types import Samples
-from pkd_jax.deploy.dvrk_json import choose_export, fit_error, fit_mlse4pol, fit_towards, max_difference, write_dvrk_json
+from pkd_jax.deploy import console as con
+from pkd_jax.deploy.dvrk_json import (
+    choose_export,
+    departure,
+    fall_back_outside,
+    fit_error,
+    fit_mlse4pol,
+    fit_towards,
+    max_difference,
+    safe_limits,
+    write_dvrk_json,
+)
 from pkd_jax.teacher.mlse4pol import PTMParams, design_matrix, from_dvrk_json, gravity_regressor, identify
 
 # MTML_34863's dataCollection_config_customized.json (degrees)
@@ -305,6 +316,128 @@ def test_choose_export_errors():
         choose_export(TRUTH, model_of(TRUTH), train._replace(mask=m), select, LIM, **GRID)
     with pytest.raises(ValueError, match="6 joints, the limits have 3"):
         choose_export(TRUTH, model_of(TRUTH), train, select, make_limits([-1] * 3, [1] * 3), **GRID)
+
+
+# ------------------------------------------------------------------- choose_export for the console
+CONSOLE_GC = {"db_vel_vec": [0.02] * 7, "sat_vec_vec": [0.2] * 7, "fric_comp_ratio_vec": [1.0] * 7,
+              "safe_lower_torque_limit": [-100.0] * 7, "safe_upper_torque_limit": [100.0] * 7}
+
+
+def halved_direction_part(theta):
+    """theta with the half-difference of its polynomials (eq. 21's tau_d) halved, their mean kept."""
+    tp, tn = (np.asarray(t, np.float64) for t in (theta.theta_pos, theta.theta_neg))
+    c, d = 0.5 * (tp + tn), 0.5 * (tp - tn)
+    return PTMParams(np.asarray(theta.theta_g, np.float64), c + 0.5 * d, c - 0.5 * d)
+
+
+def test_a_candidate_that_wins_eq20_but_loses_at_rest_is_not_admissible():
+    """The tool's json has the right mean of the two directions but half their difference; the
+    model the right difference but its mean off by a constant (0.3 of the RMS half-difference per
+    joint). Every fit towards the model improves eq. 20 on the selection rows (the difference
+    counts more there) and worsens the console at rest (its mean only): on eq. 20 alone a fit wins,
+    on the console's three scores the tool's json stays."""
+    select = measured(TRUTH, N_SELECT, 21, noise=0.0)
+    train = measured(TRUTH, N_TRAIN, 20, noise=0.0)
+    tool = halved_direction_part(TRUTH)
+    tp, tn = eq20(TRUTH, select.q, np.ones(select.q.shape)), eq20(TRUTH, select.q, np.zeros(select.q.shape))
+    offset = 0.3 * np.sqrt((((tp - tn) / 2) ** 2).mean(0))
+    model = model_of(TRUTH, lambda q: np.broadcast_to(offset, q.shape))
+    grid = {**GRID, "mixes": (0.0,)}
+    plain, rep_plain = choose_export(tool, model, train, select, LIM, **grid)
+    assert rep_plain["chosen"]["index"] != 0
+    assert rep_plain["final"]["select_avg_rrmse"] < rep_plain["tool"]["select_avg_rrmse"]
+    c = con.make_console(tool, {"version": 2, "GC_controller": CONSOLE_GC})
+    theta, rep = choose_export(tool, model, train, select, LIM, **grid, console=c)
+    cands = rep["candidates"]
+    wins_eq20 = [e for e in cands[1:] if e["select_console"]["eq20"]["avg"] < cands[0]["select_console"]["eq20"]["avg"]]
+    assert wins_eq20 and all(e["select_console"]["rest"]["avg"] > cands[0]["select_console"]["rest"]["avg"]
+                             for e in wins_eq20)
+    assert not any(e["admissible"] for e in wins_eq20)
+    assert {e["targets"] for e in cands[1:]} == {"eq20", "console"}
+    assert rep["chosen"]["index"] == 0
+    for a, b in zip(theta, tool):
+        np.testing.assert_array_equal(a, b)
+    # the console's eq20 mode with ratio 1 and wide limits is eq. 20: the same scores as without it
+    np.testing.assert_allclose(cands[0]["select_console"]["eq20"]["avg"], rep_plain["tool"]["select_avg_rrmse"],
+                               rtol=1e-12)
+
+
+def test_an_admissible_console_fit_is_chosen_when_the_model_is_right():
+    """The model is the truth, the tool's json has half its direction part: a fit beats the tool
+    in all three modes and is chosen."""
+    select, train = measured(TRUTH, N_SELECT, 23, noise=0.0), measured(TRUTH, N_TRAIN, 22, noise=0.0)
+    tool = halved_direction_part(TRUTH)
+    c = con.make_console(tool, {"version": 2, "GC_controller": CONSOLE_GC})
+    theta, rep = choose_export(tool, model_of(TRUTH), train, select, LIM, **{**GRID, "mixes": (0.0,)}, console=c)
+    assert rep["chosen"]["index"] != 0
+    fin, tl = rep["final"]["select_console"], rep["tool"]["select_console"]
+    assert all(fin[m]["avg"] <= tl[m]["avg"] for m in con.MODES)
+    assert fin["eq20"]["avg"] < 0.2 * tl["eq20"]["avg"]
+
+
+def test_fewer_than_40_selection_rows_keep_the_tools_json():
+    train = measured(TRUTH, N_TRAIN, 24)
+    tool = perturbed(TRUTH, 7)
+    full = measured(TRUTH, 60, 25)
+    few = Samples(full.q, full.u, full.tau, np.r_[np.ones(39), np.zeros(21)])
+    theta, rep = choose_export(tool, model_of(TRUTH), train, few, LIM, **GRID)
+    assert rep["n_select_rows"] == 39 and "fewer than 40" in rep["note"] and rep["chosen"]["index"] == 0
+    for a, b in zip(theta, tool):
+        np.testing.assert_array_equal(a, b)
+    enough = Samples(full.q, full.u, full.tau, np.r_[np.ones(40), np.zeros(20)])
+    _, rep40 = choose_export(tool, model_of(TRUTH), train, enough, LIM, **GRID)
+    assert rep40["n_select_rows"] == 40 and "note" not in rep40 and rep40["chosen"]["index"] != 0
+
+
+def test_safe_limits_by_the_tools_rule_never_narrower():
+    q = np.zeros((3, 6))
+    tau = np.array([[0.5, -0.2, 0.1, 0.0, 0.0, 9.0], [-0.4, 0.3, 0.2, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    mask = np.ones((3, 6))
+    mask[2, 0] = 0.0      # a masked entry does not count
+    mask[0, 5] = 0.0
+    lo, hi = safe_limits(Samples(q, q, tau, mask), [-0.1] * 6, [0.25] * 6)
+    np.testing.assert_allclose(lo, [-0.4, -0.2, -0.1, -0.1, -0.1, -0.1])
+    np.testing.assert_allclose(hi, [0.5, 0.3, 0.25, 0.25, 0.25, 0.25])
+
+
+def test_write_dvrk_json_edits_the_safe_limits(tmp_path):
+    tpl = tmp_path / "gc-MTML-99999.json"
+    text = json.dumps({"version": "2.0", "GC_controller": {
+        **{f: CONSOLE_GC[f] for f in con.V2_FIELDS},
+        "gc_dynamic_params_pos": [float(x) for x in np.concatenate([TRUTH.theta_g, TRUTH.theta_pos.ravel()])],
+        "gc_dynamic_params_neg": [float(x) for x in np.concatenate([TRUTH.theta_g, TRUTH.theta_neg.ravel()])],
+        "safe_upper_torque_limit": [0.1, 0.7, 0.5, 0.2, 0.05, 0.04, 0],
+        "safe_lower_torque_limit": [-0.1, 0.3, 0.1, -0.2, -0.05, -0.04, -9e-05]}}, indent=4)
+    tpl.write_text(text)
+    lo, hi = np.array([-0.2, 0.2, 0.0, -0.3, -0.06, -0.05]), np.array([0.2, 0.8, 0.6, 0.3, 0.06, 0.05])
+    d = json.loads(write_dvrk_json(TRUTH, tpl, tmp_path / "out.json", {}, limits=(lo, hi)).read_text())
+    assert d["GC_controller"]["safe_lower_torque_limit"] == [*lo.tolist(), -9e-05]
+    assert d["GC_controller"]["safe_upper_torque_limit"] == [*hi.tolist(), 0]
+    assert d["version"] == "2.0"
+    c = con.make_console(TRUTH, d)
+    np.testing.assert_array_equal(c.lower, lo)
+    with pytest.raises(ValueError, match="lower limits above"):
+        write_dvrk_json(TRUTH, tpl, tmp_path / "bad.json", {}, limits=(hi, lo))
+
+
+def test_a_joint_departing_outside_the_box_falls_back_to_the_tools_polynomials():
+    q = np.asarray(sample_q(jax.random.PRNGKey(5), 200, LIM), np.float64)
+    tp = np.array(TRUTH.theta_pos)
+    tn = np.array(TRUTH.theta_neg)
+    tp[3, 4] += 0.1       # joint 4's q^4 term: 0.1 N m at 1 rad
+    tn[0, 0] += 0.01      # joint 1: a constant 0.01 N m
+    theta = TRUTH._replace(theta_pos=tp, theta_neg=tn)
+    d = departure(theta, TRUTH, q)
+    np.testing.assert_allclose(d[0], 0.01, rtol=1e-9)
+    np.testing.assert_allclose(d[3], 0.1 * (q[:, 3] ** 4).max(), rtol=1e-9)
+    assert np.all(d[[1, 2, 4, 5]] < 1e-12)
+    band = np.full(6, 0.1)     # half the band 0.05: joint 4 departs by more, joint 1 by less
+    out, rep = fall_back_outside(theta, TRUTH, q, band)
+    assert rep["fallback_joints"] == [4]
+    np.testing.assert_array_equal(out.theta_pos[3], TRUTH.theta_pos[3])
+    np.testing.assert_array_equal(out.theta_neg[0], tn[0])
+    np.testing.assert_allclose(rep["after_max_abs_Nm"][0], 0.01, rtol=1e-4)
+    assert rep["after_max_abs_Nm"][3] < 1e-9
 
 
 # ---------------------------------------------------------------------------- max_difference

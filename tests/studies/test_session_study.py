@@ -19,10 +19,11 @@ def gc_json(path, seed=0):
     r = np.random.default_rng(seed)
     g = r.normal(0, 0.01, 10)
     pos, neg = (np.concatenate([g, r.normal(0, 0.01, 30)]) for _ in range(2))
-    path.write_text(json.dumps({"GC_controller": {"gc_dynamic_params_pos": pos.tolist(),
-                                                  "gc_dynamic_params_neg": neg.tolist(),
-                                                  "safe_upper_torque_limit": [1.0] * 7,
-                                                  "safe_lower_torque_limit": [-1.0] * 7}}))
+    path.write_text(json.dumps({"version": "1.0", "GC_controller": {"gc_dynamic_params_pos": pos.tolist(),
+                                                                    "gc_dynamic_params_neg": neg.tolist(),
+                                                                    "beta_vel_amplitude": [2, 2, 2, 2, 10, 6, 2],
+                                                                    "safe_upper_torque_limit": [1.0] * 7,
+                                                                    "safe_lower_torque_limit": [-1.0] * 7}}))
 
 
 @pytest.fixture
@@ -55,6 +56,15 @@ def test_the_session_study_chooses_on_held_out_sweeps_only(session, tmp_path):
     ex = a["exported_dvrk_json"]
     assert ex["choice"]["final"]["select_avg_rrmse"] <= ex["choice"]["tool"]["select_avg_rrmse"]
     assert ex["path"].endswith("gc-MTMR-12345.json")
+    for mode in ("eq20", "rest", "moving"):   # the console's terms on the session's test sweeps
+        c = ex["console"][mode]["session-test"]
+        assert {"exported_json", "dvrk_tool_json", "selected_model", "exported - tool", "clamped_fraction"} <= set(c)
+        assert len(c["clamped_fraction"]["exported_json"]) == 6
+    # a version-1 json at its beta amplitude is eq. 20 in the row's direction; limits +-1 N m clamp nothing here
+    assert ex["console"]["moving"]["session-test"]["dvrk_tool_json"] == pytest.approx(
+        ex["console"]["eq20"]["session-test"]["dvrk_tool_json"], abs=1e-9)
+    assert ex["console"]["eq20"]["session-test"]["dvrk_tool_json"] == pytest.approx(
+        ex["test_avg_rrmse"]["session-test"]["dvrk_tool_json"], abs=1e-3)
     scramble_test_sweeps(session)
     b = real_arm.run_arm(None, CFG, tmp_path / "out_b", session=session)   # the session in hand, no Config source
     assert a["selection"] == b["selection"]                                 # the choice never saw the test sweeps
