@@ -23,8 +23,12 @@ metric (per-joint RRMSE, averaged over joints) weighs joint j by 1 / mean(tau_j^
 least squares weighs the large-torque joints hundreds of times more. :func:`fit_towards` is the
 eq. 20 fit in the metric's weights (1 / rms_j^2), penalised towards a reference json, and
 :func:`choose_export` picks among such fits and the tool's json unchanged on a selection split,
-so that the exported json is never worse than the tool's there. :func:`max_difference` says
-how far two jsons part over the console's whole travel.
+so that the exported json is never worse than the tool's there; given the tool json's console
+(:mod:`pkd_jax.deploy.console`: the velocity blend and clamp the dVRK console applies) it
+chooses by the console's ``eq20``, ``rest`` and ``moving`` outputs, none worse than the tool's.
+:func:`safe_limits` gives the json's safe torque limits by the tool's rule,
+:func:`max_difference` says how far two jsons part over the console's whole travel, and
+:func:`fall_back_outside` returns joints that part too far there to the tool's polynomials.
 """
 from __future__ import annotations
 
@@ -458,6 +462,23 @@ def choose_export(theta_tool: PTMParams, model_both: PredictBoth, train: Samples
     theta_g allows (joint j's torque becomes the winner's gravity term plus the tool's polynomial,
     not the tool's joint j).
 
+    The console's terms (``console``, the tool json's :class:`pkd_jax.deploy.console.Console`):
+    every candidate is also scored by the console's output on ``select`` in each of
+    :data:`pkd_jax.deploy.console.MODES` (``eq20``: the row's direction; ``rest``: velocity 0, the
+    mean of the two polynomials; ``moving``: the saturation velocity in the row's direction), each
+    clamped (theta_tool by ``console``'s limits, a candidate by ``export_limits`` (lower, upper),
+    default the same); ``select_avg_rrmse`` is then the clamped eq20 score. More candidates: fits
+    to the console's two parts of the model (``targets`` "console": the model's mean at rest with
+    u = 0.5 rows, and its blend at +- the saturation velocity, eq. 21's mean and half-difference in
+    the console's weights), mixed with the measured rows as the eq. 20 ones (mix < 1). A candidate
+    worse than theta_tool in any mode (beyond ``SCORE_TIE``) is not admissible; the admissible one
+    with the lowest sum of the three mode averages wins (ties to the tool, then the earlier). The
+    per-joint fallback then applies to a joint worse than the tool in any mode, kept where the
+    result stays admissible and its sum does not rise.
+
+    Fewer than ``min_select_rows`` selection rows (poses with any weight): theta_tool unchanged,
+    with ``note`` in the report saying so.
+
     By construction the returned json's average selection RRMSE is never above theta_tool's: the
     tool is a candidate, wins ties, and a fallback is kept only when the average does not rise.
     The selection score of the choice is optimistic (it was chosen on it); judge it on a test split.
@@ -467,7 +488,8 @@ def choose_export(theta_tool: PTMParams, model_both: PredictBoth, train: Samples
     ``degrees``, ``select_avg_rrmse``, ``select_rrmse`` per joint; the tool first), ``chosen``
     (the winner's index into candidates and its settings), ``fallback_joints`` (joint numbers
     1..6 whose polynomials are the tool's), ``tool`` and ``final`` (selection scores), ``rms_Nm``,
-    ``n_poses``, ``seed``.
+    ``n_poses``, ``seed``, ``n_select_rows``, ``rule``; with ``console`` also per candidate
+    ``targets``, ``select_console`` ({mode: {avg, per_joint}}) and ``admissible``.
     Raises ValueError for limits of another arm, a model output of the wrong shape or with NaN /
     inf, rows of the wrong shape, a joint without weighted training or selection torque, grid
     entries out of range (lams >= 0 finite, mixes in [0, 1], degrees 6 integers in 0..4).
