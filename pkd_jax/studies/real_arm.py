@@ -678,12 +678,14 @@ def console_scores(s, tool, exported, model_both, draws: int) -> dict:
     the avg RRMSE (%) of the tool's json (its :class:`~pkd_jax.deploy.console.Console` ``tool``),
     the exported json (``exported``) and the selected model (``model_both`` = its (tau+, tau-) at
     the split's poses, through the exported json's blend and limits: at rest its eq. 23 with
-    xi = 0), the paired 95 % intervals of exported - tool and selected - tool, and per joint the
+    xi = 0; also clamped by the tool's limits, ``selected_model_tool_limits``), the paired 95 %
+    intervals of exported - tool and selected - tool (both ways of clamping), and per joint the
     fraction of entries each json's clamp changes; also the fraction of the measured torques
     outside each json's safe limits."""
     q, u, tau, mask = (np.asarray(x, np.float64) for x in (s.q, s.u, s.tau, s.mask))
-    dirs = {"tool": console.directions(tool, q), "exported": console.directions(exported, q), "model": model_both}
-    cons = {"tool": tool, "exported": exported, "model": exported}
+    dirs = {"tool": console.directions(tool, q), "exported": console.directions(exported, q), "model": model_both,
+            "model_tool_limits": model_both}
+    cons = {"tool": tool, "exported": exported, "model": exported, "model_tool_limits": tool}
     out = {}
     for mode in console.MODES:
         pred = {k: console.mode_output(cons[k], mode, *dirs[k], u) for k in dirs}
@@ -694,6 +696,9 @@ def console_scores(s, tool, exported, model_both, draws: int) -> dict:
                      "selected_model": score("model"),
                      "exported - tool": bootstrap_difference(errs["exported"], errs["tool"], draws, seed=3),
                      "selected - tool": bootstrap_difference(errs["model"], errs["tool"], draws, seed=3),
+                     "selected_model_tool_limits": score("model_tool_limits"),
+                     "selected (tool limits) - tool": bootstrap_difference(errs["model_tool_limits"], errs["tool"], draws,
+                                                                           seed=3),
                      "clamped_fraction": {"exported_json": _per_joint_fraction(console.clamped(exported, raw["exported"]), mask),
                                           "dvrk_tool_json": _per_joint_fraction(console.clamped(tool, raw["tool"]), mask)}}
     out["measured_outside_limits"] = {"exported_json": _per_joint_fraction(console.clamped(exported, tau), mask),
