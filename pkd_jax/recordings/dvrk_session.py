@@ -1,19 +1,18 @@
-"""Reader for a session folder of the dVRK gravity-compensation tool (its MATLAB version).
+"""The rows of a dVRK gravity-compensation tool recording folder, their checks and splits.
 
-What a dVRK site has after the tool's automatic data collection (the layout of
-``data/dvrk-gc/README.md``): ``dataCollection_info.json`` (the sweep plan
-``data_collection.joint<k>`` and ``ARM_NAME``, ``SN``), the json the tool identified
-(``gc-<ARM>-<SN>.json``), and one ``.mat`` file per sweep,
-``Train_Joint<k>/data_pos|data_neg/theta<T>-<Month>-<day>-<year>-<HH>_<MM>_<SS>.mat``, with
-``joint_trajectory`` (7, N) commanded angles (rad), ``current_position`` and ``desired_effort``
-(7, N, R) R readings per pose of the measured angles (rad) and the holding torques (N m), and
-``Theta`` (1, 1) the angle (deg) the plan's ``Theta_Joint_No`` is held at.
+:func:`read_session` builds on :func:`pkd_jax.recordings.dvrk_tool.sweeps.read_sweeps` (both of
+the tool's layouts, every naming of its files; ``data/dvrk-gc/README.md``, docs/dvrk-tool.md):
+the plan (``data_collection.joint<k>``, ``ARM_NAME``, ``SN``), the json the tool identified
+(:func:`~pkd_jax.recordings.dvrk_tool.tool_json.choose_tool_json`) and one sweep per file, joint
+k moving in one direction (data_pos: u = 1, data_neg: u = 0) while the others hold.
 
-In a file joint k sweeps in one direction while the others hold, so only joint k's direction of
-last motion is known (data_pos: u = 1, data_neg: u = 0). The rows therefore carry a per-joint
-mask: 1 at the swept joint, 0 at the others (their u is set to 1 and means nothing). A row is
-the mean of its R readings; the std over the readings (``spread``) is kept as a noise estimate.
-Joint 7 is not modelled: its rows of the arrays are not read.
+Only the swept joint's direction of last motion is known, so the rows carry a per-joint mask:
+1 at the swept joint, 0 at the others (their u is set to 1 and means nothing). The tool reaches
+the first pose of a sweep from the far end of the previous one, moving the other way, and its
+identification leaves out the first two and the last pose of every sweep (``mlse.m``); so does
+the mask here (``DvrkSession.dropped``; docs/dvrk-tool.md measures the direction gap by pose).
+A row is the mean of its R readings; the std over the readings (``spread``) is kept as a noise
+estimate. Joint 7 is not modelled.
 
 :func:`check_session` judges the rows (tracking, unsteady readings, drift of the held joints;
 thresholds below, measured on the shared MTMR_28002 session: 122 files, 6718 poses);
@@ -21,29 +20,29 @@ thresholds below, measured on the shared MTMR_28002 session: 122 files, 6718 pos
 """
 from __future__ import annotations
 
-import re
-from datetime import datetime
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-import scipy.io as sio
 
-from pkd_jax.core.files import read_json
 from pkd_jax.core.types import JointLimits, Samples
+from pkd_jax.recordings.dvrk_tool.sweeps import (
+    ARMS,
+    DOF,
+    FILE_JOINTS,
+    INFO_NAME,
+    PLAN_NAME,
+    WORKSPACE_NAME,
+    Sweep,
+    read_sweeps,
+    strict_direction,
+)
+from pkd_jax.recordings.dvrk_tool.tool_json import choose_tool_json
 
-DOF = 6                       # joints modelled (joint 7 of the MTM is not)
-FILE_JOINTS = 7               # rows of the tool's arrays: the MTM's 7 joints
-ARMS = ("MTML", "MTMR")
-INFO_NAME = "dataCollection_info.json"
-DIRECTIONS = (("data_pos", 1), ("data_neg", 0))   # folder, u of the swept joint
 COUPLING = (1, 2)             # joints 2 + 3 (zero based), bounded by the joint3 plan's couple limits
-MONTHS = ("January", "February", "March", "April", "May", "June", "July", "August", "September",
-          "October", "November", "December")
-_NAME = re.compile(r"^theta(-?\d+(?:\.\d+)?)-([A-Za-z]+)-(\d{1,2})-(\d{4})-(\d{1,2})_(\d{1,2})_(\d{1,2})\.mat$")
-THETA_TOL_DEG = 1e-6
-"""deg: the file name's theta vs the file's Theta, and vs the commanded angle of the plan's
-Theta_Joint_No; measured on MTMR_28002's 122 files: 0 and at most 7e-15 deg."""
+DROP_FIRST, DROP_LAST = 2, 1
+"""Poses at each end of a sweep that the mask leaves out: the tool's own choice
+(``mlse.m``: ``Torques_data(:,:,3:end-1)``)."""
 
 TRACKING_MAX_DEG = 4.0
 """|mean measured - commanded| of the swept joint above which a row is flagged (``tracking``).
@@ -82,12 +81,16 @@ class DvrkSession(NamedTuple):
     spread: np.ndarray         # (N, 6) float64: std (ddof 1) of the R effort readings, N m
     swept: np.ndarray          # (N,) int: the joint (0 based) swept in the row's file
     sweep: np.ndarray          # (N,) int: index of the row's file in ``files``
-    files: tuple               # ((relative path, joint 0 based, direction 1/0, theta deg, rows, ISO time), ...)
-    gc_json: Path | None       # gc-<ARM>-<SN>.json of the session folder, if present
+    files: tuple               # ((relative path, joint 0 based, direction 1/0, theta deg, rows, ISO time or None), ...)
+    gc_json: Path | None       # the tool's json (choose_tool_json), if any
     limits: JointLimits        # radians: each joint's swept range of its plan entry, joints 2 + 3 coupled
-    info: dict                 # the parsed dataCollection_info.json
-    seconds_per_pose: float    # (last - first file time) / poses; nan for a session of one file
+    info: dict                 # the plan (read_sweeps: ARM_NAME, SN, data_collection, reader)
+    seconds_per_pose: float    # (last - first file time) / poses; nan for one file or a missing time
     commanded: np.ndarray      # (N, 6) float64: joint_trajectory of joints 1-6, rad
+    layout: str = "matlab"     # the tool's layout read: "matlab" or "ros2"
+    order: str = ""            # how the sweeps were ordered: "time: <n> from <source>, ..." or "file names: ..."
+    dropped: np.ndarray | None = None  # (N,) bool: rows masked as a sweep's first DROP_FIRST / last DROP_LAST poses
+    notes: tuple = ()          # one-line notes for the console (the tool json taken, an order by file names)
 
 
 class Flag(NamedTuple):
@@ -142,22 +145,6 @@ def thresholds() -> dict:
 
 
 # ---------------------------------------------------------------- reading
-def _read_info(path: Path) -> dict:
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: not found (a dVRK tool session folder holds {INFO_NAME})")
-    info = read_json(path)
-    if not isinstance(info, dict):
-        raise ValueError(f"{path}: expected a JSON object")
-    for k in ("data_collection", "ARM_NAME", "SN"):
-        if k not in info:
-            raise ValueError(f"{path}: missing field '{k}'")
-    if info["ARM_NAME"] not in ARMS:
-        raise ValueError(f"{path}: unknown arm name ARM_NAME={info['ARM_NAME']!r} (expected one of {ARMS})")
-    if not isinstance(info["data_collection"], dict):
-        raise ValueError(f"{path}: 'data_collection' must be an object")
-    return info
-
-
 def _plan_value(path: Path, plan: dict, key: str, arm: str, entry: str) -> float:
     """A number of a plan entry; a per-arm dict {"MTML": .., "MTMR": ..} picked by ``arm``."""
     if key not in plan:
@@ -199,134 +186,51 @@ def _limits(path: Path, info: dict) -> JointLimits:
     return JointLimits(np.radians(lo), np.radians(hi), COUPLING, float(np.radians(cl)), float(np.radians(cu)))
 
 
-def _file_time(path: Path) -> tuple[float, datetime]:
-    """(theta deg, time) from ``theta<T>-<Month>-<day>-<year>-<HH>_<MM>_<SS>.mat``."""
-    m = _NAME.match(path.name)
-    if m is None or m.group(2) not in MONTHS:
-        raise ValueError(f"{path}: file name has no parsable timestamp "
-                         "(expected theta<T>-<Month>-<day>-<year>-<HH>_<MM>_<SS>.mat)")
-    theta, month, day, year, hh, mm, ss = m.groups()
-    try:
-        t = datetime(int(year), MONTHS.index(month) + 1, int(day), int(hh), int(mm), int(ss))
-    except ValueError as e:
-        raise ValueError(f"{path}: file name has no parsable timestamp ({e})") from None
-    return float(theta), t
+def end_poses(n: int) -> np.ndarray:
+    """(n,) bool: the poses of a sweep of n that the tool leaves out (``mlse.m``,
+    ``Torques_data(:,:,3:end-1)``): the first DROP_FIRST and the last DROP_LAST."""
+    out = np.zeros(n, bool)
+    out[:DROP_FIRST] = True
+    out[max(n - DROP_LAST, 0):] = True
+    return out
 
 
-def _array(path: Path, d: dict, key: str) -> np.ndarray:
-    if key not in d:
-        raise ValueError(f"{path}: missing key '{key}'")
-    try:
-        return np.asarray(d[key], np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{path}: '{key}' is not a numeric array") from None
-
-
-def _strict_direction(path: Path, cmd: np.ndarray, joint: int, u: int) -> None:
-    """ValueError unless the swept joint's commanded angle moves strictly in the folder's direction."""
-    step = np.diff(cmd)
-    bad = np.nonzero(step <= 0 if u == 1 else step >= 0)[0]
-    if bad.size:
-        i = int(bad[0])
-        raise ValueError(f"{path}: joint {joint + 1}'s commanded angle must {'increase' if u else 'decrease'} "
-                         f"from pose to pose ({'data_pos' if u else 'data_neg'}), pose {i} -> {i + 1} moves "
-                         f"{np.degrees(step[i]):+.4g} deg")
-
-
-def _read_sweep(path: Path, joint: int, u: int, plan: dict, info_path: Path) -> dict:
-    """One sweep file -> commanded (n, 6), the readings' mean q and tau and the torque spread."""
-    theta, t = _file_time(path)
-    try:
-        d = sio.loadmat(str(path))
-    except Exception as e:  # scipy raises several types for a broken file
-        raise ValueError(f"{path}: cannot be read as a .mat file ({type(e).__name__}: {e})") from None
-    jt = _array(path, d, "joint_trajectory")
-    cp = _array(path, d, "current_position")
-    de = _array(path, d, "desired_effort")
-    th = _array(path, d, "Theta")
-    if jt.ndim != 2 or jt.shape[0] != FILE_JOINTS or jt.shape[1] < 1:
-        raise ValueError(f"{path}: 'joint_trajectory' must be ({FILE_JOINTS}, N), has shape {jt.shape}")
-    n = jt.shape[1]
-    for key, a in (("current_position", cp), ("desired_effort", de)):
-        if a.ndim != 3 or a.shape[:2] != (FILE_JOINTS, n) or a.shape[2] < 2:
-            raise ValueError(f"{path}: '{key}' must be ({FILE_JOINTS}, {n}, R) with R >= 2 readings "
-                             f"(N = {n} poses of joint_trajectory), has shape {a.shape}")
-    if cp.shape != de.shape:
-        raise ValueError(f"{path}: 'current_position' {cp.shape} and 'desired_effort' {de.shape} differ in shape")
-    if th.size != 1:
-        raise ValueError(f"{path}: 'Theta' must be one number, has shape {th.shape}")
-    for key, a in (("joint_trajectory", jt[:DOF]), ("current_position", cp[:DOF]), ("desired_effort", de[:DOF]),
-                   ("Theta", th)):
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{path}: '{key}' holds {int((~np.isfinite(a)).sum())} NaN or inf values")
-    if abs(float(th.flat[0]) - theta) > THETA_TOL_DEG:
-        raise ValueError(f"{path}: 'Theta' is {float(th.flat[0])} deg, the file name says {theta:g}")
-    cmd = jt[:DOF].T                                             # (n, 6)
-    _strict_direction(path, cmd[:, joint], joint, u)
-    held = [j for j in range(DOF) if j != joint]
-    moving = [j + 1 for j in held if np.ptp(cmd[:, j]) > 0]
-    if moving:
-        raise ValueError(f"{path}: the commanded angles of held joints {moving} change within the sweep")
-    tj = plan.get("Theta_Joint_No")
-    if (isinstance(tj, int) and 1 <= tj <= DOF and tj - 1 != joint
-            and abs(np.degrees(cmd[0, tj - 1]) - theta) > THETA_TOL_DEG):
-        raise ValueError(f"{path}: joint {tj} (Theta_Joint_No of {info_path.name}) is commanded to "
-                         f"{np.degrees(cmd[0, tj - 1]):.4g} deg, Theta is {theta:g}")
-    return {"time": t, "theta": theta, "cmd": cmd, "q": cp[:DOF].mean(2).T, "tau": de[:DOF].mean(2).T,
-            "spread": de[:DOF].std(2, ddof=1).T}
-
-
-def read_session(path: str | Path) -> DvrkSession:
-    """Read one session folder of the dVRK tool (its ``dataCollection_info.json`` and all
-    ``Train_Joint<1..6>/data_pos|data_neg/*.mat``); rows in collection-time order (the file
-    names' timestamps; a Train_Joint7 folder, joint 7 not being modelled, is not read). A
-    direction the plan switches off (``is_pos_dir`` / ``is_neg_dir`` false) needs no folder.
-    Every problem raises a one-line ValueError (FileNotFoundError for a
-    missing folder or file) naming the file; nothing is dropped."""
+def read_session(path: str | Path, tool_json: str | Path | None = None, drop_ends: bool = True) -> DvrkSession:
+    """Read one recording folder of the dVRK tool, either layout (:func:`read_sweeps`); rows in
+    the sweeps' order (time, else file names: ``order`` says which). A row is the mean of a
+    pose's readings; the mask is 1 at the swept joint, except (``drop_ends``) at each sweep's
+    first DROP_FIRST and last DROP_LAST poses, the tool's own choice (``dropped`` marks them;
+    docs/dvrk-tool.md measures why: the first poses are reached moving the other way). The
+    tool's json: ``tool_json`` if given, else :func:`choose_tool_json` (``notes`` says which when
+    it is not ``gc-<ARM>-<SN>.json``). Every problem raises a one-line ValueError
+    (FileNotFoundError for a missing folder or file) naming the file; no row is deleted."""
     path = Path(path)
-    if not path.is_dir():
-        raise FileNotFoundError(f"{path}: session folder not found")
-    info_path = path / INFO_NAME
-    info = _read_info(info_path)
-    limits = _limits(info_path, info)
-    dc = info["data_collection"]
-    wanted = [(folder, u) for folder, u in DIRECTIONS
-              if dc.get("is_pos_dir" if u else "is_neg_dir", True)]
-    if not wanted:
-        raise ValueError(f"{info_path}: 'is_pos_dir' and 'is_neg_dir' are both false: no sweeps planned")
-    found = []
-    for j in range(DOF):
-        tj = path / f"Train_Joint{j + 1}"
-        if not tj.is_dir():
-            raise FileNotFoundError(f"{tj}: folder of joint {j + 1}'s sweeps not found")
-        for folder, u in wanted:
-            d = tj / folder
-            if not d.is_dir():
-                raise FileNotFoundError(f"{d}: folder not found ({INFO_NAME} plans this direction)")
-            mats = sorted(d.glob("*.mat"))
-            if not mats:
-                raise ValueError(f"{d}: no .mat files (an empty sweep folder)")
-            found += [(f, j, u) for f in mats]
-    sweeps = [(f, j, u, _read_sweep(f, j, u, dc[f"joint{j + 1}"], info_path)) for f, j, u in found]
-    sweeps.sort(key=lambda s: (s[3]["time"], str(s[0])))
-
-    n = [len(s[3]["q"]) for s in sweeps]
-    cat = {k: np.concatenate([s[3][k] for s in sweeps]) for k in ("cmd", "q", "tau", "spread")}
-    swept = np.repeat([s[1] for s in sweeps], n).astype(int)
-    direction = np.repeat([s[2] for s in sweeps], n)
+    info, sweeps, layout = read_sweeps(path)
+    limits = _limits(path / info["reader"]["plan"], info)
+    n = [len(s.commanded) for s in sweeps]
+    cat = lambda f: np.concatenate([f(s) for s in sweeps])  # noqa: E731
+    q, tau = cat(lambda s: s.position[:, :DOF].mean(2)), cat(lambda s: s.effort[:, :DOF].mean(2))
+    spread, cmd = cat(lambda s: s.effort[:, :DOF].std(2, ddof=1)), cat(lambda s: s.commanded[:, :DOF])
+    swept = np.repeat([s.joint for s in sweeps], n).astype(int)
+    direction = np.repeat([s.direction for s in sweeps], n)
+    dropped = (np.concatenate([end_poses(k) for k in n]) if drop_ends else np.zeros(len(swept), bool))
     rows = np.arange(len(swept))
     u = np.ones((len(swept), DOF), np.float32)
     u[rows, swept] = direction
     mask = np.zeros((len(swept), DOF), np.float32)
-    mask[rows, swept] = 1.0
-    samples = Samples(cat["q"].astype(np.float32), u, cat["tau"].astype(np.float32), mask)
-    files = tuple((s[0].relative_to(path).as_posix(), s[1], s[2], s[3]["theta"], k, s[3]["time"].isoformat())
+    mask[rows, swept] = (~dropped).astype(np.float32)
+    samples = Samples(q.astype(np.float32), u, tau.astype(np.float32), mask)
+    files = tuple((s.file, s.joint, s.direction, s.theta, k, None if s.time is None else s.time.isoformat())
                   for s, k in zip(sweeps, n))
-    span = (sweeps[-1][3]["time"] - sweeps[0][3]["time"]).total_seconds()
-    gc = path / f"gc-{info['ARM_NAME']}-{info['SN']}.json"
-    return DvrkSession(f"{info['ARM_NAME']}_{info['SN']}", path, samples, cat["spread"], swept,
-                       np.repeat(np.arange(len(sweeps)), n), files, gc if gc.is_file() else None, limits, info,
-                       span / len(swept) if len(sweeps) > 1 else float("nan"), cat["cmd"])
+    times = [s.time for s in sweeps if s.time is not None]
+    span = (max(times) - min(times)).total_seconds() if len(times) == len(sweeps) > 1 else float("nan")
+    gc, note = choose_tool_json(path, info["ARM_NAME"], info["SN"], tool_json)
+    notes = (() if note is None else (note,)) + (() if info["reader"]["order"].startswith("time")
+                                                 else (f"{path.name}: sweeps ordered by {info['reader']['order']}",))
+    return DvrkSession(f"{info['ARM_NAME']}_{info['SN']}", path, samples, spread, swept,
+                       np.repeat(np.arange(len(sweeps)), n), files, gc, limits, info,
+                       span / len(swept) if np.isfinite(span) else float("nan"), cmd,
+                       layout, info["reader"]["order"], dropped, notes)
 
 
 # ---------------------------------------------------------------- checks
@@ -351,7 +255,7 @@ def check_session(session: DvrkSession) -> SessionReport:
     flags: list[Flag] = []
     for i, seg in enumerate(_segments(session)):
         rel, j, u = session.files[i][:3]
-        _strict_direction(session.path / rel, cmd[seg, j], j, u)
+        strict_direction(session.path / rel, cmd[seg, j], j, u)
 
     err = np.degrees(np.abs(q[rows, swept] - cmd[rows, swept]))
     flags += [Flag(int(r), int(swept[r]), "tracking",
@@ -424,7 +328,7 @@ def session_splits(session: DvrkSession, every: int = 5, samples: Samples | None
     return {name: Samples(*(np.asarray(a)[row_role == name] for a in s)) for name in SPLITS + ((TEST_SPLIT,) if test else ())}
 
 
-__all__ = ["CHECKS", "DRIFT_MAX_DEG", "DvrkSession", "Flag", "SECONDS_PER_POSE", "SPLITS", "SPLIT_RULE", "SessionReport",
-           "TEST_SPLIT",
-           "TRACKING_MAX_DEG", "UNSTEADY_Z", "check_session", "exclude_flagged", "read_session",
-           "session_splits", "thresholds"]
+__all__ = ["ARMS", "CHECKS", "DROP_FIRST", "DROP_LAST", "DRIFT_MAX_DEG", "DvrkSession", "FILE_JOINTS", "Flag",
+           "INFO_NAME", "PLAN_NAME", "SECONDS_PER_POSE", "SPLITS", "SPLIT_RULE", "SessionReport", "Sweep", "TEST_SPLIT",
+           "TRACKING_MAX_DEG", "UNSTEADY_Z", "WORKSPACE_NAME", "check_session", "end_poses", "exclude_flagged",
+           "read_session", "read_sweeps", "session_splits", "thresholds"]

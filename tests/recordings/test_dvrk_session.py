@@ -64,11 +64,39 @@ def test_rows_are_the_readings_mean_with_the_swept_joints_mask_and_direction(syn
         np.testing.assert_allclose(s.spread[rows], a["desired_effort"][:6].std(2, ddof=1).T, rtol=1e-12)
         np.testing.assert_allclose(s.commanded[rows], a["joint_trajectory"][:6].T)
         want = np.zeros((POSES, 6))
-        want[:, j] = 1
+        want[2:POSES - 1, j] = 1                   # the tool's choice: poses 1, 2 and the last masked
         np.testing.assert_array_equal(s.samples.mask[rows], want)
+        np.testing.assert_array_equal(s.dropped[rows], [True, True, False, True])
         np.testing.assert_array_equal(s.samples.u[rows][:, j], u)
         np.testing.assert_array_equal(np.delete(s.samples.u[rows], j, 1), 1.0)
     assert s.seconds_per_pose == pytest.approx(POSES * 11 / (12 * POSES))
+    assert s.layout == "matlab" and s.order == "time: 12 from file name" and s.notes == ()
+    every = D.read_session(path, drop_ends=False)
+    assert not every.dropped.any() and np.asarray(every.samples.mask).sum() == 12 * POSES
+    np.testing.assert_array_equal(np.asarray(every.samples.mask)[~s.dropped], np.asarray(s.samples.mask)[~s.dropped])
+
+
+@pytest.mark.parametrize("n, want", [(1, [1]), (2, [1, 1]), (3, [1, 1, 1]), (4, [1, 1, 0, 1]),
+                                     (6, [1, 1, 0, 0, 0, 1])])
+def test_end_poses_are_the_first_two_and_the_last(n, want):
+    np.testing.assert_array_equal(D.end_poses(n), np.array(want, bool))
+
+
+def test_read_sweeps_gives_each_file_as_written_in_time_order(synthetic):
+    path, written = synthetic
+    info, sweeps, layout = D.read_sweeps(path)
+    assert layout == "matlab" and info["ARM_NAME"] == "MTMR" and info["SN"] == "12345"
+    assert info["reader"] == {"layout": "matlab", "plan": D.INFO_NAME, "order": "time: 12 from file name",
+                              "time_sources": {"file name": 12}}
+    assert [s.time for s in sweeps] == sorted(w[3] for w in written.values())
+    for s in sweeps:
+        a, j, u, t, _ = written[s.file]
+        assert (s.joint, s.direction, s.time) == (j, u, t) and s.theta == float(a["Theta"][0, 0])
+        np.testing.assert_array_equal(s.commanded, a["joint_trajectory"].T)
+        np.testing.assert_array_equal(s.position, a["current_position"].transpose(1, 0, 2))
+        np.testing.assert_array_equal(s.effort, a["desired_effort"].transpose(1, 0, 2))
+        assert s.commanded.dtype == s.position.dtype == s.effort.dtype == np.float64
+        assert s.position.shape == (POSES, 7, 3) and s.position.flags.c_contiguous
 
 
 def test_files_are_in_collection_time_order_not_folder_order(synthetic):
@@ -95,7 +123,7 @@ def test_limits_are_the_plans_swept_ranges_in_radians_picked_by_arm(tmp_path, ar
 
 # ---------------------------------------------------------------- bad input
 def test_missing_folder_info_and_joint_folder(tmp_path):
-    with pytest.raises(FileNotFoundError, match="session folder not found"):
+    with pytest.raises(FileNotFoundError, match="recording folder not found"):
         D.read_session(tmp_path / "nowhere")
     path, _ = write_session(tmp_path)
     (path / D.INFO_NAME).rename(path / "moved.json")
@@ -166,14 +194,21 @@ def test_a_bad_sweep_file_is_a_one_line_error_naming_it(synthetic, case):
     one_line_error(ValueError, match, path / rel, path)
 
 
-def test_a_file_name_without_a_timestamp(synthetic):
+def test_a_file_name_without_a_timestamp_reads_its_current_date_time_else_orders_by_name(synthetic):
     path, written = synthetic
     rel = next(r for r in written if r.startswith("Train_Joint5/data_neg/"))
-    bad = path / "Train_Joint5" / "data_neg" / "theta0-February-12-2019.mat"
-    (path / rel).rename(bad)
-    one_line_error(ValueError, "no parsable timestamp", bad, path)
-    bad.rename(bad.with_name("theta0-Febtober-12-2019-20_25_04.mat"))
-    one_line_error(ValueError, "no parsable timestamp", bad.with_name("theta0-Febtober-12-2019-20_25_04.mat"), path)
+    t = written[rel][3]
+    bare = "Train_Joint5/data_neg/theta0-February-12-2019.mat"
+    (path / rel).rename(path / bare)
+    s = D.read_session(path)                                  # no time stamp anywhere in that file
+    assert s.order.startswith("file names: no time stamp in 1 of 12 files (e.g. " + bare)
+    assert [f[0] for f in s.files] == sorted(f[0] for f in s.files) and np.isnan(s.seconds_per_pose)
+    assert s.files[[f[0] for f in s.files].index(bare)][5] is None and len(s.notes) == 1
+    rewrite(path, bare, current_date_time=np.array([t.strftime("%B-%d-%Y-%H:%M:%S")]))
+    s = D.read_session(path)
+    assert s.order == "time: 1 from current_date_time, 11 from file name" and s.notes == ()
+    assert s.files[[f[0] for f in s.files].index(bare)][5] == t.isoformat()
+    assert [f[5] for f in s.files] == sorted(f[5] for f in s.files)
 
 
 # ---------------------------------------------------------------- checks
@@ -199,7 +234,7 @@ def test_planted_tracking_unsteady_and_drift_are_flagged_and_exactly_they_are_ma
     cp[3, 3] += np.radians(7.0)                    # held joint 4 sags 7 deg at pose 3
     rewrite(path, r_drift, current_position=cp)
 
-    s = D.read_session(path)
+    s = D.read_session(path, drop_ends=False)      # every pose: the flags at poses 1 and 3 are in the mask
     rep = D.check_session(s)
     want = {(row_of(s, r_track, 2), 1, "tracking"), (row_of(s, r_noisy, 1), 4, "unsteady"),
             (row_of(s, r_drift, 3), 0, "drift")}
