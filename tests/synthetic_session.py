@@ -67,3 +67,50 @@ def write_session(root: Path, arm: str = "MTMR", per_direction: int = 1, seed: i
                 written[rel] = (a, j, u, t, k)
                 t += timedelta(seconds=POSES)
     return path, written
+
+
+def savez_at(path: Path, when: datetime, **arrays) -> Path:
+    """An .npz as ``np.savez`` writes it, its zip entries stamped ``when`` (np.savez stamps the
+    time of writing; the ROS 2 tool's files carry no other time)."""
+    import zipfile
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as zf:
+        for k, v in arrays.items():
+            info = zipfile.ZipInfo(f"{k}.npy", date_time=when.timetuple()[:6])
+            with zf.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(v), allow_pickle=False)
+    return path
+
+
+def as_ros2(matlab: Path, out: Path) -> tuple[Path, dict]:
+    """The MATLAB tool's recording folder ``matlab`` rewritten in the ROS 2 tool's layout (the
+    same arrays; ``collect_data.py``'s names ``theta<T>-<NNN>.npz``, NNN counting the files of
+    that theta in the folder in collection order, ``current_date_time`` the file's stem, Theta an
+    integer; ``data_collection.json`` with ARM_NAME and the workspace, ``workspace.json`` with the
+    serial number, no SN in the plan). Returns the folder and ROS 2 path -> MATLAB path."""
+    info = json.loads((matlab / D.INFO_NAME).read_text())
+    dc = info["data_collection"]
+    arm, sn = info["ARM_NAME"], str(info["SN"])
+    pick = lambda v: v[arm] if isinstance(v, dict) else v  # noqa: E731
+    ranges = {f"joint{j}": {"min_deg": float(pick(dc[f"joint{j}"]["train_angle_min"])),
+                            "max_deg": float(pick(dc[f"joint{j}"]["train_angle_max"]))} for j in range(1, 7)}
+    workspace = {"userId": "test", "arm": arm, "serialNumber": sn, "rateHz": 500.0, "jointRanges": ranges}
+    out.mkdir(parents=True)
+    (out / "workspace.json").write_text(json.dumps(workspace))
+    (out / "data_collection.json").write_text(json.dumps({"data_collection": dc, "ARM_NAME": arm,
+                                                          "workspace": workspace}))
+    for gc in matlab.glob("gc-*.json"):
+        (out / gc.name).write_bytes(gc.read_bytes())
+    _, sweeps, _ = D.read_sweeps(matlab)
+    mapping, counts = {}, {}
+    for s in sweeps:                                     # collection order: the NNN of the tool
+        d = sio.loadmat(str(matlab / s.file))
+        folder = Path(s.file).parent
+        theta = int(round(float(d["Theta"].flat[0])))
+        k = counts.get((folder, theta), 0)
+        counts[(folder, theta)] = k + 1
+        rel = (folder / f"theta{theta}-{k:03d}.npz").as_posix()
+        (out / folder).mkdir(parents=True, exist_ok=True)
+        savez_at(out / rel, s.time, joint_trajectory=d["joint_trajectory"], current_position=d["current_position"],
+                 desired_effort=d["desired_effort"], Theta=np.array(theta), current_date_time=np.array(Path(rel).stem))
+        mapping[rel] = s.file
+    return out, mapping
