@@ -88,6 +88,7 @@ class RealConfig(NamedTuple):
     dvrk_session: str | Path | None = None  # a dVRK tool session trained on (arm_dir then only tests)
     mjcf: str | Path | None = None          # with recordings: the arm's MJCF (the teacher's basis)
     limits_json: str | Path | None = None   # with recordings: a dVRK collection config with the joint limits
+    tool_json: str | Path | None = None     # with dvrk_session: the tool's json (default: chosen in the folder)
     seeds: int = 10
     T_p: int = 30000
     max_epochs: int = 2000
@@ -116,6 +117,9 @@ class RealConfig(NamedTuple):
                     "gravity basis is derived from it (default: the MTM's basis, for 6 joints)", type=Path),
         "limits_json": Opt("with --recordings: a dVRK dataCollection_config_customized.json with the joint limits "
                            "(default: the MJCF's joint ranges, else read off the data)", type=Path),
+        "tool_json": Opt("with --dvrk-session: the json the tool identified, a path or a name in the folder (default: "
+                         "gc-<ARM>-<SN>.json, else a -Trust / -notTrust variant, said on the console; "
+                         "pkd_jax.recordings.dvrk_tool.tool_json)", type=Path),
         "seeds": Opt("seeds, each drawing its own initialisation and teacher samples"),
         "T_p": Opt("T^p", flags=("--teacher-samples",)),
         "max_epochs": Opt("epochs at most"),
@@ -151,6 +155,7 @@ class RealConfig(NamedTuple):
                 "--dvrk-session trains on the session; --recordings cannot go with it (--arm-dir may, for tests)")
         require(c.recordings is not None or (c.mjcf is None and c.limits_json is None),
                 "--mjcf and --limits-json go with --recordings")
+        require(c.tool_json is None or c.dvrk_session is not None, "--tool-json goes with --dvrk-session")
         return c._replace(**{f: Path(getattr(c, f)) for f in SOURCE_FIELDS if getattr(c, f) is not None})
 
     def checked_settings(self) -> "RealConfig":
@@ -164,7 +169,7 @@ class RealConfig(NamedTuple):
         return c._replace(learners=tuple(c.learners))
 
 
-SOURCE_FIELDS = ("arm_dir", "recordings", "dvrk_session", "mjcf", "limits_json")
+SOURCE_FIELDS = ("arm_dir", "recordings", "dvrk_session", "mjcf", "limits_json", "tool_json")
 """The fields of :class:`RealConfig` that name its data (what :func:`run` loads)."""
 
 
@@ -794,7 +799,9 @@ def run_arm(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, a
     if arm is not None and not isinstance(arm, ArmData):
         arm = load_arm_dir(arm, require=() if session is not None else ("uniform/N4",))
     if session is not None:
-        session = session if isinstance(session, DvrkSession) else read_session(session)
+        session = session if isinstance(session, DvrkSession) else read_session(session, tool_json=rc.tool_json)
+        for note in session.notes:
+            progress(note)
         st = prepare_session(session, arm, rc)
         arm = st.arm
     if arm is None:

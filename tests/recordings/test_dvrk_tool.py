@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import scipy.io as sio
 
+from conftest import cli_error
 from pkd_jax.recordings import dvrk_session as D
 from pkd_jax.recordings.dvrk_tool import gap as G
 from pkd_jax.recordings.dvrk_tool.names import parse_name, parse_time
@@ -17,8 +18,7 @@ from pkd_jax.recordings.dvrk_tool.sweeps import Sweep
 from pkd_jax.recordings.dvrk_tool.tool_json import choose_tool_json
 from synthetic_session import as_ros2, savez_at, write_session
 
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dvrk-gc" / "MTMR_28002" / \
-    "February-12-2019-20_25_04"
+SHARED = Path("dvrk-gc") / "MTMR_28002" / "February-12-2019-20_25_04"   # under the shared data's folder
 
 
 def same_rows(a: D.DvrkSession, b: D.DvrkSession) -> None:
@@ -138,11 +138,12 @@ def test_the_ros2_layout_reads_the_same_rows_as_the_matlab_folder_it_was_written
             np.testing.assert_array_equal(getattr(x, k), getattr(y, k))
 
 
-def test_the_shared_mtmr_28002_recording_in_the_ros2_layout(tmp_path):
-    if not SHARED.is_dir():
-        pytest.skip(f"dVRK tool recording not found at {SHARED}")
-    a = D.read_session(SHARED)
-    b = D.read_session(as_ros2(SHARED, tmp_path / "ros2")[0])
+def test_the_shared_mtmr_28002_recording_in_the_ros2_layout(tmp_path, data_dir):
+    folder = data_dir.parent / SHARED
+    if not folder.is_dir():
+        pytest.skip(f"dVRK tool recording not found at {folder}")
+    a = D.read_session(folder)
+    b = D.read_session(as_ros2(folder, tmp_path / "ros2")[0])
     same_rows(a, b)                   # (the npz entries' times are the names' to 2 s)
     assert b.layout == "ros2" and len(b.files) == 122 and b.name == "MTMR_28002"
     assert int(a.dropped.sum()) == 3 * 122 and np.asarray(a.samples.mask).sum() == 6718 - 3 * 122
@@ -192,6 +193,17 @@ def test_a_folder_of_mat_files_with_only_the_ros2_plan(tmp_path):
     (path / "data_collection.json").write_text((out / "data_collection.json").read_text())
     with pytest.raises(ValueError, match=r"no \.npz files \(an empty sweep folder; it holds \.mat files"):
         D.read_session(path)
+
+
+def test_the_real_arm_script_reports_a_bad_recording_file_in_one_line_exit_2(tmp_path, capsys, sweep):
+    (tmp_path / "a").mkdir()
+    out, mapping = as_ros2(write_session(tmp_path / "a")[0], tmp_path / "ros2")
+    rel = sorted(mapping)[0]
+    z = dict(np.load(out / rel))
+    z["current_position"] = z["current_position"] * np.nan
+    np.savez(out / rel, **z)
+    err = cli_error(capsys, sweep("real_arm").main, ["--dvrk-session", str(out), "--out", str(tmp_path / "o")])
+    assert f"{out / rel}: 'current_position' holds" in err and not (tmp_path / "o" / "results.json").exists()
 
 
 # ---------------------------------------------------------------- the tool's json

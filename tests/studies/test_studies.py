@@ -177,6 +177,7 @@ REAL_BAD = [
     ("--mjcf and --limits-json go with --recordings", dict(mjcf="arm.xml")),
     ("--mjcf and --limits-json go with --recordings", dict(dvrk_session="SESSION", limits_json="limits.json")),
     ("--export-dvrk-json needs --export DIR", dict(export_dvrk_json=True)),
+    ("--tool-json goes with --dvrk-session", dict(tool_json="gc-MTMR-1-Trust.json")),
     ("--seeds must be >= 1, got 0", dict(seeds=0)),
     ("--teacher-samples must be >= 1, got 0", dict(T_p=0)),
     ("--max-epochs must be >= 1, got -2", dict(max_epochs=-2)),
@@ -252,6 +253,9 @@ def test_the_real_arm_command_line_builds_the_python_config(sweep, monkeypatch):
                                     group=3).validate()
     assert cli("--dvrk-recording", "SESSION", "--arm-dir", "ARM", "--export", "models", "--export-dvrk-json",
                "--group", "3") == s                                        # the flag's other name
+    t = cli("--dvrk-session", "SESSION", "--tool-json", "gc-MTMR-1-Trust.json")
+    assert t == real_arm.RealConfig(dvrk_session="SESSION", tool_json="gc-MTMR-1-Trust.json").validate()
+    assert t.tool_json == Path("gc-MTMR-1-Trust.json")
     sweep("real_arm").main(["--out", "OUT", "--arm-dir", "ARM", "--recompute"])
     assert seen.pop()[1:] == ("OUT", True)
 
