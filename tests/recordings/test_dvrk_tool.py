@@ -147,6 +147,14 @@ def test_the_shared_mtmr_28002_recording_in_the_ros2_layout(tmp_path, data_dir):
     same_rows(a, b)                   # (the npz entries' times are the names' to 2 s)
     assert b.layout == "ros2" and len(b.files) == 122 and b.name == "MTMR_28002"
     assert int(a.dropped.sum()) == 3 * 122 and np.asarray(a.samples.mask).sum() == 6718 - 3 * 122
+    table = G.gap_table(D.read_sweeps(folder)[1])                 # docs/dvrk-tool.md's table
+    assert sorted(table) == list(range(6))
+    for j, row in table.items():
+        for by, gaps in row.items():
+            assert gaps["first"][0] < gaps["kept"][0], (j, by, gaps)   # the first pose is the other side's
+    assert table[1][1]["first"][0] == pytest.approx(-0.015, abs=5e-4)
+    assert table[1][1]["kept"][0] == pytest.approx(0.077, abs=5e-4)
+    assert table[3][1]["first"][0] == pytest.approx(-0.004, abs=5e-4)
 
 
 @pytest.mark.parametrize("remove, match", [
