@@ -262,6 +262,25 @@ def vector_from_params(theta: PTMParams) -> np.ndarray:
                            np.asarray(theta.theta_neg, np.float64).ravel()])
 
 
+def json_vector(gc_json: dict) -> np.ndarray:
+    """(70,) float64 of a tool json (the parsed ``gc-<ARM>-<SN>.json``): theta_g and theta_pos
+    from ``GC_controller.gc_dynamic_params_pos``, theta_neg from ``_neg`` (the checks of
+    :func:`pkd_jax.teacher.mlse4pol.from_dvrk_json`, which reads the same numbers in float32)."""
+    gc = gc_json.get("GC_controller") if isinstance(gc_json, dict) else None
+    if not isinstance(gc, dict):
+        raise ValueError("dvrk tool fit: the tool json has no 'GC_controller' object")
+    half = N_GRAVITY + N_JOINTS * (DEGREE + 1)
+    vec = []
+    for f in ("gc_dynamic_params_pos", "gc_dynamic_params_neg"):
+        a = np.asarray(gc.get(f, []), np.float64).ravel()
+        if a.shape != (half,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"dvrk tool fit: 'GC_controller.{f}' must hold {half} finite numbers")
+        vec.append(a)
+    if not np.allclose(vec[0][:N_GRAVITY], vec[1][:N_GRAVITY], rtol=1e-9, atol=1e-12):
+        raise ValueError("dvrk tool fit: the gravity parameters (first 10) of gc_dynamic_params_pos and _neg differ")
+    return np.concatenate([vec[0], vec[1][N_GRAVITY:]])
+
+
 def parameter_names() -> list[str]:
     """Names of the 70 parameters: ``theta_g[k]`` (0-based), ``pos j<J> a<k>``, ``neg j<J> a<k>``
     (J 1-based joint, a<k> the coefficient of q^k)."""
@@ -292,8 +311,8 @@ def reproduction_report(sweeps: Iterable[Any], config: dict, tool_theta: np.ndar
                         test_sets: dict | None = None, variant: str = "matlab") -> dict:
     """The tool's identification replayed on its own sweeps against the json it wrote.
 
-    ``tool_theta``: the json's parameters (PTMParams, e.g. ``mlse4pol.from_dvrk_json``, or the
-    70-vector; a float32 PTMParams is exact to ~1e-7 relative). ``test_sets``: split name ->
+    ``tool_theta``: the json's parameters, the 70-vector (:func:`json_vector`) or PTMParams (e.g.
+    ``mlse4pol.from_dvrk_json``: float32, so exact to ~1e-7 relative only). ``test_sets``: split name ->
     Samples to score both on (avg RRMSE over joints, %). Returns a JSON-ready dict: the agreeing
     count, the largest relative and absolute differences, every parameter, the rows and limits of
     the fit, and per test set both jsons' avg RRMSE and their difference (points)."""
@@ -328,5 +347,5 @@ def reproduction_report(sweeps: Iterable[Any], config: dict, tool_theta: np.ndar
 
 
 __all__ = ["FIT_METHODS", "N_PARAMS", "ToolFitReport", "ToolFitSettings", "compare_params", "filtered_pose", "fit",
-           "gravity_support", "parameter_names", "params_from_vector", "reproduction_report",
+           "gravity_support", "json_vector", "parameter_names", "params_from_vector", "reproduction_report",
            "settings_from_config", "vector_from_params"]
