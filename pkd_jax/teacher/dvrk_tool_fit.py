@@ -308,21 +308,23 @@ def compare_params(ours: np.ndarray, tool: np.ndarray) -> list[dict]:
 
 
 def reproduction_report(sweeps: Iterable[Any], config: dict, tool_theta: np.ndarray | PTMParams,
-                        test_sets: dict | None = None, variant: str = "matlab") -> dict:
+                        test_sets: dict | None = None, variant: str = "matlab",
+                        settings: ToolFitSettings | None = None) -> dict:
     """The tool's identification replayed on its own sweeps against the json it wrote.
 
     ``tool_theta``: the json's parameters, the 70-vector (:func:`json_vector`) or PTMParams (e.g.
     ``mlse4pol.from_dvrk_json``: float32, so exact to ~1e-7 relative only). ``test_sets``: split name ->
-    Samples to score both on (avg RRMSE over joints, %). Returns a JSON-ready dict: the agreeing
+    Samples to score both on (avg RRMSE over joints, %); ``variant`` / ``settings`` as in
+    :func:`fit`. Returns a JSON-ready dict: the agreeing
     count, the largest relative and absolute differences, every parameter, the rows and limits of
     the fit, and per test set both jsons' avg RRMSE and their difference (points)."""
     tool = vector_from_params(tool_theta) if isinstance(tool_theta, PTMParams) else np.asarray(tool_theta, np.float64)
-    theta, rep = fit(sweeps, config, variant)
+    theta, rep = fit(sweeps, config, variant, settings)
     table = compare_params(rep.params, tool)
     disagree = [r for r in table if not r["agrees"]]
     nonzero = [r for r in table if r["tool"] != 0 and abs(r["tool"]) > ABS_TOL]
     out = {
-        "variant": variant,
+        "variant": variant if settings is None else "settings",
         "n_params": N_PARAMS,
         "n_agree": N_PARAMS - len(disagree),
         "disagree": [r["name"] for r in disagree],
