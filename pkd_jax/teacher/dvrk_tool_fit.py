@@ -73,7 +73,7 @@ class ToolFitReport(NamedTuple):
     rows: dict                    # joint (1-based) -> (pos rows, neg rows) of its step
     readings: dict                # joint -> (kept, total) readings of the swept joint's torque in those rows
     poses_dropped: int            # poses left out by drop_first / drop_last over all sweeps used
-    safe_upper: np.ndarray        # (7,) N m, rounded to 5 decimals
+    safe_upper: np.ndarray        # (7,) N m (one per recorded joint), rounded to 5 decimals
     safe_lower: np.ndarray        # (7,)
     settings: ToolFitSettings
 
@@ -147,8 +147,8 @@ def _check_sweep(i: int, s: Any) -> tuple[int, int, np.ndarray, np.ndarray]:
         raise ValueError(f"dvrk tool fit: sweep {i}: joint must be 0..5 (0-based), got {joint}")
     if direction not in (0, 1):
         raise ValueError(f"dvrk tool fit: sweep {i}: direction must be 1 (pos) or 0 (neg), got {direction}")
-    if pos.ndim != 3 or pos.shape[1] != N_RECORDED or eff.shape != pos.shape or pos.shape[-1] < 1:
-        raise ValueError(f"dvrk tool fit: sweep {i}: position and effort must share a shape (n, 7, R); "
+    if pos.ndim != 3 or pos.shape[1] not in (N_JOINTS, N_RECORDED) or eff.shape != pos.shape or pos.shape[-1] < 1:
+        raise ValueError(f"dvrk tool fit: sweep {i}: position and effort must share a shape (n, 7, R) or (n, 6, R); "
                          f"got {pos.shape}, {eff.shape}")
     if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(eff))):
         raise ValueError(f"dvrk tool fit: sweep {i} (joint {joint + 1}, "
@@ -174,16 +174,21 @@ def fit(sweeps: Iterable[Any], config: dict, variant: str = "matlab",
     """The PTMParams the dVRK tool writes from its sweeps, and a report (module docstring).
 
     ``sweeps``: records with ``joint`` (0-based swept joint), ``direction`` (1 pos, 0 neg),
-    ``position`` and ``effort`` (n, 7, R) readings (rad, N m), in any order (``commanded`` is not
+    ``position`` and ``effort`` (n, 7, R) readings (rad, N m; (n, 6, R) without joint 7, whose
+    torque then has no safe limit), in any order (``commanded`` is not
     used: the tool regresses on the measured angles). ``config``: the recording's config with the
     tool's ``lse`` section (:func:`settings_from_config`); ``settings`` overrides it."""
     st = settings if settings is not None else settings_from_config(config, variant)
     if st.limits not in ("minmax", "quantile"):
         raise ValueError(f"dvrk tool fit: limits must be 'minmax' or 'quantile', got {st.limits!r}")
     per_joint: dict[int, list] = {k: [] for k in range(N_JOINTS)}
-    dropped = 0
+    dropped, width = 0, None
     for i, s in enumerate(sweeps):
         joint, direction, pos, eff = _check_sweep(i, s)
+        if width is None:
+            width = pos.shape[1]
+        elif pos.shape[1] != width:
+            raise ValueError(f"dvrk tool fit: the sweeps mix 6 and 7 recorded joints (sweep {i}: {pos.shape[1]})")
         if joint + 1 not in st.joints:
             continue
         q, tau, kept = filtered_pose(pos, eff, st.std_filter, st.std_ddof)

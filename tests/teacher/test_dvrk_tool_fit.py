@@ -204,6 +204,18 @@ def test_reproduction_report_of_the_true_parameters():
     json.dumps(r)                                    # JSON-ready
 
 
+def test_six_recorded_joints_give_the_same_fit_and_six_limits():
+    rng = np.random.default_rng(9)
+    sw = synthetic_sweeps(true_params(rng), rng, n_poses=6)
+    _, r7 = tf.fit(sw, CONFIG)
+    six = [sweep(s.joint, s.direction, s.position[:, :6], s.effort[:, :6]) for s in sw]
+    _, r6 = tf.fit(six, CONFIG)
+    np.testing.assert_array_equal(r6.params, r7.params)
+    np.testing.assert_array_equal(r6.safe_upper, r7.safe_upper[:6])
+    with pytest.raises(ValueError, match="mix 6 and 7"):
+        tf.fit(six[:-1] + sw[-1:], CONFIG)
+
+
 def test_bad_input_is_one_clear_line():
     rng = np.random.default_rng(8)
     sw = synthetic_sweeps(true_params(rng), rng, n_poses=6)
@@ -221,7 +233,7 @@ def test_bad_input_is_one_clear_line():
     with pytest.raises(ValueError, match="no rows of joint 3"):
         tf.fit([s for s in sw if s.joint != 2], CONFIG)
     with pytest.raises(ValueError, match=r"shape \(n, 7, R\)"):
-        tf.fit([sweep(0, 1, np.zeros((5, 6, 2)), np.zeros((5, 6, 2)))], CONFIG)
+        tf.fit([sweep(0, 1, np.zeros((5, 5, 2)), np.zeros((5, 5, 2)))], CONFIG)
     with pytest.raises(ValueError, match="direction must be"):
         tf.fit([sweep(0, 2, np.zeros((5, 7, 2)), np.zeros((5, 7, 2)))], CONFIG)
 
