@@ -175,8 +175,8 @@ def fit(sweeps: Iterable[Any], config: dict, variant: str = "matlab",
 
     ``sweeps``: records with ``joint`` (0-based swept joint), ``direction`` (1 pos, 0 neg),
     ``position`` and ``effort`` (n, 7, R) readings (rad, N m; (n, 6, R) without joint 7, whose
-    torque then has no safe limit), in any order (``commanded`` is not
-    used: the tool regresses on the measured angles). ``config``: the recording's config with the
+    torque then has no safe limit), in any order (``commanded`` is not used: the tool regresses on
+    the measured angles). ``config``: the recording's config with the
     tool's ``lse`` section (:func:`settings_from_config`); ``settings`` overrides it."""
     st = settings if settings is not None else settings_from_config(config, variant)
     if st.limits not in ("minmax", "quantile"):
@@ -230,7 +230,7 @@ def fit(sweeps: Iterable[Any], config: dict, variant: str = "matlab",
         readings[k] = (int(sum(b_[3].sum() for b_ in blocks)), int(sum(len(b_[1]) * b_[4] for b_ in blocks)))
     for c, v in known.items():
         x[c] = v
-    all_tau = np.concatenate(taus)                                        # (rows, 7)
+    all_tau = np.concatenate(taus)                                        # (rows, recorded joints)
     if st.limits == "minmax":
         upper, lower = all_tau.max(0), all_tau.min(0)
     else:
