@@ -44,10 +44,12 @@ from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_row
 from pkd_jax.experiment.runner import describe_timing, repeat
 from pkd_jax.experiment.store import (
     CellStore,
+    array_digest,
     atomic_write_csv,
     atomic_write_json,
     cell_commits,
     commit_comment,
+    file_digest,
     members_path,
     progress,
     provenance,
@@ -66,11 +68,13 @@ from pkd_jax.recordings.dvrk_session import (
     check_session,
     exclude_flagged,
     read_session,
+    read_sweeps,
     session_splits,
 )
 from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
 from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, training_split, validation_roles
 from pkd_jax.recordings.table import read_recordings
+from pkd_jax.teacher.dvrk_tool_fit import json_vector, reproduction_report
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
 from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, ptm_predict, sample_ptm
 
@@ -320,6 +324,35 @@ def prepare_session(session: DvrkSession, arm: ArmData | None, rc: RealConfig) -
             "excluded_entries": 0 if rc.keep_outliers else int(np.asarray(report.flagged()).sum())}
     return RealStudy(sarm, rc, valid_name, train, valid, select, tests, theta, ptm_info,
                      init_keys, ptm_sets, base, quality, psi_mtm, REVOLUTE, "mtm", rule, session)
+
+
+def session_inputs(st: RealStudy) -> dict[str, str]:
+    """Digests of what a session study's cells depend on beyond its files: the per-joint masks
+    of the rows that train, early-stop and select (the tool's dropped poses, the flags) and the
+    tool's json (the teacher)."""
+    masks = {k: np.asarray(s.mask) for k, s in (("train", st.train), ("valid", st.valid), ("select", st.select))}
+    return {"session_masks": array_digest(np.concatenate([m.reshape(-1) for m in masks.values()])),
+            "tool_json": file_digest(st.arm.gc_json)}
+
+
+def tool_reproduction(session: DvrkSession, tests: dict) -> dict:
+    """The dVRK tool's identification replayed on the session's own sweeps
+    (:func:`pkd_jax.teacher.dvrk_tool_fit.reproduction_report`: ``mlse.m`` for the MATLAB layout,
+    the ROS 2 port's ``identify_params`` for the npz layout) against the json of the session,
+    both scored on the study's test splits: the check that the reader reads what the tool read."""
+    gc = read_json(session.gc_json, "the session's gc json")
+    if not isinstance(gc.get("lse"), dict):
+        why = f"{session.gc_json.name} has no 'lse' section (the tool's fit settings): the identification cannot be replayed"
+        progress(f"WARNING {why}")
+        return {"skipped": why}
+    info, sweeps, layout = read_sweeps(session.path)
+    rep = reproduction_report(sweeps, gc, json_vector(gc), tests, variant="python" if layout == "ros2" else "matlab")
+    test = "; ".join(f"{k} {v['reproduced_avg_rrmse']:.2f} vs the json's {v['tool_json_avg_rrmse']:.2f} %"
+                     for k, v in rep["test"].items())
+    progress(f"the tool's identification replayed on {session.path.name} ({layout} layout): {rep['n_agree']}/"
+             f"{rep['n_params']} parameters within 1 % of {session.gc_json.name} (largest relative difference "
+             f"{rep['max_rel_diff']:.2g}); {test}")
+    return {"layout": layout, **rep}
 
 
 def study_cells(st: RealStudy, prof: Profile = REAL) -> list[Cell]:
@@ -809,6 +842,8 @@ def run_arm(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, a
     if rc.export_dvrk_json and arm.gc_json is None:
         raise ValueError(f"{arm.name}: --export-dvrk-json needs the arm's gc-*.json as the template (none found)")
     inputs = {"data": splits_digest(arm.split_files)} if arm.split_files else {}
+    if session is not None:   # which rows count (the dropped poses, the flags) and which json teaches
+        inputs.update(session_inputs(st))
     store = CellStore(out, inputs)
     if session is None:
         st = prepare(arm, rc, psi)
@@ -823,6 +858,8 @@ def run_arm(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, a
                      recompute=recompute)
     results = assemble(st, cells, done, out=out)
     results["cell_commits"] = cell_commits(done)
+    if session is not None:
+        results["tool_reproduction"] = tool_reproduction(session, st.tests)
     if arm_record:
         results["arm_record"] = arm_record
     if rc.export is not None:

@@ -22,7 +22,8 @@ def gc_json(path, seed=0):
     path.write_text(json.dumps({"GC_controller": {"gc_dynamic_params_pos": pos.tolist(),
                                                   "gc_dynamic_params_neg": neg.tolist(),
                                                   "safe_upper_torque_limit": [1.0] * 7,
-                                                  "safe_lower_torque_limit": [-1.0] * 7}}))
+                                                  "safe_lower_torque_limit": [-1.0] * 7},
+                                "lse": {"std_filter": 0.3, **{f"joint{k}": {"fit_method": "4POL"} for k in range(1, 7)}}}))
 
 
 @pytest.fixture
@@ -55,6 +56,8 @@ def test_the_session_study_chooses_on_held_out_sweeps_only(session, tmp_path):
     ex = a["exported_dvrk_json"]
     assert ex["choice"]["final"]["select_avg_rrmse"] <= ex["choice"]["tool"]["select_avg_rrmse"]
     assert ex["path"].endswith("gc-MTMR-12345.json")
+    rep = a["tool_reproduction"]          # the tool's fit replayed on the sweeps (not those the json came from)
+    assert rep["layout"] == "matlab" and rep["n_params"] == 70 and set(rep["test"]) == {"session-test"}
     scramble_test_sweeps(session)
     b = real_arm.run_arm(None, CFG, tmp_path / "out_b", session=session)   # the session in hand, no Config source
     assert a["selection"] == b["selection"]                                 # the choice never saw the test sweeps
