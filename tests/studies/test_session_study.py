@@ -23,7 +23,8 @@ def gc_json(path, seed=0):
                                                                     "gc_dynamic_params_neg": neg.tolist(),
                                                                     "beta_vel_amplitude": [2, 2, 2, 2, 10, 6, 2],
                                                                     "safe_upper_torque_limit": [1.0] * 7,
-                                                                    "safe_lower_torque_limit": [-1.0] * 7}}))
+                                                                    "safe_lower_torque_limit": [-1.0] * 7},
+                                "lse": {"std_filter": 0.3, **{f"joint{k}": {"fit_method": "4POL"} for k in range(1, 7)}}}))
 
 
 @pytest.fixture
@@ -65,6 +66,8 @@ def test_the_session_study_chooses_on_held_out_sweeps_only(session, tmp_path):
         ex["console"]["eq20"]["session-test"]["dvrk_tool_json"], abs=1e-9)
     assert ex["console"]["eq20"]["session-test"]["dvrk_tool_json"] == pytest.approx(
         ex["test_avg_rrmse"]["session-test"]["dvrk_tool_json"], abs=1e-3)
+    rep = a["tool_reproduction"]          # the tool's fit replayed on the sweeps (not those the json came from)
+    assert rep["layout"] == "matlab" and rep["n_params"] == 70 and set(rep["test"]) == {"session-test"}
     scramble_test_sweeps(session)
     b = real_arm.run_arm(None, CFG, tmp_path / "out_b", session=session)   # the session in hand, no Config source
     assert a["selection"] == b["selection"]                                 # the choice never saw the test sweeps
