@@ -88,6 +88,7 @@ from pkd_jax.recordings.table import read_recordings
 from pkd_jax.teacher.dvrk_tool_fit import json_vector, reproduction_report
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
 from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, ptm_predict, sample_ptm
+from pkd_jax.teacher.mtm_basis import N_GRAVITY
 
 ABLATION = {"none": (False, False), "input": (True, False), "output": (False, True)}
 """PKD with (normalise inputs, normalise outputs) switched off (Fig. 5b); "both" is PKD itself."""
@@ -753,7 +754,8 @@ def export_dvrk(st: RealStudy, model_path: Path, n_poses: int = 20000, draws: in
     limits, mixed with the measured training rows; chosen on the selection rows by the console's
     ``eq20``, ``rest`` and ``moving`` scores, none worse than the tool's json, "the tool's json
     unchanged" among the candidates (fewer than 40 selection rows: the tool's json). Safe torque
-    limits by the tool's rule over the training rows (:func:`pkd_jax.deploy.dvrk_json.safe_limits`);
+    limits by the tool's rule over the training rows (:func:`pkd_jax.deploy.dvrk_json.safe_limits`;
+    the tool's own where its json unchanged is chosen, as it was scored);
     a joint departing from the tool's json by more than half the safe band on the console's
     travel outside the recorded box (:func:`console_limits`, :func:`outside_box`) falls back to
     the tool's polynomials. Written (float64) into a copy of the arm's own json
@@ -767,23 +769,31 @@ def export_dvrk(st: RealStudy, model_path: Path, n_poses: int = 20000, draws: in
     m = load_model(model_path)
     both = lambda q: tuple(np.stack(x) for x in zip(*(m.predict_both(qi) for qi in np.asarray(q, np.float64))))  # noqa: E731
     degrees = template_degrees(st.arm.gc_json)
-    tool = console.make_console(st.theta, read_json(st.arm.gc_json, "the arm's gc json"), str(st.arm.gc_json))
+    tool_doc = read_json(st.arm.gc_json, "the arm's gc json")
+    v = json_vector(tool_doc)   # the json's own float64 numbers: "unchanged" writes them back as they were
+    p = (v.size - N_GRAVITY) // 2
+    theta_tool = type(st.theta)(v[:N_GRAVITY], v[N_GRAVITY:N_GRAVITY + p].reshape(6, -1),
+                                v[N_GRAVITY + p:].reshape(6, -1))
+    tool = console.make_console(theta_tool, tool_doc, str(st.arm.gc_json))
     limits = safe_limits(st.train, tool.lower, tool.upper)
-    theta, choice = choose_export(st.theta, both, st.train, st.select, st.arm.limits, template_degrees=degrees,
+    theta, choice = choose_export(theta_tool, both, st.train, st.select, st.arm.limits, template_degrees=degrees,
                                   n_poses=n_poses, seed=0, console=tool, export_limits=limits)
     if "note" in choice:
         progress(f"{st.arm.name}: exported json: {choice['note']}")
+    if choice["chosen"]["index"] == 0:   # the tool's json unchanged, as it was scored: its own limits
+        limits = (tool.lower.copy(), tool.upper.copy())
     travel = console_limits(st.arm)
     q_travel = np.asarray(sample_q(jax.random.PRNGKey(3), CONSOLE_TRAVEL_POSES, travel), np.float64)
     q_out = q_travel[outside_box(st.arm.limits, q_travel)]
-    theta, off_travel = fall_back_outside(theta, st.theta, q_out, tool.upper - tool.lower)
+    theta, off_travel = fall_back_outside(theta, theta_tool, q_out, tool.upper - tool.lower)
     fit = fit_error(theta, both, st.arm.limits)
-    diff = max_difference(theta, st.theta, travel)
+    diff = max_difference(theta, theta_tool, travel)
     path = Path(st.rc.export) / dvrk_json_name(st.arm.name)
     chosen = {k: choice[k] for k in ("chosen", "fallback_joints", "tool", "final", "rms_Nm", "n_poses", "seed",
                                      "n_select_rows", "rule", "note") if k in choice}
     safe = {"lower": [float(v) for v in limits[0]], "upper": [float(v) for v in limits[1]],
-            "rule": "per joint min / max of the measured training torques, never narrower than the tool json's"}
+            "rule": ("per joint min / max of the measured training torques, never narrower than the tool json's"
+                     if choice["chosen"]["index"] != 0 else "the tool json's (its json unchanged was chosen)")}
     write_dvrk_json(theta, st.arm.gc_json, path, {"model": Path(model_path).name, "row": m.meta.get("row"),
                                                    "rule": "choose_export on the selection rows", "choice": chosen,
                                                    "safe_limits": safe, "outside_box_fallback": off_travel,

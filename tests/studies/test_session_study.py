@@ -57,6 +57,12 @@ def test_the_session_study_chooses_on_held_out_sweeps_only(session, tmp_path):
     ex = a["exported_dvrk_json"]
     assert ex["choice"]["final"]["select_avg_rrmse"] <= ex["choice"]["tool"]["select_avg_rrmse"]
     assert ex["path"].endswith("gc-MTMR-12345.json")
+    # 12 selection rows (whole held-out sweeps), fewer than 40: the tool's json unchanged, limits too
+    assert ex["choice"]["n_select_rows"] == 12 and "fewer than 40" in ex["choice"]["note"]
+    assert ex["safe_limits"]["lower"] == [-1.0] * 6 and ex["safe_limits"]["upper"] == [1.0] * 6
+    tool, out = (json.loads(p.read_text())["GC_controller"] for p in (session / "gc-MTMR-12345.json",
+                                                                      tmp_path / "models" / "gc-MTMR-12345.json"))
+    assert all(out[f] == tool[f] for f in ("gc_dynamic_params_pos", "gc_dynamic_params_neg", "safe_upper_torque_limit"))
     for mode in ("eq20", "rest", "moving"):   # the console's terms on the session's test sweeps
         c = ex["console"][mode]["session-test"]
         assert {"exported_json", "dvrk_tool_json", "selected_model", "exported - tool", "clamped_fraction"} <= set(c)
