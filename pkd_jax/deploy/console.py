@@ -99,13 +99,14 @@ def _vector(gc: Mapping, field: str, where: str) -> np.ndarray:
 
 
 def json_version(d: Mapping, where: str = "gc json") -> int:
-    """The ``version`` of a gc json (the console reads it as a number: "2.0" -> 2)."""
+    """The ``version`` of a gc json as the console reads it: the text as a number, truncated to
+    an integer ("2.0" -> 2, as ``(int)std::stod``)."""
     v = d.get("version") if isinstance(d, Mapping) else None
     try:
         version = float(str(v))
     except ValueError:
         raise ValueError(f"{where}: 'version' is {v!r}, not a number") from None
-    if version not in VERSIONS:
+    if not np.isfinite(version) or int(version) not in VERSIONS:
         raise ValueError(f"{where}: 'version' is {v!r}; the console runs versions {VERSIONS}")
     return int(version)
 
