@@ -700,9 +700,10 @@ def fall_back_outside(theta: PTMParams, theta_tool: PTMParams, q_outside, band) 
     out = _params64(x)
     after = departure(out, theta_tool, q_outside)
     r = lambda a: [round(float(v), 6) for v in a]  # noqa: E731
+    frac = lambda a: [round(float(v / b), 6) if b > 0 else None for v, b in zip(a, band)]  # noqa: E731
     return out, {"poses": int(np.asarray(q_outside).reshape(-1, DOF).shape[0]), "band_Nm": r(band),
-                 "max_abs_Nm": r(before), "fraction_of_band": r(before / band), "fallback_joints": joints,
-                 "after_max_abs_Nm": r(after), "after_fraction_of_band": r(after / band)}
+                 "max_abs_Nm": r(before), "fraction_of_band": frac(before), "fallback_joints": joints,
+                 "after_max_abs_Nm": r(after), "after_fraction_of_band": frac(after)}
 
 
 # ------------------------------------------------------------------- the template's text

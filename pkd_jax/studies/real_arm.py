@@ -788,6 +788,8 @@ def export_dvrk(st: RealStudy, model_path: Path, n_poses: int = 20000, draws: in
     theta, off_travel = fall_back_outside(theta, theta_tool, q_out, tool.upper - tool.lower)
     fit = fit_error(theta, both, st.arm.limits)
     diff = max_difference(theta, theta_tool, travel)
+    diff["fraction_of_band"] = [round(float(d / b), 6) if b > 0 else None
+                                for d, b in zip(diff["max_abs_Nm"], tool.upper - tool.lower)]
     path = Path(st.rc.export) / dvrk_json_name(st.arm.name)
     chosen = {k: choice[k] for k in ("chosen", "fallback_joints", "tool", "final", "rms_Nm", "n_poses", "seed",
                                      "n_select_rows", "rule", "note") if k in choice}
