@@ -23,7 +23,8 @@ from pkd_jax.arms import sim
 from pkd_jax.experiment.benchmark import STUDY_CELL, gravity_throughput, training_modes
 from pkd_jax.experiment.cli import run_cli
 from pkd_jax.experiment.config import check_group
-from pkd_jax.experiment.store import atomic_write_json, progress
+from pkd_jax.experiment.progress import progress
+from pkd_jax.experiment.store import atomic_write_json
 from pkd_jax.studies.data_efficiency import make_study_sets, n_valid, stack_runs
 
 

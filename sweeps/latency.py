@@ -38,7 +38,8 @@ from pkd_jax.deploy.latency import (
 )
 from pkd_jax.experiment.cli import run_cli
 from pkd_jax.experiment.machine import cpu_name
-from pkd_jax.experiment.store import atomic_write_json, progress
+from pkd_jax.experiment.progress import progress
+from pkd_jax.experiment.store import atomic_write_json
 
 
 def main(argv=None) -> dict:

@@ -34,7 +34,8 @@ from pkd_jax.experiment.benchmark import (
     synthetic_cell,
 )
 from pkd_jax.experiment.cli import run_cli
-from pkd_jax.experiment.store import atomic_write_json, progress, provenance
+from pkd_jax.experiment.progress import progress
+from pkd_jax.experiment.store import atomic_write_json, provenance
 
 
 def two_processes(argv_one: list[str]) -> list[float]:

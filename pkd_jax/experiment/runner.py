@@ -24,7 +24,7 @@ from pkd_jax.core.train import (
     validate_hyper,
 )
 from pkd_jax.core.types import Samples, row_mask
-from pkd_jax.experiment.store import progress
+from pkd_jax.experiment.progress import progress
 
 
 def stack_hyper(hs: Sequence[Hyper]) -> Hyper:

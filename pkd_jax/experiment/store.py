@@ -1,7 +1,8 @@
 """Where results go: atomic writes, the resumable store of finished cells (which knows the
-configuration and the input digests each cell was computed from), progress lines and the
-provenance every ``results.json`` carries. No numerics; the only pkd_jax module it needs is
-:mod:`pkd_jax.experiment.digests` (re-exported here), which has none either."""
+configuration, the input digests and the side files each cell was computed from) and the
+provenance every ``results.json`` carries. No numerics; the pkd_jax modules it needs are
+:mod:`pkd_jax.experiment.digests` (re-exported here) and :mod:`pkd_jax.experiment.progress`,
+which have none either."""
 from __future__ import annotations
 
 import csv
@@ -21,6 +22,7 @@ import numpy as np
 from pkd_jax.core.files import atomic_write_bytes, atomic_write_text  # noqa: F401  (re-exported)
 from pkd_jax.core.train import OBJECTIVES
 from pkd_jax.experiment.digests import array_digest, file_digest, files_digest, json_digest, splits_digest  # noqa: F401
+from pkd_jax.experiment.progress import progress
 
 _MISSING = object()
 
@@ -45,10 +47,6 @@ def write_table(out: str | Path, lines) -> str:
     atomic_write_text(Path(out) / "table.txt", text + "\n")
     print(text)
     return text
-
-
-def progress(msg: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
 def _checked_inputs(inputs, who: str) -> dict[str, str]:
@@ -128,6 +126,21 @@ def read_members(path: str | Path, prefix: str = "", digest: str | None = None) 
     return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
+def side_files(out: str | Path, paths: Iterable[str | Path]) -> dict[str, str]:
+    """{path relative to ``out``: :func:`file_digest`} of files written beside a cell (its
+    ``side_files``, checked by :meth:`CellStore.side_files_change`); ValueError for a path
+    outside ``out``."""
+    root = Path(out).resolve()
+    rec = {}
+    for p in paths:
+        try:
+            rel = Path(p).resolve().relative_to(root)
+        except ValueError:
+            raise ValueError(f"side_files: {p} is not under the cell store's folder {out}") from None
+        rec[rel.as_posix()] = file_digest(p)
+    return rec
+
+
 RENAMED = {"method": "objective"}
 """Keys of a TrainConfig record that were written under another name: a stored cell's
 ``cfg`` with ``"method": "lfs"`` is the same cell as one with ``"objective": "lfs"``."""
@@ -162,7 +175,10 @@ class CellStore:
     some) is recomputed rather than silently mixed with cells of other data. A store without
     inputs reuses cells that record none, so cells written before inputs were kept stay valid.
     A file that cannot be read back (a killed write, a disk error) is reported and recomputed,
-    never trusted.
+    never trusted. The store also owns the files a cell keeps beside it (:meth:`side_files_change`):
+    a cell that records ``members_digest`` (the digest :func:`write_members` returned for its
+    :func:`members_path`) or ``side_files`` ({path relative to ``out``: :func:`file_digest`},
+    :func:`side_files`) is stale when such a file is missing or differs from the one recorded.
 
     Cell file: ``{"config": <configuration>, "inputs": {name: digest}, **<value>}``, where the
     value computed by :func:`run_cells` ends with ``"provenance"`` (commit, dirty files, versions,
@@ -171,7 +187,8 @@ class CellStore:
 
     def __init__(self, out: str | Path, inputs: Mapping[str, str] | None = None):
         self.inputs = _checked_inputs(inputs, "CellStore")
-        self.dir = Path(out) / "cells"
+        self.out = Path(out)
+        self.dir = self.out / "cells"
         self.dir.mkdir(parents=True, exist_ok=True)
 
     def path(self, key: str) -> Path:
@@ -208,10 +225,34 @@ class CellStore:
             wanted = json.loads(json.dumps(config))
             if d.get("config") != wanted:
                 reasons.append(_config_change(d.get("config"), wanted))
-        why = _inputs_change(d, self.inputs)
-        if why:
-            reasons.append(why)
+        for why in (_inputs_change(d, self.inputs), self.side_files_change(key, d)):
+            if why:
+                reasons.append(why)
         return (None, "; ".join(reasons)) if reasons else (d, None)
+
+    def side_files_change(self, key: str, cell: dict) -> str | None:
+        """Why the files kept beside ``cell`` no longer back it, None when they do (or it keeps
+        none): its members file (``members_digest``, checked by :func:`read_members`) and its
+        ``side_files`` ({path relative to the store's folder: :func:`file_digest`})."""
+        digest = cell.get("members_digest")
+        if digest is not None:
+            p = members_path(self.out, key)
+            if not p.is_file():
+                return f"its members file {p} is missing"
+            if read_members(p, digest=digest) is None:
+                return f"its members file {p} is unreadable or holds other arrays than the cell recorded"
+        files = cell.get("side_files")
+        if files is None:
+            return None
+        if not isinstance(files, dict):
+            return "side_files unreadable in the cell file"
+        for rel, want in files.items():
+            p = self.out / rel
+            if not p.is_file():
+                return f"its side file {p} is missing"
+            if file_digest(p) != want:
+                return f"its side file {p} differs from the one the cell recorded"
+        return None
 
     def get(self, key: str, config: dict | None = None):
         """The stored cell if it can be reused (:meth:`lookup`), else None."""

@@ -24,6 +24,7 @@ from pkd_jax.core.types import Samples
 from pkd_jax.experiment.config import RUN_OPTIONS, Opt, check_positive, check_run_fields, require
 from pkd_jax.experiment.learners import Learner, Profile, cell_spec, learners, train_grid, uses_teacher
 from pkd_jax.experiment.plots import curves, data_efficiency
+from pkd_jax.experiment.progress import progress
 from pkd_jax.experiment.protocols import SIM
 from pkd_jax.experiment.results import column, grid_rows, select_on_valid
 from pkd_jax.experiment.runner import describe_timing, stack, take
@@ -33,7 +34,6 @@ from pkd_jax.experiment.store import (
     atomic_write_json,
     cell_commits,
     commit_comment,
-    progress,
     provenance,
     run_cells,
     write_table,

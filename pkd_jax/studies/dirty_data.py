@@ -20,7 +20,8 @@ import numpy as np
 import scipy.io as sio
 
 from pkd_jax.experiment.config import Opt, check_positive, require
-from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, write_table
+from pkd_jax.experiment.progress import progress
+from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, provenance, write_table
 from pkd_jax.studies import real_arm
 
 TRAIN = "real/uniform/N4/D6_SinCosInput/dual/data/D6_SinCosInput.mat"

@@ -45,7 +45,8 @@ from pkd_jax.experiment.acquisition import MAX_BATCH, next_rows
 from pkd_jax.experiment.cli import UserError
 from pkd_jax.experiment.config import Opt, check_positive, require
 from pkd_jax.experiment.machine import cpu_name
-from pkd_jax.experiment.store import atomic_write_json, progress, provenance
+from pkd_jax.experiment.progress import progress
+from pkd_jax.experiment.store import atomic_write_json, provenance
 from pkd_jax.experiment.uncertainty import GAP_WEIGHT, calibration_report, min_rows
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir
 from pkd_jax.recordings.dvrk_session import SECONDS_PER_POSE

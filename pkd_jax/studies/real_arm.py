@@ -39,6 +39,7 @@ from pkd_jax.experiment.config import RUN_OPTIONS, Opt, check_positive, check_ru
 from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
 from pkd_jax.experiment.learners import CONFIRMED_BLIND, Learner, Profile, cell_spec, learner, learners, train_grid, uses_teacher
 from pkd_jax.experiment.plots import band_along, bars_per_joint, curves
+from pkd_jax.experiment.progress import progress
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
 from pkd_jax.experiment.runner import describe_timing, repeat
@@ -49,7 +50,6 @@ from pkd_jax.experiment.store import (
     cell_commits,
     commit_comment,
     members_path,
-    progress,
     provenance,
     read_members,
     run_cells,

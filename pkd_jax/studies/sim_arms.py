@@ -17,7 +17,8 @@ from pkd_jax.arms.mjxutil import model_digest
 from pkd_jax.arms.mtm import ARMS
 from pkd_jax.core.sampling import make_limits
 from pkd_jax.experiment.config import Opt, flag, require
-from pkd_jax.experiment.store import json_digest, progress
+from pkd_jax.experiment.progress import progress
+from pkd_jax.experiment.store import json_digest
 from pkd_jax.teacher.dh_basis import dh_potential_basis
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
 from pkd_jax.teacher.mlse4pol import psi_mtm

@@ -36,6 +36,7 @@ from pkd_jax.deploy.settings import CONTROL_PERIOD, default_settings, with_limit
 from pkd_jax.experiment.config import Opt, check_positive, require, study_parser
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid
 from pkd_jax.experiment.plots import bars_per_joint
+from pkd_jax.experiment.progress import progress
 from pkd_jax.experiment.protocols import SIM
 from pkd_jax.experiment.results import choose_on_valid
 from pkd_jax.experiment.runner import describe_timing, stack, train_many
@@ -45,7 +46,6 @@ from pkd_jax.experiment.store import (
     atomic_write_json,
     cell_commits,
     commit_comment,
-    progress,
     provenance,
     run_cells,
     write_table,

@@ -24,9 +24,9 @@ import numpy as np
 from pkd_jax.arms import recorded_grid
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid, uses_teacher
+from pkd_jax.experiment.progress import progress
 from pkd_jax.experiment.protocols import REAL
 from pkd_jax.experiment.runner import repeat
-from pkd_jax.experiment.store import progress
 from pkd_jax.recordings.dfnn4gcc import REVOLUTE
 from pkd_jax.studies.twin import calibration as cal
 from pkd_jax.teacher.mlse4pol import ptm_predict, sample_ptm

@@ -38,8 +38,9 @@ from pkd_jax.arms.mtm import ARMS
 from pkd_jax.arms.registry import load_named, twin_from
 from pkd_jax.experiment.config import Opt, check_positive, require
 from pkd_jax.experiment.plots import bars_per_joint
+from pkd_jax.experiment.progress import progress
 from pkd_jax.experiment.results import parse_arm_files, read_real_results
-from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, write_table
+from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, provenance, write_table
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir
 from pkd_jax.studies.twin import calibration as cal
 from pkd_jax.studies.twin import replay as rpl
