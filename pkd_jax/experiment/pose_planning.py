@@ -24,7 +24,7 @@ chooses among the candidates with an ensemble is :mod:`pkd_jax.experiment.acquis
   before every pose a waypoint :data:`APPROACH` rad back along each joint's chosen direction,
   so that the straight move into the pose moves every joint in that direction, and reports the
   directions the path produces (:func:`path_directions`) and its length with the extra travel.
-- **Outputs**: :func:`write_plan` and :func:`plot_plan` write the CSV (degrees) and the figure.
+- **Outputs**: :func:`write_pose_csv` and :func:`plot_plan` write the CSV (degrees) and the figure.
 
 Arrays in, arrays out; host numpy in float64.
 """
@@ -521,7 +521,7 @@ def approach_path(q, u, limits: JointLimits, start=None, delta: float = APPROACH
 
 
 # ------------------------------------------------------------------------------ outputs
-def write_plan(path_csv: str | Path, q, u, comment: str | None = None, approach=None) -> Path:
+def write_pose_csv(path_csv: str | Path, q, u, comment: str | None = None, approach=None) -> Path:
     """CSV of the plan in visiting order: header q1_deg..qn_deg, u1..un (and, given
     ``approach`` (K, n), the waypoints a1_deg..an_deg to pass just before each pose); angles in
     DEGREES (4 decimals), u as 0 / 1. ``comment`` becomes a first line ``# ...``. Atomic."""
@@ -530,7 +530,7 @@ def write_plan(path_csv: str | Path, q, u, comment: str | None = None, approach=
     n = q.shape[1]
     a = None if approach is None else _q2(approach, "approach", n)
     if a is not None and a.shape != q.shape:
-        raise ValueError(f"write_plan: approach must have shape {q.shape}, got {a.shape}")
+        raise ValueError(f"write_pose_csv: approach must have shape {q.shape}, got {a.shape}")
     header = [f"q{j + 1}_deg" for j in range(n)] + [f"u{j + 1}" for j in range(n)]
     header += [] if a is None else [f"a{j + 1}_deg" for j in range(n)]
     rows = [header] + [[f"{x:.4f}" for x in np.degrees(qi)] + [str(int(x)) for x in ui]
@@ -594,4 +594,4 @@ def plot_plan(png: str | Path, q_recorded, q_planned, limits: JointLimits, title
 __all__ = ["APPROACH", "CONFIG_NAME", "Design", "Fill", "N_POOL", "RIDGE", "SAME_TOL", "Visit",
            "approach_path", "candidate_pool", "d_optimal", "identification_rows", "information_log_det",
            "limits_from_config", "member_predictions", "normalise", "path_directions", "path_length", "plot_plan",
-           "space_filling", "teacher_predictions", "torque_weight", "visit_order", "write_plan"]
+           "space_filling", "teacher_predictions", "torque_weight", "visit_order", "write_pose_csv"]

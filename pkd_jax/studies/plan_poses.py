@@ -217,7 +217,7 @@ def run(cfg: PlanConfig, out: str | Path, *, recompute: bool = False, argv=None)
     seconds = time.perf_counter() - t0
     cpu = cpu_name()
     out.mkdir(parents=True, exist_ok=True)
-    pp.write_plan(out / "plan.csv", visit.q, visit.u, approach=visit.approach)
+    pp.write_pose_csv(out / "plan.csv", visit.q, visit.u, approach=visit.approach)
     pp.plot_plan(out / "plan.png", recorded, visit.q, limits, f"{cfg.k} planned poses ({criterion})")
     o = visit.order
     results = {

@@ -141,9 +141,9 @@ def test_the_approach_path_produces_the_chosen_directions(limits, pool):
     np.testing.assert_array_equal(got, [[1.0, 7.0], [0.0, 7.0]])
 
 
-def test_write_plan_and_plot_plan(limits, pool, tmp_path):
+def test_write_pose_csv_and_plot_plan(limits, pool, tmp_path):
     q, u = pool[:5], (np.arange(30).reshape(5, 6) % 2).astype(float)
-    path = pp.write_plan(tmp_path / "plan.csv", q, u)
+    path = pp.write_pose_csv(tmp_path / "plan.csv", q, u)
     rows = list(csv.reader(path.read_text().splitlines()))
     assert rows[0] == [f"q{j}_deg" for j in range(1, 7)] + [f"u{j}" for j in range(1, 7)]
     back = np.array([[float(x) for x in r[:6]] for r in rows[1:]])
@@ -152,7 +152,7 @@ def test_write_plan_and_plot_plan(limits, pool, tmp_path):
     png = pp.plot_plan(tmp_path / "plan.png", pool[100:300], q, limits)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="directions 0"):
-        pp.write_plan(tmp_path / "x.csv", q, u + 0.5)
+        pp.write_pose_csv(tmp_path / "x.csv", q, u + 0.5)
 
 
 def test_the_script_writes_the_plan_and_reports_bad_input(tmp_path, capsys, sweep):

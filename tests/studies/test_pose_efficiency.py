@@ -20,7 +20,10 @@ from pkd_jax.core.sampling import grid_configurations, make_limits, sample_q, sa
 from pkd_jax.core.types import Samples
 from pkd_jax.experiment.digests import array_digest
 from pkd_jax.experiment.pose_planning import space_filling
+from pkd_jax.experiment.store import CellStore, members_path
 from pkd_jax.studies import pose_efficiency as pe
+from pkd_jax.studies.pose_efficiency import study as pe_study
+from pkd_jax.studies.pose_efficiency import training
 from pkd_jax.teacher.mlse4pol import PTMParams, ptm_predict
 
 pytestmark = pytest.mark.xdist_group("pose_study")
@@ -49,7 +52,7 @@ def source():
     grid = grid._replace(mask=grid.mask.at[5].set(0.0))          # a flagged row: never a candidate
     valid = _rows(jax.random.fold_in(k, 1), 20, theta)
     test = _rows(jax.random.fold_in(k, 2), 30, theta)
-    return pe.Source("SYN_1", "pool", grid, valid, {"test": test}, theta, {"source": "synthetic"}, MTM_LIMITS,
+    return pe.PoolSource("SYN_1", grid, valid, {"test": test}, theta, {"source": "synthetic"}, MTM_LIMITS,
                      {"data": array_digest(*(np.asarray(x) for s in (grid, valid, test) for x in s))})
 
 
@@ -62,7 +65,7 @@ def sim_source(source):
         tau = ptm_predict(source.theta, q, u) + 0.02 * jax.random.normal(key, q.shape)
         return Samples(q, u, tau, jnp.ones((q.shape[0],), jnp.float32))
 
-    return source._replace(name="SIM_1", kind="sim", measure=measure, candidates=np.asarray(source.grid.q, np.float64))
+    return pe.SimSource("SIM_1", *source[1:], measure, np.asarray(source.grid.q, np.float64))
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +74,7 @@ def study(source, tmp_path_factory):
     the planner's bootstrap members, trained without test sets, apart in ``seen.boot``)."""
     out = tmp_path_factory.mktemp("pose")
     pp = pe.prepare(source, PC)
-    seen, train_grid = [], pe.train_grid
+    seen, train_grid = [], training.train_grid
     boot = []
 
     def spy(cfg, hp, grid, keys, sys, valid, tests, *a, **k):
@@ -79,7 +82,7 @@ def study(source, tmp_path_factory):
         return train_grid(cfg, hp, grid, keys, sys, valid, tests, *a, **k)
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(pe, "train_grid", spy)
+        mp.setattr(training, "train_grid", spy)
         done, order, planned = pe.cells(pp, out)
     seen = Seen(seen)
     seen.boot = boot
@@ -143,10 +146,12 @@ def test_every_training_row_is_a_pool_row_and_never_a_test_pose(source, study):
         assert not {tuple(r) for r in grid_q[idx].round(6).tolist()} & test_q
     for t in ("json", "rows"):
         for b, rec in planned[t].items():
-            assert len(set(rec["index"])) == b and set(rec["index"]) <= ok
-            assert within(grid_q[rec["index"]], MTM_LIMITS).all()
-        assert set(planned[t][8]["index"]) < set(planned[t][16]["index"])   # a round adds rows to the last one's
-    assert planned["json"][8] == planned["rows"][8]               # the D-optimal start needs no teacher parameters
+            idx = done[f"planned_{t}_r0_{b}"]["index"]
+            assert len(set(idx)) == b and set(idx) <= ok and within(grid_q[idx], MTM_LIMITS).all()
+            np.testing.assert_array_equal(np.asarray(rec["q"]), grid_q[idx])     # the plan's CSV: those rows
+            np.testing.assert_array_equal(np.asarray(rec["u"]), np.asarray(source.grid.u)[idx])
+        assert set(done[f"planned_{t}_r0_8"]["index"]) < set(done[f"planned_{t}_r0_16"]["index"])   # a round adds rows
+    assert planned["json"][8] == planned["rows"][8]               # the space-filling start needs no teacher
     assert done["random_json_r0_8"]["index"] == done["random_rows_r0_8"]["index"]   # both teachers, the same rows
 
 
@@ -172,7 +177,7 @@ def test_replicates_differ_and_are_nested_over_budgets(source, sim_source):
 @pytest.mark.slow
 def test_the_rows_teacher_sees_only_the_cells_rows(source, study, monkeypatch):
     _, _, done, _, _, _ = study
-    monkeypatch.setattr(pe, "_ROWS_TEACHERS", {})                # every fit below computed afresh
+    monkeypatch.setattr(training, "_ROWS_TEACHERS", {})          # every fit below computed afresh
     rows = pe.random_rows(source, 8, 0, 0, 16)
     theta, info = pe.cell_teacher(source, rows, "rows")
     assert done["random_rows_r0_8"]["teacher_info"] == info
@@ -183,22 +188,22 @@ def test_the_rows_teacher_sees_only_the_cells_rows(source, study, monkeypatch):
     src2 = source._replace(grid=source.grid._replace(tau=jnp.asarray(tau)))
     rows2 = pe.random_rows(src2, 8, 0, 0, 16)
     np.testing.assert_array_equal(rows2.index, rows.index)
-    pe._ROWS_TEACHERS.clear()
+    training._ROWS_TEACHERS.clear()
     theta2, info2 = pe.cell_teacher(src2, rows2, "rows")
     assert info2 == info
     for x, y in zip(theta, theta2):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     inside = np.asarray(source.grid.tau).copy()
     inside[rows.index[0]] += 1.0                                  # a row of the cell does change it
-    theta3, _ = pe.cell_teacher(source, pe.grid_index_rows(source._replace(
-        grid=source.grid._replace(tau=jnp.asarray(inside))), rows.index), "rows")
+    theta3, _ = pe.cell_teacher(source, source._replace(grid=source.grid._replace(tau=jnp.asarray(inside))).rows_at(
+        rows.index), "rows")
     assert any(not np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(theta3, theta))
 
 
 @pytest.mark.slow
 def test_every_choice_ignores_the_test_split(source, study, tmp_path, monkeypatch):
     _, _, done, _, planned, _ = study
-    monkeypatch.setattr(pe, "_ROWS_TEACHERS", {})                # the teachers fitted afresh
+    monkeypatch.setattr(training, "_ROWS_TEACHERS", {})          # the teachers fitted afresh
     scrambled = source.tests["test"]._replace(tau=source.tests["test"].tau[::-1] * 3.0)
     src2 = source._replace(tests={"test": scrambled})
     for rows in (pe.random_rows, pe.spacefill_rows):
@@ -255,17 +260,18 @@ def test_a_finished_study_resumes_without_training(study, monkeypatch):
     def no_training(*a, **k):
         raise AssertionError("a finished cell was trained again")
 
-    monkeypatch.setattr(pe, "train_cell", no_training)
+    monkeypatch.setattr(training, "train_cell", no_training)
     again, order2, _ = pe.cells(pp, out)
     assert order2 == order
     assert {k: v["rrmse"] for k, v in again.items()} == {k: v["rrmse"] for k, v in done.items()}
-    path, cell = pe.members_path(out, "random_json_r0_8"), out / "cells" / "random_json_r0_8.json"
+    path, cell = members_path(out, "random_json_r0_8"), out / "cells" / "random_json_r0_8.json"
     kept, kept_cell = path.read_bytes(), cell.read_bytes()
     path.write_bytes(b"broken")                                   # a damaged members file: that cell retrains
     try:
         with pytest.raises(AssertionError, match="trained again"):
             pe.cells(pp, out)
-        assert not cell.exists()                                  # the cell is dropped, not trusted
+        got, why = CellStore(out, pp.src.inputs).lookup("random_json_r0_8")
+        assert got is None and "members file" in why              # the store judges the cell stale
     finally:
         path.write_bytes(kept)
         cell.write_bytes(kept_cell)                               # the study as it was, for the tests below
@@ -430,15 +436,15 @@ def test_run_resolves_the_arms_and_gathers_their_targets(tmp_path, monkeypatch):
     class Src(tuple):                                             # a source as (kind, its arguments...)
         name = property(lambda self: "twin" if self[0] == "twin" else self[1].name)
 
-    monkeypatch.setattr(pe, "twin_source", lambda pattern, seed, n_candidates: Src(("twin", pattern, seed, n_candidates)))
-    monkeypatch.setattr(pe, "real_source", lambda d: Src(("real", d)))
-    monkeypatch.setattr(pe, "reference_from_results", lambda path, name: {"from": path, "arm": name})
+    monkeypatch.setattr(pe_study, "twin_source", lambda pattern, seed, n_candidates: Src(("twin", pattern, seed, n_candidates)))
+    monkeypatch.setattr(pe_study, "real_source", lambda d: Src(("real", d)))
+    monkeypatch.setattr(pe_study, "reference_from_results", lambda path, name: {"from": path, "arm": name})
 
     def run_source(src, pc, out, argv=None, recompute=False, reference=None):
         calls.append((src, pc, out, argv, recompute, reference))
         return {"targets": {"t": src[0]}, "wall_s": 1.0, "config": {"device": "cpu"}}
 
-    monkeypatch.setattr(pe, "run_source", run_source)
+    monkeypatch.setattr(pe_study, "run_source", run_source)
     cfg = pe.PoseConfig.quick(data_dir=data, seed=4, candidates=77, real_results=(f"MTML_1={ref}",))
     summary = pe.run(cfg, tmp_path / "out", recompute=True, argv=["x"])
     v = cfg.validate()
@@ -466,12 +472,12 @@ def test_run_resolves_the_arms_and_gathers_their_targets(tmp_path, monkeypatch):
 def test_a_cells_stored_configuration_holds_no_source_field(source):
     """The configuration every cell stores (its key with the rows and the teacher) is the
     training's alone: the sources, the intervals and the figures' hours axis are not in it."""
-    base = pe.prepare(source, PC).base
+    base = pe.prepare(source, PC).setting
     assert set(base) == {"arm", "kind", "seeds", "T_p", "max_epochs", "learner", "cfg", "hyper", "grid", "cell_format"}
     assert (base["seeds"], base["T_p"], base["max_epochs"], base["cell_format"]) == (2, 200, 12, 2)
     other = PC._replace(data_dir="elsewhere", arms=("twin",), real_results=("A=b",), candidates=5, seconds_per_row=3.0,
                         draws=500, group=None)
-    assert pe.prepare(source, other).base == base
+    assert pe.prepare(source, other).setting == base
 
 
 @pytest.mark.slow
@@ -483,7 +489,7 @@ def test_run_source_resumes_the_cells_and_reports(source, study, monkeypatch):
     def no_training(*a, **k):
         raise AssertionError("a finished cell was trained again")
 
-    monkeypatch.setattr(pe, "train_cell", no_training)
+    monkeypatch.setattr(training, "train_cell", no_training)
     r = pe.run_source(source, PC._replace(seconds_per_row=3600.0, arms=("SYN_1",)), out)
     assert r["config"]["seconds_per_row"] == 3600.0 and set(r["cells"]) == set(done)
     assert json.loads((out / "results.json").read_text())["targets"] == json.loads(json.dumps(r["targets"]))
@@ -525,16 +531,17 @@ def test_the_planned_policy_and_the_shipped_planner_plan_the_same_rows(tmp_path,
     path = export_ensemble(tmp_path / "ens.npz", DualNet(net(), net()), stats, (True,) * 6, arm.limits, settings)
     model = load_model(path)
     k, n_pool = 12, 1500
-    seed = [3, 7, 0, 0, 0]                      # plan_round's reference seed: sum + 11 = 21
+    reference_seed = 21                         # the planner's --seed: its candidates' and its reference sample's
     valid = validation_roles(arm.splits[pick_splits(arm.splits)[0]])[0]
-    src = pe.Source(arm.name, "sim", None, valid, {}, from_dvrk_json(arm.gc_json), {}, arm.limits, {}, None,
-                    candidate_pool(arm.limits, n_pool, 21))
+    src = pe.SimSource(arm.name, None, valid, {}, from_dvrk_json(arm.gc_json), {}, arm.limits, {}, None,
+                       candidate_pool(arm.limits, n_pool, reference_seed))
     train = arm.splits["uniform/N4"]
     pp = pe.Prepared(src, PC, None, None, None, {})
     members = SimpleNamespace(params=model.params, stats=model.stats, stop_epoch=np.zeros(m))
-    monkeypatch.setattr(pe, "bootstrap_members", lambda *a, **kw: (members, {}))
-    got = pe.plan_round(pp, pe.Rows(train, None), {"q": np.asarray(train.q).tolist()}, src.theta, k, seed)
-    res = plan_poses.run(plan_poses.PlanConfig(arm_dir=arm_dir, model=path, k=k, pool=n_pool, seed=21), tmp_path / "p")
+    monkeypatch.setattr(training, "bootstrap_members", lambda *a, **kw: (members, {}))
+    got = pe.plan_round(pp, pe.Rows(train, None), src.theta, k, [3], reference_seed)
+    res = plan_poses.run(plan_poses.PlanConfig(arm_dir=arm_dir, model=path, k=k, pool=n_pool, seed=reference_seed),
+                         tmp_path / "p")
     assert res["criterion"] == "integrated variance reduction" and res["model"]["gap_teacher"] == "the arm's gc json"
     q, u = np.asarray(got["q"]), np.asarray(got["u"])
     visit = approach_path(q, u, arm.limits)
