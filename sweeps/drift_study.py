@@ -9,11 +9,11 @@ import sys
 
 from pkd_jax.experiment.cli import run_cli
 from pkd_jax.experiment.config import study_main
-from pkd_jax.studies.drift.study import DriftStudyConfig, parser, run
+from pkd_jax.studies.drift.study import DriftStudyConfig, run
 
 
 def main(argv=None) -> dict:
-    return study_main(DriftStudyConfig, run, __doc__, argv, parser=parser(__doc__))
+    return study_main(DriftStudyConfig, run, __doc__, argv)
 
 
 if __name__ == "__main__":

@@ -21,26 +21,16 @@ OUT/plan.png and OUT/plan.json (settings, poses, gains, the path, the recording 
 """
 from __future__ import annotations
 
-import argparse
 import sys
 
 from pkd_jax.experiment.cli import run_cli
-from pkd_jax.experiment.config import add_config_options, config_from_args
+from pkd_jax.experiment.config import study_main
 from pkd_jax.studies.plan_poses import PlanConfig, run
 
 
-def parser() -> argparse.ArgumentParser:
-    """``--out``, ``--quick`` and PlanConfig's options (a plan has no cells: no ``--recompute``)."""
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--quick", action="store_true", help="the smoke-run preset (the --quick values below)")
-    add_config_options(ap, PlanConfig)
-    return ap
-
-
 def main(argv=None) -> dict:
-    a = parser().parse_args(argv)
-    return run(config_from_args(PlanConfig, a), a.out, argv=argv)
+    """``--out``, ``--quick`` and PlanConfig's options (a plan has no cells: no ``--recompute``)."""
+    return study_main(PlanConfig, run, __doc__, argv)
 
 
 if __name__ == "__main__":

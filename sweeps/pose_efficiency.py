@@ -19,15 +19,12 @@ from __future__ import annotations
 import sys
 
 from pkd_jax.experiment.cli import run_cli
-from pkd_jax.experiment.config import study_main, study_parser
+from pkd_jax.experiment.config import study_main
 from pkd_jax.studies.pose_efficiency import PoseConfig, run
 
 
 def main(argv=None) -> dict:
-    ap = study_parser(PoseConfig, __doc__, out=False)
-    ap.add_argument("--out", default="results/pose_efficiency",
-                    help="output folder, one subfolder per arm (default results/pose_efficiency)")
-    return study_main(PoseConfig, run, __doc__, argv, parser=ap)
+    return study_main(PoseConfig, run, __doc__, argv, out_default="results/pose_efficiency")
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@
    ``OUT/calibration_beyond_basis.png``, ``OUT/table.txt``.
 
 The study from Python: ``pkd_jax.studies.twin.study.run(TwinConfig.quick(data=DATA), OUT)``.
-Every run measures and derives anew (``--recompute`` changes nothing).
+Every run measures and derives anew (no cells, no ``--recompute``).
 """
 from __future__ import annotations
 

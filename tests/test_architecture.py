@@ -71,11 +71,14 @@ def test_no_hidden_import_of_a_pkd_jax_module():
 def test_no_import_circle():
     mods = _modules()
     graph = {m: {i for i, _ in _imports(p) if i in mods and i != m} for m, p in mods.items()}
-    for m in mods:   # a package's __init__ is imported with any of its modules
+    for m in mods:   # a package's __init__ is imported with any of its modules ...
         for i in list(graph[m]):
             parent = i.rsplit(".", 1)[0]
-            if parent in mods and parent != m:
+            if parent in mods and parent != m and not m.startswith(parent + "."):
                 graph[m].add(parent)
+    # ... except by a module of that package: its package is initialised before it, and an
+    # __init__ that re-exports its modules imports them in its own order (a module importing a
+    # name of its package's __init__ is an explicit edge and still closes a circle)
     state, cycle = {}, []
 
     def visit(m, stack):
@@ -159,3 +162,132 @@ def test_every_path_the_architecture_page_names_exists():
         if not any((base / path).exists() for base in (REPO, PKG, *(d for d in PKG.iterdir() if d.is_dir()))):
             bad.append(token)
     assert not bad, f"paths named in docs/architecture.md that do not exist: {bad}"
+
+
+# ------------------------------------------------------------------------------ the study contract
+STUDY_SHARED = {"pkd_jax.studies.sim_arms"}
+"""Modules of studies/ that are no study: the shared choice of a simulated arm."""
+KNOWN_STUDY_IMPORTS = {("pkd_jax.studies.dirty_data", "pkd_jax.studies.real_arm"):
+                       "the dirty-data study runs the real-arm study (run_arm) on every dirtied copy of an arm"}
+"""Imports of one study by another that the contract does not allow yet, each with its reason;
+the test fails once one is gone, so that the entry goes with it."""
+KNOWN_UNVALIDATED = {("pkd_jax.studies.real_arm", "run_arm"): "run_arm takes the RealConfig of run as it is"}
+"""Entry points that do not validate their Config yet (each with its reason)."""
+ENTRY_POINTS = ("run", "run_study", "run_arm", "run_source")
+
+
+def _study_of(mod: str) -> str | None:
+    """The study unit of a module of studies/ (``pkd_jax.studies.<unit>``: a module or a
+    package), None for a module outside studies/ or a shared one (:data:`STUDY_SHARED`)."""
+    parts = mod.split(".")
+    if len(parts) < 3 or parts[1] != "studies":
+        return None
+    unit = ".".join(parts[:3])
+    return None if unit in STUDY_SHARED else unit
+
+
+def test_no_study_imports_another():
+    """A study (a module of studies/ or a package like drift/) imports only its own modules,
+    the shared studies.sim_arms and the floors below; the known exceptions are named."""
+    bad, seen = [], set()
+    for mod, path in _modules().items():
+        src = _study_of(mod)
+        if src is None:
+            continue
+        for imp, _ in _imports(path):
+            dst = _study_of(imp)
+            if dst is None or dst == src:
+                continue
+            if (src, dst) in KNOWN_STUDY_IMPORTS:
+                seen.add((src, dst))
+            else:
+                bad.append(f"{mod} -> {imp}")
+    assert not bad, "a study imports another:\n" + "\n".join(bad)
+    assert seen == set(KNOWN_STUDY_IMPORTS), f"known exceptions no longer there: {set(KNOWN_STUDY_IMPORTS) - seen}"
+
+
+def _contract_rows() -> list[list[str]]:
+    """The rows of docs/architecture.md's study contract table (study, Config, run, script)."""
+    text = (REPO / "docs" / "architecture.md").read_text()
+    part = text[text.index("## The study contract"):]
+    rows = []
+    for line in part.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 4 and "`" in cells[1]:
+            rows.append(cells)
+        elif rows and not line.startswith("|"):
+            break
+    return rows
+
+
+def _configs() -> dict[str, str]:
+    """{``studies.<module>.<Class>``: module} of every study Config: a class of studies/ with an
+    ``OPTIONS`` table (ast; nested Configs of studies.sim_arms are named in the table too)."""
+    out = {}
+    for mod, path in _modules().items():
+        if _folder(mod) != "studies":
+            continue
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.ClassDef) and any(
+                    isinstance(b, ast.Assign) and any(getattr(t, "id", None) == "OPTIONS" for t in b.targets)
+                    for b in node.body):
+                out[f"{mod.removeprefix('pkd_jax.')}.{node.name}"] = mod
+    return out
+
+
+def test_every_study_config_and_script_is_in_the_contract_table_and_builds_no_parser():
+    """Every study Config is named in the contract table; every study's script there builds its
+    options through experiment.config.study_main (no argparse of its own), and no module of
+    studies/ builds a parser."""
+    import re
+    rows = _contract_rows()
+    table = " ".join(" ".join(r) for r in rows)
+    named = lambda c: re.search(rf"`studies\.{c.split('.')[1]}(\.[a-z_]+)*\.{c.rsplit('.', 1)[1]}`", table)
+    missing = [c for c in _configs() if not named(c)]
+    assert not missing, f"study Configs not in docs/architecture.md's contract table: {missing}"
+    for mod, path in _modules().items():
+        if _folder(mod) == "studies":
+            text = path.read_text()
+            assert "argparse" not in text and "study_parser(" not in text and "add_config_options(" not in text, \
+                f"{mod} builds a command line (the script's study_main does)"
+    scripts = {s for r in rows for s in re.findall(r"`sweeps/([a-z_0-9]+)\.py`", r[3])}
+    scripts |= {s for r in rows for s in re.findall(r"\(`([a-z_0-9]+)\.py`\)", r[3])}
+    assert len(scripts) >= len(rows)
+    for name in scripts:
+        text = (REPO / "sweeps" / f"{name}.py").read_text()
+        assert "study_main(" in text and "argparse" not in text, f"sweeps/{name}.py builds its own parser"
+
+
+def _functions(path: Path):
+    return [n for n in ast.parse(path.read_text()).body if isinstance(n, ast.FunctionDef)]
+
+
+def test_every_entry_point_validates_its_config_and_honours_recompute_or_takes_none():
+    """A study's ``run`` (and its second entry point) calls ``.validate()`` on the Config it is
+    given, and takes ``recompute`` only where it uses it (a study without cells takes none)."""
+    configs = {c.rsplit(".", 1)[1] for c in _configs()}
+    unvalidated, ignored, seen = [], [], set()
+    for mod, path in _modules().items():
+        if _folder(mod) != "studies":
+            continue
+        for fn in _functions(path):
+            if fn.name not in ENTRY_POINTS:
+                continue
+            args = fn.args.args + fn.args.kwonlyargs
+            cfg = [a.arg for a in args if a.annotation is not None and ast.unparse(a.annotation) in configs]
+            if not cfg:
+                continue
+            calls = {(ast.unparse(n.func.value), n.func.attr) for n in ast.walk(fn)
+                     if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)}
+            if (cfg[0], "validate") not in calls:
+                if (mod, fn.name) in KNOWN_UNVALIDATED:
+                    seen.add((mod, fn.name))
+                else:
+                    unvalidated.append(f"{mod}.{fn.name}")
+            if any(a.arg == "recompute" for a in args):
+                used = any(isinstance(n, ast.Name) and n.id == "recompute" for n in ast.walk(fn))
+                if not used:
+                    ignored.append(f"{mod}.{fn.name}")
+    assert not unvalidated, f"entry points that do not validate their Config: {unvalidated}"
+    assert not ignored, f"entry points that take recompute and ignore it: {ignored}"
+    assert seen == set(KNOWN_UNVALIDATED), f"known exceptions no longer there: {set(KNOWN_UNVALIDATED) - seen}"

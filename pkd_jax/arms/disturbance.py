@@ -94,7 +94,7 @@ def check_ratios(r: DisturbanceRatios) -> DisturbanceRatios:
     return r
 
 
-class Plan(NamedTuple):
+class TendonPlan(NamedTuple):
     """The generated disturbance of one arm (its joints in column order).
 
     g_rms, scale: (n,) N m; springs: ((joint, stiffness, springlength), ...) ;
@@ -157,7 +157,7 @@ def _cable_groups(n: int) -> list[list[int]]:
 
 def plan_disturbance(model: mujoco.MjModel, joint_names: Sequence[str], limits: JointLimits,
                      ratios: DisturbanceRatios = DisturbanceRatios(), n_samples: int = 4096,
-                     seed: int = 0) -> Plan:
+                     seed: int = 0) -> TendonPlan:
     """Springs, cables and friction of the module docstring for the joints ``joint_names`` of
     ``model`` (others at qpos0), sized on ``n_samples`` configurations inside ``limits``."""
     r = check_ratios(ratios)
@@ -190,10 +190,10 @@ def plan_disturbance(model: mujoco.MjModel, joint_names: Sequence[str], limits: 
                        tuple(coef.tolist()), float(k), float(l0)))
     n = len(ids)
     fr = FrictionParams(r.friction * scale, np.full(n, r.friction_depth), np.zeros(n), np.full(n, r.friction_load))
-    return Plan(g_rms, scale, tuple(springs), tuple(cables), fric.check_friction(fr, n))
+    return TendonPlan(g_rms, scale, tuple(springs), tuple(cables), fric.check_friction(fr, n))
 
 
-def write_plan(xml_text: str, plan: Plan) -> str:
+def write_plan(xml_text: str, plan: TendonPlan) -> str:
     """``xml_text`` with the plan's springs and cables as one more ``<tendon>`` section of fixed
     tendons (the file's own tendons and springs untouched)."""
     root = ET.fromstring(xml_text)
@@ -289,6 +289,6 @@ def relative_noise(tau_rms: Sequence[float], rel: float = 1e-3, q_std: float = 2
                            tau_std=tuple(float(f"{rel * t:.3g}") for t in tau_rms))
 
 
-__all__ = ["CABLE_PREFIX", "DisturbanceRatios", "Plan", "SPRING_PREFIX", "add_disturbance", "check_ratios",
+__all__ = ["CABLE_PREFIX", "DisturbanceRatios", "TendonPlan", "SPRING_PREFIX", "add_disturbance", "check_ratios",
            "generated_tendons", "magnitude_lines", "magnitudes", "plan_disturbance", "relative_noise", "rms",
            "samples_in_limits", "write_plan"]

@@ -11,17 +11,21 @@ A study's Config carries, beside its fields and their defaults,
   Python caller gets the same defaults and the same checks as the CLI.
 
 A field whose default is itself such a Config (the simulated arm's choice, say) contributes its
-own options; :func:`config_from_args` rebuilds it from that default, and the outer ``validate``
-validates it.
-:func:`study_parser` / :func:`study_main` make a script of a study a few lines.
+own options, their help naming the defaults of that nested instance (a help text's
+``{default}`` is the instance's value, or the nested Config's ``SHOWN_DEFAULTS`` entry where the
+value is None); :func:`config_from_args` rebuilds it from that default, and the outer
+``validate`` validates it. A study without cells has a ``run`` without ``recompute`` and its
+script no ``--recompute``. :func:`study_parser` / :func:`study_main` make a script of a study a
+few lines.
 """
 from __future__ import annotations
 
 import argparse
+import inspect
 from typing import Any, Callable, NamedTuple, Sequence
 
 __all__ = ["Opt", "RUN_OPTIONS", "add_config_options", "check_group", "check_positive", "check_run_fields",
-           "config_from_args", "flag", "is_config", "require", "study_main", "study_parser"]
+           "config_from_args", "flag", "has_cells", "is_config", "require", "study_main", "study_parser"]
 
 
 class Opt(NamedTuple):
@@ -121,20 +125,30 @@ def _element_type(default, opt: Opt):
     return type(default)
 
 
-def add_config_options(ap, cls, group: str | None = None) -> None:
+def _help(cls, opt: Opt, name: str, value) -> str:
+    """``opt.help`` with ``{default}`` replaced by the field's value (None: ``cls.SHOWN_DEFAULTS``)."""
+    if "{default}" not in opt.help:
+        return opt.help
+    shown = value if value is not None else getattr(cls, "SHOWN_DEFAULTS", {}).get(name)
+    return opt.help.replace("{default}", str(shown))
+
+
+def add_config_options(ap, cls, group: str | None = None, instance=None) -> None:
     """One option per entry of ``cls.OPTIONS`` (and of every nested Config field), defaulting to
-    None so that :func:`config_from_args` can tell a given option from an untouched one."""
-    d = cls()
-    q = cls.quick() if hasattr(cls, "quick") else d
+    None so that :func:`config_from_args` can tell a given option from an untouched one.
+    ``instance``: the nested Config's default in the outer one, whose values the help names."""
+    d = cls() if instance is None else instance
+    q = cls.quick() if hasattr(cls, "quick") and instance is None else d
     g = ap.add_argument_group(group) if group else ap
     for name in cls._fields:
         default = getattr(d, name)
         if is_config(default):
-            add_config_options(ap, type(default), getattr(type(default), "GROUP", None))
+            add_config_options(ap, type(default), getattr(type(default), "GROUP", None), default)
             continue
         opt = cls.OPTIONS.get(name)
         if opt is None:
             continue
+        opt = opt._replace(help=_help(cls, opt, name, default))
         flags = opt.flags or ("--" + name.replace("_", "-"),)
         if isinstance(default, bool):
             if opt.negate:
@@ -175,24 +189,34 @@ def config_from_args(cls, a: argparse.Namespace, default=None):
     return cfg.validate() if hasattr(cfg, "validate") and default is None else cfg
 
 
-def study_parser(cls, description: str, *, out: bool = True) -> argparse.ArgumentParser:
-    """The parser of a study's script: ``--out``, ``--quick`` (if the Config has a preset), the
-    Config's options and ``--recompute``."""
+def study_parser(cls, description: str, *, out: bool = True, recompute: bool = True,
+                 out_default: str | None = None) -> argparse.ArgumentParser:
+    """The parser of a study's script: ``--out`` (required, or ``out_default``), ``--quick`` (if
+    the Config has a preset), the Config's options and ``--recompute`` (unless ``recompute`` is
+    False: a study without cells)."""
     ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
-    if out:
+    if out and out_default is None:
         ap.add_argument("--out", required=True, help="output folder")
+    elif out:
+        ap.add_argument("--out", default=out_default, help=f"output folder (default {out_default})")
     if hasattr(cls, "quick"):
         ap.add_argument("--quick", action="store_true", help="the smoke-run preset (the --quick values below)")
     add_config_options(ap, cls)
-    ap.add_argument("--recompute", action="store_true", help="recompute every cell, ignoring OUT/cells")
+    if recompute:
+        ap.add_argument("--recompute", action="store_true", help="recompute every cell, ignoring OUT/cells")
     return ap
 
 
-def study_main(cls, run: Callable, description: str, argv: Sequence[str] | None = None,
-               parser: argparse.ArgumentParser | None = None) -> Any:
-    """Parse ``argv`` with :func:`study_parser` (or ``parser``), build and validate the Config,
-    ``run(cfg, out, recompute=..., argv=argv)``."""
-    ap = parser or study_parser(cls, description)
-    a = ap.parse_args(argv)
+def has_cells(run: Callable) -> bool:
+    """Whether a study's ``run`` takes ``recompute`` (a study with resumable cells)."""
+    return "recompute" in inspect.signature(run).parameters
+
+
+def study_main(cls, run: Callable, description: str, argv: Sequence[str] | None = None, *,
+               out_default: str | None = None) -> Any:
+    """Parse ``argv`` with :func:`study_parser` (``--recompute`` where ``run`` takes it,
+    :func:`has_cells`), build and validate the Config, ``run(cfg, out[, recompute=...], argv=argv)``."""
+    cells = has_cells(run)
+    a = study_parser(cls, description, recompute=cells, out_default=out_default).parse_args(argv)
     cfg = config_from_args(cls, a)
-    return run(cfg, a.out, recompute=a.recompute, argv=argv)
+    return run(cfg, a.out, recompute=a.recompute, argv=argv) if cells else run(cfg, a.out, argv=argv)

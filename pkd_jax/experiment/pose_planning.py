@@ -1,7 +1,7 @@
 """The pieces of a pose plan: candidate poses inside the joint limits, the members' and the
-teacher's torques at them, space-filling designs, the teacher's identification design, and a
-short visiting path that approaches every pose from its chosen directions. The criterion that
-chooses among the candidates with an ensemble is :mod:`pkd_jax.experiment.acquisition`.
+teacher's torques at them, space-filling designs and a short visiting path that approaches
+every pose from its chosen directions. The criterion that chooses among the candidates with an
+ensemble is :mod:`pkd_jax.experiment.acquisition`.
 
 - **Candidates** come from :func:`candidate_pool` (uniform inside the box and the coupling
   limit, :func:`pkd_jax.core.sampling.sample_q`) or from the caller (a recording's rows).
@@ -11,14 +11,6 @@ chooses among the candidates with an ensemble is :mod:`pkd_jax.experiment.acquis
 - **Space filling** (no model): :func:`space_filling`, greedy k-centre over a pool of recorded
   rows or a scrambled Sobol sequence inside the limits; every prefix of its order is itself
   spread out, so the designs of several budgets are nested.
-- **Teacher identification** (:func:`d_optimal`): a greedy D-optimal design on the
-  identification regressor of the physical teacher (eq. 20: g dpsi/dq and the per-joint,
-  per-direction polynomial terms, as :func:`pkd_jax.teacher.mlse4pol.identify` stacks them):
-  each step adds the candidate whose rows raise log det of the information matrix the most;
-  per joint its direction is the one whose row has the larger leverage. The information
-  matrix starts at ridge * I (plus the rows of poses already recorded), its columns scaled to
-  unit RMS over the candidate pool so that the ridge is relative. It serves a user who wants
-  the teacher's parameters from few rows; the planner does not use it.
 - **The path**: :func:`visit_order` puts a batch in a short open path from a start pose
   (nearest neighbour, then 2-opt; Euclidean distance in radians); :func:`approach_path` adds
   before every pose a waypoint :data:`APPROACH` rad back along each joint's chosen direction,
@@ -49,10 +41,8 @@ from pkd_jax.core.types import JointLimits
 from pkd_jax.experiment.results import predict_runs
 from pkd_jax.experiment.store import atomic_write_csv
 from pkd_jax.recordings.dfnn4gcc import CONFIG_NAME, read_limits_config
-from pkd_jax.teacher.mlse4pol import DEGREE, gravity_regressor, psi_mtm, ptm_predict
+from pkd_jax.teacher.mlse4pol import psi_mtm, ptm_predict
 
-RIDGE = 1e-6
-"""Ridge of the D-optimal information matrix (its columns have unit RMS over the pool)."""
 N_POOL = 4000
 """Default number of candidate poses drawn inside the limits."""
 APPROACH = 0.05
@@ -63,7 +53,6 @@ SAME_TOL = 0.05
 (:func:`space_filling`): a recorded grid pose visited twice differs by less than 0.02 rad, two
 grid levels by far more."""
 
-_gravity_jit = jax.jit(gravity_regressor, static_argnums=1)
 _ptm_predict_jit = jax.jit(ptm_predict, static_argnums=3)
 _POOL_DRAWS = CompileCache(maxsize=4)
 
@@ -141,149 +130,6 @@ def torque_weight(theta, q, u, psi=psi_mtm) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- teacher criterion
-def _features(q, psi, degree) -> tuple[np.ndarray, np.ndarray]:
-    """(g dpsi/dq (N, n, K), q_j^0..degree (N, n, d + 1)) at q (N, n), float64. The rows are
-    padded to a power of two (at least 1024) for the jitted regressor, so that pools, designs
-    and recorded sets of many sizes share a few compiled programs."""
-    q = np.asarray(q, np.float64)
-    rows = max(1024, 1 << max(len(q) - 1, 0).bit_length())
-    padded = np.concatenate([q, np.zeros((rows - len(q), q.shape[1]))])
-    with jax.enable_x64(True):
-        yg = np.asarray(_gravity_jit(jnp.asarray(padded, jnp.float64), psi))[:len(q)]
-    return yg, q[..., None] ** np.arange(degree + 1)
-
-
-def _assemble(yg: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
-    n_s, n, k = yg.shape
-    d1 = v.shape[-1]
-    rows = np.zeros((n_s, n, k + 2 * n * d1))
-    rows[..., :k] = yg
-    for j in range(n):
-        rows[:, j, k + j * d1:k + (j + 1) * d1] = u[:, j:j + 1] * v[:, j]
-        rows[:, j, k + (n + j) * d1:k + (n + j + 1) * d1] = (1 - u[:, j:j + 1]) * v[:, j]
-    return rows
-
-
-def identification_rows(q, u, psi=psi_mtm, degree: int = DEGREE) -> np.ndarray:
-    """(N, n, p) rows of the teacher's identification regressor (eq. 20) at (q, u), float64.
-
-    Columns as :func:`pkd_jax.teacher.mlse4pol.identify` stacks them: g dpsi/dq (K), then
-    u_j q_j^0..q_j^degree in joint j's positive block, then (1 - u_j) q_j^0..degree in its
-    negative block; p = K + 2 n (degree + 1). Row j of a pose is joint j's torque.
-    """
-    q = _q2(q, "q")
-    u = _u2(u, q.shape, "u")
-    return _assemble(*_features(q, psi, degree), u)
-
-
-def _information(rows: np.ndarray, scale: np.ndarray, ridge: float) -> np.ndarray:
-    """ridge I + A^T A of identification rows (..., p), columns divided by ``scale``."""
-    a = rows.reshape(-1, scale.size) / scale
-    return ridge * np.eye(scale.size) + a.T @ a
-
-
-def _recorded_rows(yg, v, recorded_u) -> np.ndarray:
-    """Rows of the recorded poses from their features; ``recorded_u`` None: both directions."""
-    if recorded_u is None:
-        q_shape = yg.shape[:2]
-        return np.concatenate([_assemble(yg, v, np.zeros(q_shape)), _assemble(yg, v, np.ones(q_shape))], axis=1)
-    return _assemble(yg, v, _u2(recorded_u, yg.shape[:2], "recorded_u"))
-
-
-def _log_det(m: np.ndarray) -> float:
-    return float(2.0 * np.log(np.diag(np.linalg.cholesky(m))).sum())
-
-
-def information_log_det(q, u, scale, ridge: float = RIDGE, recorded=None, recorded_u=None,
-                        psi=psi_mtm, degree: int = DEGREE) -> float:
-    """log det(ridge I + A^T A) of the poses (q, u) (and any recorded ones; ``recorded_u`` None:
-    both directions of each), A their identification rows with columns divided by ``scale``
-    (:attr:`Design.scale`, so that designs compare under one scaling)."""
-    q = _q2(q, "q")
-    sc = np.asarray(scale, np.float64)
-    rows = identification_rows(q, u, psi, degree).reshape(-1, sc.size)
-    if recorded is not None and len(recorded):
-        r = _q2(recorded, "recorded", q.shape[1])
-        rows = np.concatenate([rows, _recorded_rows(*_features(r, psi, degree), recorded_u).reshape(-1, sc.size)])
-    return _log_det(_information(rows, sc, ridge))
-
-
-class Design(NamedTuple):
-    """A greedy D-optimal batch (:func:`d_optimal`)."""
-
-    index: np.ndarray    # (k,) rows of the candidate pool, in pick order
-    u: np.ndarray        # (k, n) direction per joint, 1 positive / 0 negative
-    log_det: np.ndarray  # (k + 1,) log det of the information matrix before the first pick and after each
-    scale: np.ndarray    # (p,) the column scaling (unit RMS over the pool's rows)
-
-
-def d_optimal(cand, k: int, recorded=None, recorded_u=None, ridge: float = RIDGE, psi=psi_mtm,
-              degree: int = DEGREE, cand_u=None) -> Design:
-    """Greedy D-optimal choice of k distinct candidates (Nc, n) on the teacher's regressor.
-
-    Step: per candidate and joint take the direction whose row has the larger leverage
-    a M^-1 a^T (or the candidate's own direction ``cand_u`` (Nc, n), for a pool of recorded
-    rows whose direction is fixed), then the candidate of largest gain log det(I + A M^-1 A^T) (its n rows A);
-    M and every candidate's Gram matrix are updated by the Woodbury identity (no p x p
-    solve per candidate). Each gain is > 0, so log det rises at every step.
-    """
-    c = _q2(cand, "cand")
-    nc, n = c.shape
-    if not 1 <= k <= nc:
-        raise ValueError(f"d_optimal: k must be in [1, {nc}] (the candidates), got {k}")
-    if not ridge > 0:
-        raise ValueError(f"d_optimal: ridge must be > 0, got {ridge}")
-    r = None if recorded is None else _q2(recorded, "recorded", n)
-    fixed = None if cand_u is None else _u2(cand_u, c.shape, "cand_u") > 0.5
-    yg, v = _features(c if r is None else np.concatenate([c, r]), psi, degree)   # one compiled shape
-    yg_c, v_c = yg[:nc], v[:nc]
-    rows = np.concatenate([_assemble(yg_c, v_c, np.zeros((nc, n))), _assemble(yg_c, v_c, np.ones((nc, n)))], axis=1)
-    kg, d1 = yg.shape[-1], v.shape[-1]
-    p = rows.shape[-1]
-    scale = np.sqrt((rows ** 2).reshape(-1, p).mean(0))
-    scale[scale <= 0] = 1.0
-    rows /= scale
-    m = ridge * np.eye(p)
-    if r is not None and len(r):
-        m = _information(_recorded_rows(yg[nc:], v[nc:], recorded_u), scale, ridge)
-    minv = np.linalg.inv(m)
-    minv = 0.5 * (minv + minv.T)
-    b = (rows.reshape(-1, p) @ np.linalg.cholesky(minv)).reshape(nc, 2 * n, p)
-    gram = b @ b.transpose(0, 2, 1)                                   # (Nc, 2n, 2n): A M^-1 A^T
-    del b
-    # a row (joint j, direction) is [g dpsi/dq_j, the q_j powers in block (j, direction)]: with the
-    # columns' scaling folded into the features, C = rows @ w costs K + d + 1 per row, not p
-    ygs = (yg_c / scale[:kg]).reshape(-1, kg)                         # (Nc n, K)
-    vs = v_c / scale[kg:].reshape(2, n, d1)[:, None]                  # (2, Nc, n, d + 1): pos, neg blocks
-    log_det = [_log_det(m)]
-    taken = np.zeros(nc, bool)
-    idx, us = np.empty(k, np.int64), np.empty((k, n))
-    joints = np.arange(n)
-    cands = np.arange(nc)[:, None, None]
-    for i in range(k):
-        lev = np.diagonal(gram, axis1=1, axis2=2)                     # (Nc, 2n)
-        pos = lev[:, n:] >= lev[:, :n] if fixed is None else fixed    # (Nc, n)
-        sel = joints + n * pos                                        # row of each joint's chosen direction
-        g = gram[cands, sel[:, :, None], sel[:, None, :]]             # (Nc, n, n)
-        gain = np.linalg.slogdet(np.eye(n) + g)[1]
-        gain[taken] = -np.inf
-        j = int(np.argmax(gain))
-        a = rows[j, sel[j]]                                           # (n, p)
-        w = minv @ a.T                                                # (p, n)
-        s_half = np.linalg.cholesky(np.linalg.inv(np.eye(n) + a @ w))
-        ws = w @ s_half                                               # M^-1 a^T S^-1/2
-        wb = ws[kg:].reshape(2, n, d1, n)                             # its pos, neg blocks
-        cg = (ygs @ ws[:kg]).reshape(nc, n, n)
-        f = np.concatenate([cg + np.einsum("cjd,jdm->cjm", vs[1], wb[1]),     # neg rows
-                            cg + np.einsum("cjd,jdm->cjm", vs[0], wb[0])], axis=1)   # pos rows
-        gram -= f @ f.transpose(0, 2, 1)                              # Woodbury: A M'^-1 A^T
-        minv -= ws @ ws.T
-        idx[i], us[i], taken[j] = j, pos[j], True
-        log_det.append(log_det[-1] + float(gain[j]))
-    return Design(idx, us, np.asarray(log_det), scale)
-
-
-# ------------------------------------------------------------------------ space filling
 class Fill(NamedTuple):
     """A space-filling design (:func:`space_filling`), in design order: its first m rows are
     the design of m rows."""
@@ -591,7 +437,6 @@ def plot_plan(png: str | Path, q_recorded, q_planned, limits: JointLimits, title
     return Path(png)
 
 
-__all__ = ["APPROACH", "CONFIG_NAME", "Design", "Fill", "N_POOL", "RIDGE", "SAME_TOL", "Visit",
-           "approach_path", "candidate_pool", "d_optimal", "identification_rows", "information_log_det",
+__all__ = ["APPROACH", "CONFIG_NAME", "Fill", "N_POOL", "SAME_TOL", "Visit", "approach_path", "candidate_pool",
            "limits_from_config", "member_predictions", "normalise", "path_directions", "path_length", "plot_plan",
            "space_filling", "teacher_predictions", "torque_weight", "visit_order", "write_pose_csv"]

@@ -438,8 +438,9 @@ def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm,
     ``out/cells``) -> :func:`assemble` -> :func:`report` (``out/results.json``, ``results.csv``,
     ``table.txt``, ``data_efficiency_<teacher>.png``, learning curves). ``config_extra`` joins
     the cells' configuration (a change recomputes them) and the results' config;
-    ``results_extra`` joins the results. Returns the results dict."""
+    ``results_extra`` joins the results. ``sc`` is validated here. Returns the results dict."""
     t_start = time.time()
+    sc = sc.validate()
     out = Path(out)
     st = prepare_study(arm, sc, psi, label, config_extra)
     cells = study_cells(st, prof)

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pkd_jax.deploy.numpy_model import load_model
-from pkd_jax.experiment import pose_planning as pp
+from pkd_jax.experiment import pose_planning
 from pkd_jax.experiment.acquisition import MAX_BATCH, next_rows
 from pkd_jax.experiment.cli import UserError
 from pkd_jax.experiment.config import Opt, check_positive, require
@@ -65,7 +65,7 @@ class PlanConfig(NamedTuple):
     limits_json: str | None = None      # a dVRK collection config: limits only, nothing recorded
     k: int = 20
     model: str | None = None            # an exported ensemble (.npz); None: space-filling poses
-    pool: int = pp.N_POOL
+    pool: int = pose_planning.N_POOL
     seed: int = 0
     gap_weight: float = GAP_WEIGHT      # the calibration report's band only
     level: float = 0.9
@@ -159,8 +159,8 @@ def _calibration(arm, ens: Ensemble, level: float, gap_weight: float) -> dict | 
     test = arm.splits[test_names[0]]
     q = np.concatenate([np.asarray(sel.q), np.asarray(test.q)])      # both splits in one call
     u = np.concatenate([np.asarray(sel.u), np.asarray(test.u)])
-    p = pp.member_predictions(ens.params, ens.stats, ens.revolute, q, u, ens.base, ens.psi)
-    t = None if ens.teacher is None else pp.teacher_predictions(ens.teacher, q, u, ens.psi)
+    p = pose_planning.member_predictions(ens.params, ens.stats, ens.revolute, q, u, ens.base, ens.psi)
+    t = None if ens.teacher is None else pose_planning.teacher_predictions(ens.teacher, q, u, ens.psi)
     cut = len(sel.q)
     rep = calibration_report(p[:, :cut], np.asarray(sel.tau, np.float64), p[:, cut:], np.asarray(test.tau, np.float64),
                              None if t is None else t[:cut], None if t is None else t[cut:], level, gap_weight,
@@ -179,10 +179,10 @@ def _early_stopping_rows(arm):
     return validation_roles(arm.splits[valid_name])[0]
 
 
-def run(cfg: PlanConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
+def run(cfg: PlanConfig, out: str | Path, *, argv=None) -> dict:
     """Plan ``cfg.k`` poses (the Config validated here) and write OUT/plan.csv, plan.png and
-    plan.json. A plan has no cells: it is always computed (``recompute`` changes nothing);
-    ``argv`` only for the provenance. Returns plan.json's dict."""
+    plan.json. A plan has no cells: it is always computed (no ``recompute``); ``argv`` only for
+    the provenance. Returns plan.json's dict."""
     cfg = cfg.validate()
     out = Path(out)
     recorded = recorded_u = arm_teacher = arm = valid = None
@@ -194,7 +194,7 @@ def run(cfg: PlanConfig, out: str | Path, *, recompute: bool = False, argv=None)
         arm_teacher = from_dvrk_json(arm.gc_json) if arm.gc_json is not None else None
         valid = _early_stopping_rows(arm)
     else:
-        limits, source = pp.limits_from_config(cfg.limits_json), str(cfg.limits_json)
+        limits, source = pose_planning.limits_from_config(cfg.limits_json), str(cfg.limits_json)
     n = limits.lower.size
     model = predict = ens = calib = None
     if cfg.model:
@@ -203,22 +203,22 @@ def run(cfg: PlanConfig, out: str | Path, *, recompute: bool = False, argv=None)
         if ens.info["members"] < 2:
             progress(f"{cfg.model}: one member has no spread; planning space-filling poses")
         else:
-            predict = lambda q, u: pp.member_predictions(ens.params, ens.stats, ens.revolute, q, u, ens.base, ens.psi)
+            predict = lambda q, u: pose_planning.member_predictions(ens.params, ens.stats, ens.revolute, q, u, ens.base, ens.psi)
             if arm is not None:
                 calib = _calibration(arm, ens, cfg.level, cfg.gap_weight)
     criterion = "integrated variance reduction" if predict else "space filling"
     progress(f"limits from {source}; {0 if recorded is None else len(recorded)} poses recorded; criterion {criterion}")
     t0 = time.perf_counter()
-    cand = pp.candidate_pool(limits, cfg.pool, cfg.seed)
+    cand = pose_planning.candidate_pool(limits, cfg.pool, cfg.seed)
     teacher = None if ens is None else ens.teacher
     acq = next_rows(predict, cand, cfg.k, limits, teacher=teacher, valid=valid if predict else None,
                     recorded=recorded, recorded_u=recorded_u, seed=cfg.seed, psi=None if ens is None else ens.psi)
-    visit = pp.approach_path(cand[acq.index], acq.u, limits)
+    visit = pose_planning.approach_path(cand[acq.index], acq.u, limits)
     seconds = time.perf_counter() - t0
     cpu = cpu_name()
     out.mkdir(parents=True, exist_ok=True)
-    pp.write_pose_csv(out / "plan.csv", visit.q, visit.u, approach=visit.approach)
-    pp.plot_plan(out / "plan.png", recorded, visit.q, limits, f"{cfg.k} planned poses ({criterion})")
+    pose_planning.write_pose_csv(out / "plan.csv", visit.q, visit.u, approach=visit.approach)
+    pose_planning.plot_plan(out / "plan.png", recorded, visit.q, limits, f"{cfg.k} planned poses ({criterion})")
     o = visit.order
     results = {
         "criterion": criterion, "k": cfg.k, "limits_source": source,

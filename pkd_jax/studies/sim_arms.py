@@ -47,10 +47,12 @@ class ArmChoice(NamedTuple):
     seed: int = 0
 
     GROUP = "the simulated arm (docs/twin.md, docs/other-arm.md, docs/any-arm.md)"
+    SHOWN_DEFAULTS = {"arm": DEFAULT_ARM}
+    """What an unset field stands for, in the options' help."""
     OPTIONS = {
-        "arm": Opt(f"the simulated arm (default {DEFAULT_ARM}): 'twin' (the MTM calibrated on the real arms, "
-                   f"docs/twin.md), 'ideal' (the MTM as modelled, far easier) or 'arm7' (the packaged 7-DOF arm, "
-                   f"docs/other-arm.md)", choices=NAMED),
+        "arm": Opt("the simulated arm (default {default}): 'twin' (the MTM calibrated on the real arms, "
+                   "docs/twin.md), 'ideal' (the MTM as modelled, far easier) or 'arm7' (the packaged 7-DOF arm, "
+                   "docs/other-arm.md)", choices=NAMED),
         "mjcf": Opt("run on this MJCF file instead of a named arm", type=Path),
         "joints": Opt("with --mjcf: the joints used, in column order (default every joint; others stay at qpos0)",
                       type=str, metavar="NAME", many=True),
@@ -126,6 +128,8 @@ class SimSetup(NamedTuple):
     label: str
     config_extra: dict
     results_extra: dict
+    source: str = ""                    # where a named arm's constants come from
+    static_factor: tuple | None = None  # a named arm's per-joint static friction factor
 
 
 def mjcf_arm(a: ArmChoice) -> tuple[sim.SimArm, DisturbanceRatios | None, object]:
@@ -201,13 +205,13 @@ def setup(choice: ArmChoice) -> SimSetup:
     if a.mjcf is not None:
         arm, psi, noise, ident, info = mjcf_setup(a)
         return SimSetup(arm, psi, noise, f"simulated {Path(a.mjcf).stem}", {"arm": ident}, {"arm": info})
-    if a.arm == "ideal":   # the built-in MTM as it always was (results reproducible)
-        return SimSetup(sim.load_arm(), psi_mtm, sim.NoiseLevels(), "simulated MTM", {}, {})
     if a.arm not in NAMED:
         raise ValueError(f"unknown simulated arm {a.arm!r}; known: {list(NAMED)}")
     na = registry.load_named(a.arm)
+    if a.arm == "ideal":   # the built-in MTM as it always was (results reproducible)
+        return SimSetup(na.arm, psi_mtm, na.noise, "simulated MTM", {}, {}, na.source, tuple(na.static_factor))
     return SimSetup(na.arm, psi_mtm, na.noise, f"simulated MTM ({a.arm})", {"arm_name": a.arm},
-                    {"arm": {"name": a.arm, "source": na.source}})
+                    {"arm": {"name": a.arm, "source": na.source}}, na.source, tuple(na.static_factor))
 
 
 __all__ = ["ArmChoice", "arm_inputs", "DEFAULT_ARM", "NAMED", "RATIO_OPTIONS", "SimSetup", "mjcf_arm", "mjcf_setup",

@@ -1,7 +1,6 @@
 """The pose plan's pieces (pkd_jax.experiment.pose_planning), the planner's study
-(pkd_jax.studies.plan_poses) and its script: limits from the collection config, the D-optimal
-design raises log det at every pick and beats random designs, the visiting order is a short
-permutation, the approach path produces the chosen directions (and says which it cannot), the
+(pkd_jax.studies.plan_poses) and its script: limits from the collection config, the visiting
+order is a short permutation, the approach path produces the chosen directions (and says which it cannot), the
 script plans with the acquisition's next_rows from the model's members, its calibration report
 is information only, the Config makes the command line's checks, and the outputs (CSV in
 degrees, PNG, JSON) are written."""
@@ -50,28 +49,6 @@ def test_limits_from_the_collection_config(limits, tmp_path):
         pp.limits_from_config(bad)
     with pytest.raises(FileNotFoundError):
         pp.limits_from_config(tmp_path / "missing.json")
-
-
-def test_d_optimal_raises_log_det_at_every_pick_and_beats_random_poses(limits, pool):
-    cand = pool[:800]
-    k = 12
-    des = pp.d_optimal(cand, k)
-    assert len(set(des.index.tolist())) == k
-    assert np.all(np.diff(des.log_det) > 0)
-    # the incremental (Woodbury) bookkeeping equals the direct log det of the chosen rows
-    direct = pp.information_log_det(cand[des.index], des.u, des.scale)
-    assert des.log_det[-1] == pytest.approx(direct, rel=1e-8, abs=1e-6)
-    rng = np.random.default_rng(5)
-    for _ in range(20):
-        ix = rng.choice(len(cand), k, replace=False)
-        u = (rng.random((k, 6)) < 0.5).astype(float)
-        assert pp.information_log_det(cand[ix], u, des.scale) < des.log_det[-1]
-    # recorded poses enter the start: a grid already measured raises log det before any pick
-    rec = pool[2000:2100]
-    des_r = pp.d_optimal(cand, 3, recorded=rec)
-    assert des_r.log_det[0] > des.log_det[0] + 100
-    assert des_r.log_det[-1] == pytest.approx(
-        pp.information_log_det(cand[des_r.index], des_r.u, des_r.scale, recorded=rec), rel=1e-8)
 
 
 def test_the_visiting_order_is_a_short_permutation():
@@ -292,7 +269,7 @@ def test_the_command_line_builds_the_config_of_python(tmp_path, sweep, monkeypat
 
     script = sweep("plan_poses")
     seen = []
-    monkeypatch.setattr(script, "run", lambda cfg, out, *, recompute=False, argv=None: seen.append((cfg, out, argv)))
+    monkeypatch.setattr(script, "run", lambda cfg, out, *, argv=None: seen.append((cfg, out, argv)))
     script.main(["--arm-dir", "ARM", "--out", "OUT"])
     assert seen[-1] == (PlanConfig(arm_dir="ARM").validate(), "OUT", ["--arm-dir", "ARM", "--out", "OUT"])
     assert (seen[-1][0].k, seen[-1][0].pool, seen[-1][0].level) == (20, pp.N_POOL, 0.9)

@@ -11,7 +11,7 @@ import pytest
 
 from pkd_jax.experiment import store as st
 from pkd_jax.experiment.digests import array_digest, file_digest, files_digest, json_digest, splits_digest
-from pkd_jax.experiment.store import CellStore, cell_commits, provenance, run_cells
+from pkd_jax.experiment.store import CellStore, cell_commits, members_path, provenance, run_cells, side_files, write_members
 
 
 # ----------------------------------------------------------------------------- a tiny arm
@@ -323,3 +323,29 @@ def test_a_members_file_round_trips_and_a_changed_one_is_refused(tmp_path):
     assert st.read_members(p, digest=digest) is None and st.read_members(p) is not None
     p.write_bytes(p.read_bytes()[:40])
     assert st.read_members(p) is None and st.read_members(tmp_path / "none.npz") is None
+
+
+def test_a_cell_is_stale_when_its_members_file_or_a_side_file_is_missing_or_differs(tmp_path):
+    """The store owns the files kept beside a cell: the members file whose digest the cell
+    records (write_members) and its side files ({path under out: file digest}); a cell is reused
+    only while they are there and unchanged."""
+    store = CellStore(tmp_path, {"data": "d1"})
+    digest = write_members(members_path(tmp_path, "a"), {"x": np.arange(3.0)})
+    model = tmp_path / "models" / "m.npz"
+    model.parent.mkdir()
+    model.write_bytes(b"model")
+    store.put("a", {"members_digest": digest, "side_files": side_files(tmp_path, [model])}, {"k": 1})
+    cell, why = store.lookup("a", {"k": 1})
+    assert why is None and cell["side_files"] == {"models/m.npz": file_digest(model)}
+    write_members(members_path(tmp_path, "a"), {"x": np.arange(4.0)})          # other arrays
+    assert "holds other arrays" in store.lookup("a", {"k": 1})[1]
+    members_path(tmp_path, "a").unlink()
+    assert "members file" in store.lookup("a", {"k": 1})[1] and "missing" in store.lookup("a", {"k": 1})[1]
+    write_members(members_path(tmp_path, "a"), {"x": np.arange(3.0)})
+    assert store.lookup("a", {"k": 1})[1] is None                              # the same arrays again: reusable
+    model.write_bytes(b"other")
+    assert "differs" in store.lookup("a", {"k": 1})[1]
+    model.unlink()
+    assert "side file" in store.lookup("a", {"k": 1})[1] and store.get("a", {"k": 1}) is None
+    with pytest.raises(ValueError, match="not under the cell store's folder"):
+        side_files(tmp_path / "sub", [tmp_path / "x"])

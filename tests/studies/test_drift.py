@@ -24,7 +24,7 @@ from pkd_jax.core.sampling import grid_configurations, sample_q, within
 from pkd_jax.deploy import controller as gc
 from pkd_jax.deploy.export import export_model
 from pkd_jax.experiment.cli import run_cli
-from pkd_jax.experiment.config import config_from_args
+from pkd_jax.experiment.config import config_from_args, study_parser
 from pkd_jax.studies.drift import controllers as dc
 from pkd_jax.studies.drift import rollout as drift
 from pkd_jax.studies.drift import study
@@ -145,7 +145,7 @@ def test_tip_motion():
 
 def _cli(*args) -> DriftStudyConfig:
     """The Config that sweeps/drift.py builds of ``args``."""
-    return config_from_args(DriftStudyConfig, study.parser("").parse_args(["--out", "x", *args]))
+    return config_from_args(DriftStudyConfig, study_parser(DriftStudyConfig, "").parse_args(["--out", "x", *args]))
 
 
 def test_config_rejects_impossible_settings(tmp_path, capsys, sweep):
@@ -209,7 +209,7 @@ def test_the_command_line_builds_the_configs_of_python():
                 "--data-dir", "d", "--seed", "3") == DriftStudyConfig(T_p=700, bias_set=90, env_batch=16, beyond=True,
                                                                       real_points=0, data_dir="d", seed=3).validate()
     assert _cli("--test", "90") == _cli("--bias-set", "90")   # --test: the bias set's second option string
-    help_arm = next(a.help for a in study.parser("")._actions if a.dest == "arm")
+    help_arm = next(a.help for a in study_parser(DriftStudyConfig, "")._actions if a.dest == "arm")
     assert help_arm.startswith("the simulated arm (default ideal)")
     # the cells store the bias set as "test" and T^p as "T_p" (stored cells of these settings match)
     t_conf, _, confs = study.cell_configs(study.train_setup(_cli("--quick", "--test", "90")))

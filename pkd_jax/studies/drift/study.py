@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax.arms import registry, sim
+from pkd_jax.arms import sim
 from pkd_jax.arms.dynamics import make_dynamics
 from pkd_jax.arms.kinematics import tip_pose_fn
 from pkd_jax.arms.mtm import MTM_DH, MTML_TO_SIM
@@ -33,7 +33,7 @@ from pkd_jax.core.types import Samples
 from pkd_jax.deploy.export import export_model
 from pkd_jax.deploy.numpy_model import load_model
 from pkd_jax.deploy.settings import CONTROL_PERIOD, default_settings, with_limits
-from pkd_jax.experiment.config import Opt, check_positive, require, study_parser
+from pkd_jax.experiment.config import Opt, check_positive, require
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid
 from pkd_jax.experiment.plots import bars_per_joint
 from pkd_jax.experiment.progress import progress
@@ -48,12 +48,13 @@ from pkd_jax.experiment.store import (
     commit_comment,
     provenance,
     run_cells,
+    side_files,
     write_table,
 )
 from pkd_jax.recordings.dfnn4gcc import DEFAULT_DATA_DIR, load_drift_points
 from pkd_jax.studies.drift.controllers import exact_model, gravity_only, net_controller, ptm_controller
 from pkd_jax.studies.drift.rollout import DriftConfig, DriftResult, random_drift_points, run_drift, summarise_drift
-from pkd_jax.studies.sim_arms import DEFAULT_ARM, ArmChoice, arm_inputs, mjcf_setup
+from pkd_jax.studies.sim_arms import ArmChoice, arm_inputs, setup
 from pkd_jax.teacher.bias import avg_rrmse, teacher_of_bias
 from pkd_jax.teacher.mlse4pol import PTMParams, identify, psi_mtm, sample_ptm
 
@@ -225,7 +226,8 @@ def train_cell(name: str, spec, theta: PTMParams, data, key, ts: TrainSetup, arm
         files.append(str(f))
     progress(f"{name}: {describe_timing(t)}, epochs "
              f"{np.asarray(res.stop_epoch).tolist()}")
-    return {"files": files, "timing": t, "stop_epoch": np.asarray(res.stop_epoch).tolist(),
+    return {"files": files, "side_files": side_files(out, files), "timing": t,
+            "stop_epoch": np.asarray(res.stop_epoch).tolist(),
             "best_epoch": np.asarray(res.best_epoch).tolist()}
 
 
@@ -235,10 +237,6 @@ def train_all(store: CellStore, arm, key, ts: TrainSetup, out: Path, timing: dic
     ``train_<learner>``), computed only where missing (the data are simulated only then).
     Returns (teacher cell, member cells)."""
     t_conf, specs, confs = cell_configs(ts, revolute_of(arm))
-    for n in specs:                 # a member file is gone: train that learner again
-        cell = store.get(f"train_{n}", confs[n])
-        if cell is not None and not all(Path(f).exists() for f in cell["files"]):
-            store.path(f"train_{n}").unlink(missing_ok=True)
 
     @functools.cache
     def data():
@@ -360,17 +358,6 @@ class DriftStudyConfig(NamedTuple):
         return self._replace(arm=arm.validate(), env_batch=eb)
 
 
-def parser(description: str):
-    """The command line of the drift study (:func:`pkd_jax.experiment.config.study_parser`),
-    its ``--arm`` help naming the drift study's default arm."""
-    ap = study_parser(DriftStudyConfig, description)
-    default = DriftStudyConfig().arm.arm
-    for action in ap._actions:
-        if action.dest == "arm":
-            action.help = action.help.replace(f"(default {DEFAULT_ARM})", f"(default {default})")
-    return ap
-
-
 # ------------------------------------------------------------------------------ drift test
 def pose_sets(arm, key, a, mjcf: bool = False) -> tuple[dict, dict]:
     """({set: (ready poses, test poses)}, {set: counts}): the random poses and, if the data are
@@ -467,19 +454,16 @@ def run(cfg: DriftStudyConfig, out: str | Path, *, recompute: bool = False, argv
     a = cfg.validate()
     out = Path(out)
     choice = a.arm._replace(seed=a.seed).resolved()   # the study's seed also sizes an MJCF arm's noise
-    arm_info, psi, tip, noise, arm_id, arm_name = None, psi_mtm, MTM_DH, None, None, choice.arm
+    su = setup(choice)
+    arm, psi = su.arm, su.psi
     if choice.mjcf is not None:
-        arm, psi, noise, arm_id, arm_info = mjcf_setup(choice)
-        arm_name, source, static = "mjcf", str(choice.mjcf), {}
-        tip = tip_pose_fn(arm)
-        inputs = arm_inputs(arm)
-    else:
-        named = registry.load_named(choice.arm)
-        arm, source = named.arm, named.source
-        static = {} if choice.arm == "ideal" else {"static_factor": tuple(named.static_factor)}
-        if choice.arm != "ideal":
-            noise = named.noise
-        inputs = arm_inputs(arm)
+        arm_name, source, static, tip = "mjcf", str(choice.mjcf), {}, tip_pose_fn(arm)
+        noise, arm_id, arm_info = su.noise, su.config_extra["arm"], su.results_extra["arm"]
+    else:   # the ideal MTM's cells record no noise (its default)
+        arm_name, source, tip, arm_id, arm_info = choice.arm, su.source, MTM_DH, None, None
+        static = {} if choice.arm == "ideal" else {"static_factor": tuple(su.static_factor)}
+        noise = None if choice.arm == "ideal" else su.noise
+    inputs = arm_inputs(arm)
     store = CellStore(out, inputs)
     (out / "models").mkdir(parents=True, exist_ok=True)
     ts = train_setup(a, arm_name, noise, arm_id)
@@ -570,6 +554,6 @@ def report(results: dict, out: Path) -> None:
 
 
 __all__ = ["BEYOND", "DATA_DIR", "DriftStudyConfig", "LEARNERS", "QUICK", "TrainSetup", "cell_configs", "gc_settings",
-           "make_controllers", "make_data", "parser", "pose_sets", "report", "result_of", "revolute_of", "rollout_cell",
+           "make_controllers", "make_data", "pose_sets", "report", "result_of", "revolute_of", "rollout_cell",
            "run", "safe_limits", "stack_members", "teacher_cell", "theta_from", "theta_json", "train_all", "train_cell",
            "train_members", "train_setup"]

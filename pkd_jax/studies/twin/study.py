@@ -367,11 +367,10 @@ def report(results: dict, out: Path) -> None:
     write_table(out, lines)
 
 
-def run(cfg: TwinConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
+def run(cfg: TwinConfig, out: str | Path, *, argv=None) -> dict:
     """The calibration study of a Config (validated here): :func:`compute`, then :func:`report`
-    into ``out``. Nothing is cached between runs (every run measures and derives anew), so
-    ``recompute`` changes nothing. ``argv``: the command line, for provenance. Returns the
-    results dict."""
+    into ``out``. Nothing is cached between runs (every run measures and derives anew: no
+    ``recompute``). ``argv``: the command line, for provenance. Returns the results dict."""
     cfg = cfg.validate()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
