@@ -61,6 +61,12 @@ def _ones(m: int):
     return jnp.ones((m,), jnp.float32)
 
 
+GRID_STREAM = "recorded grid"
+"""The named random stream (:mod:`pkd_jax.core.streams`) of a simulated arm measured on a
+recorded grid pattern (:func:`sim_sets`): the twin study's simulated arms and the pose study's
+twin draw their data from it."""
+
+
 def sim_sets(arm: sim.SimArm, noise: sim.NoiseLevels, key: jax.Array, idx, u, n_valid: int = 160,
              n_test: int = 400, per_joint: int = 4) -> SimSets:
     """Ground truth of the grid rows ``idx`` (directions ``u``, :func:`grid_pattern`), ``n_valid``
@@ -80,4 +86,4 @@ def sim_sets(arm: sim.SimArm, noise: sim.NoiseLevels, key: jax.Array, idx, u, n_
 
 
 
-__all__ = ["SimSets", "grid_pattern", "sim_sets"]
+__all__ = ["GRID_STREAM", "SimSets", "grid_pattern", "sim_sets"]

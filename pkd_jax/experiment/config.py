@@ -177,15 +177,15 @@ def config_from_args(cls, a: argparse.Namespace, default=None):
     nested = {name: config_from_args(type(getattr(d, name)), a, getattr(d, name))
               for name in cls._fields if is_config(getattr(d, name))}
     if default is not None:
-        base = default._replace(**nested)
+        start = default._replace(**nested)
     else:
-        base = cls.quick(**nested) if getattr(a, "quick", False) and hasattr(cls, "quick") else cls(**nested)
+        start = cls.quick(**nested) if getattr(a, "quick", False) and hasattr(cls, "quick") else cls(**nested)
     given = {}
     for name in cls._fields:
         if name in cls.OPTIONS and name not in nested and getattr(a, name, None) is not None:
             v = getattr(a, name)
             given[name] = tuple(v) if isinstance(v, list) else v
-    cfg = base._replace(**given)
+    cfg = start._replace(**given)
     return cfg.validate() if hasattr(cfg, "validate") and default is None else cfg
 
 

@@ -205,7 +205,7 @@ class Study(NamedTuple):
     val_runs: Samples
     run_keys: jax.Array         # initialisation key per run
     seed_keys: jax.Array        # teacher-sample key per run
-    base: dict                  # the configuration every cell records
+    setting: dict               # the configuration every cell records
     t_data: float
     fresh: Samples              # the fresh test set (FRESH_TEST_SEED), noiseless
 
@@ -242,12 +242,12 @@ def prepare_study(arm: sim.SimArm, sc: StudyConfig, psi=psi_mtm, label: str = "s
     run_keys = jnp.stack([jax.random.fold_in(jax.random.fold_in(k_runs, s), i)
                           for s in range(sc.seeds) for i in range(len(sizes))])
     seed_keys = jnp.stack([jax.random.fold_in(k_runs, 10_000 + s) for s in range(sc.seeds) for _ in sizes])
-    base = {**(config_extra or {}), "seeds": sc.seeds, "T_s": list(sizes), "T_p": sc.T_p,
+    setting = {**(config_extra or {}), "seeds": sc.seeds, "T_s": list(sizes), "T_p": sc.T_p,
             "max_epochs": sc.max_epochs, "test": sc.test, "dense": sc.dense, "pool": sc.pool,
             "valid_frac": sc.valid_frac, "valid_min": sc.valid_min,
             "noise": None if sc.noise is None else sc.noise._asdict(), "seed": sc.seed, "cell_format": 3,
             "fresh_test_seed": FRESH_TEST_SEED}
-    return Study(arm, sc, psi, label, data, best_joint, teachers, sys_runs, val_runs, run_keys, seed_keys, base, t_data,
+    return Study(arm, sc, psi, label, data, best_joint, teachers, sys_runs, val_runs, run_keys, seed_keys, setting, t_data,
                  fresh)
 
 
@@ -270,7 +270,7 @@ def study_cells(st: Study, prof: Profile = SIM) -> list[Cell]:
                          T_p=st.sc.T_p, choose_tp=st.sc.choose_tp, teacher_batch=st.sc.teacher_batch)
         for t in (st.teachers if uses_teacher(ln) else [None]):
             cfg, hp, grid = spec
-            conf = {**st.base, "cfg": config_record(cfg), "hyper": hp, "grid": grid, "residual": ln.residual,
+            conf = {**st.setting, "cfg": config_record(cfg), "hyper": hp, "grid": grid, "residual": ln.residual,
                     "teacher": None if t is None else {"target": st.teachers[t]["target"],
                                                        "scale": st.teachers[t]["scale"]}}
             out.append(Cell(ln.name if t is None else f"{ln.name}_{t}", ln, t, spec, conf))
@@ -380,7 +380,7 @@ def assemble(st: Study, cells: list, done: dict, prof: Profile = SIM) -> dict:
                         "teacher": {"perturbation": "theta * (1 + scale * z), z ~ N(0, 1) fixed",
                                     "scale": tinfo["scale"], "target_avg_rrmse": tinfo["target"],
                                     "calibrated_on": "dense", "dense_avg_rrmse": round(100 * tinfo["rrmse"], 3)}}
-    config = {**st.base, **{ln: {"cfg": prof.cfg[ln]._replace(revolute=(True,) * n_j)._asdict(), "hyper": prof.hp[ln]}
+    config = {**st.setting, **{ln: {"cfg": prof.cfg[ln]._replace(revolute=(True,) * n_j)._asdict(), "hyper": prof.hp[ln]}
                             for ln in prof.cfg},
               "grids": {k: v for k, v in prof.grid.items()}, "beyond": st.sc.beyond, "chunk": st.sc.chunk, "group": st.sc.group,
               "quick": st.sc.preset == "quick", "device": str(jax.devices()[0])}

@@ -16,7 +16,9 @@ import pytest
 
 from conftest import cli_error
 from pkd_jax.arms.mtm import MTM_LIMITS
+from pkd_jax.arms.recorded_grid import GRID_STREAM
 from pkd_jax.core.sampling import grid_configurations, make_limits, sample_q, sample_u, within
+from pkd_jax.core.streams import stream_key, stream_rng
 from pkd_jax.core.types import Samples
 from pkd_jax.experiment.digests import array_digest
 from pkd_jax.experiment.pose_planning import space_filling
@@ -24,6 +26,7 @@ from pkd_jax.experiment.store import CellStore, members_path
 from pkd_jax.studies import pose_efficiency as pe
 from pkd_jax.studies.pose_efficiency import study as pe_study
 from pkd_jax.studies.pose_efficiency import training
+from pkd_jax.studies.pose_efficiency.policies import FILL_NOISE, PLANNED_NOISE, RANDOM_NOISE, RANDOM_STREAM
 from pkd_jax.teacher.mlse4pol import PTMParams, ptm_predict
 
 pytestmark = pytest.mark.xdist_group("pose_study")
@@ -159,7 +162,7 @@ def test_every_training_row_is_a_pool_row_and_never_a_test_pose(source, study):
 def test_replicates_differ_and_are_nested_over_budgets(source, sim_source):
     ok = np.flatnonzero(np.asarray(source.grid.mask) > 0)
     r0 = pe.random_rows(source, 8, 0, 0, 16)
-    np.testing.assert_array_equal(r0.index, np.random.default_rng([0, 0]).permutation(ok)[:8])
+    np.testing.assert_array_equal(r0.index, stream_rng(0, RANDOM_STREAM, 0).permutation(ok)[:8])
     np.testing.assert_array_equal(pe.random_rows(source, 16, 0, 0, 16).index[:8], r0.index)
     assert set(pe.random_rows(source, 8, 1, 0, 16).index.tolist()) != set(r0.index.tolist())
     fill = pe.spacefill_rows(source, 16, 0, 0, 16).index          # a pool's k-centre: nested, one replicate
@@ -548,3 +551,16 @@ def test_the_planned_policy_and_the_shipped_planner_plan_the_same_rows(tmp_path,
     np.testing.assert_allclose(np.radians(res["q_deg"]), visit.q, atol=1e-6)
     assert res["u_chosen"] == u[visit.order].astype(int).tolist()
     assert len(np.unique(q, axis=0)) == k and got["kinds"] == {"ivr": 9, "fill": 3}
+
+
+def test_the_study_draws_every_key_from_a_stream_of_its_own():
+    """The twin's data, the rows' noise and the planner's seeds of different seeds, replicates,
+    rounds and teachers never share a key (seed 2's twin data is not seed 0's random-row noise,
+    as it was with seed + k)."""
+    keys = [stream_key(s, GRID_STREAM) for s in range(4)]
+    keys += [stream_key(s, name, r) for s in range(4) for name in (RANDOM_NOISE, FILL_NOISE) for r in range(3)]
+    keys += [stream_key(s, PLANNED_NOISE, r, k) for s in range(4) for r in range(3) for k in range(3)]
+    data = {tuple(np.asarray(jax.random.key_data(k)).tolist()) for k in keys}
+    assert len(data) == len(keys)
+    seeds = [pe.round_seeds(s, r, b, t) for s in range(3) for r in range(3) for b in (32, 64) for t in pe.TEACHERS]
+    assert len({tuple(b) for b, _ in seeds}) == len({ref for _, ref in seeds}) == len(seeds)

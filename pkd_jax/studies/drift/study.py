@@ -156,10 +156,10 @@ def cell_configs(ts: TrainSetup, revolute: tuple = REVOLUTE):
     residual student (--beyond) over its whole grid: ``methods.cell_spec`` of the registry with the simulated study's profile
     ``pkd_jax.experiment.protocols.SIM``."""
     # the cells' stored key of the bias set is "test" (kept, so that the stored cells match)
-    base = {"seed": ts.seed, "seeds": ts.seeds, "valid": ts.valid, "dense": ts.dense, "test": ts.bias_set,
-            "grid": f"{ts.grid_per_joint} per joint x 2 directions", "noise": (ts.noise or sim.NoiseLevels())._asdict(),
-            **({} if ts.arm == "ideal" else {"arm": ts.arm}), **({} if ts.arm_id is None else {"arm_id": ts.arm_id})}
-    t_conf = {**base, "low_bias": ts.low_bias}
+    shared = {"seed": ts.seed, "seeds": ts.seeds, "valid": ts.valid, "dense": ts.dense, "test": ts.bias_set,
+              "grid": f"{ts.grid_per_joint} per joint x 2 directions", "noise": (ts.noise or sim.NoiseLevels())._asdict(),
+              **({} if ts.arm == "ideal" else {"arm": ts.arm}), **({} if ts.arm_id is None else {"arm_id": ts.arm_id})}
+    t_conf = {**shared, "low_bias": ts.low_bias}
     names = LEARNERS + (BEYOND if ts.beyond else ())
     specs = {n: cell_spec(learner(n), SIM, revolute=revolute, max_epochs=ts.max_epochs, beyond=False) for n in names}
     confs = {n: {**t_conf, "T_p": ts.T_p, "cfg": config_record(c), "hyper": hp,

@@ -31,8 +31,7 @@ def round_seeds(seed: int, replicate: int, size: int, teacher: str) -> tuple[lis
     ``replicate`` at ``size`` recorded rows under ``teacher``: the streams
     :data:`BOOTSTRAP_STREAM` and :data:`REFERENCE_STREAM` of the master ``seed``."""
     index = (int(replicate), int(size), TEACHERS.index(teacher))
-    boot = [int(seed), 7, *index]  # PHASE1 stream_entropy(seed, BOOTSTRAP_STREAM, *index)
-    return boot, int(np.sum(boot)) + 11  # PHASE1 stream_seed(seed, REFERENCE_STREAM, *index)
+    return stream_entropy(seed, BOOTSTRAP_STREAM, *index), stream_seed(seed, REFERENCE_STREAM, *index)
 
 
 def plan_round(prep: Prepared, rows: Rows, theta, k: int, boot_seed, reference_seed: int, pad_to: int = 0) -> dict:

@@ -17,9 +17,6 @@ simulated measurement's noise (:data:`RANDOM_NOISE`, :data:`FILL_NOISE`, :data:`
 """
 from __future__ import annotations
 
-import jax
-import numpy as np
-
 from pkd_jax.core.samples import rows as rows_of
 from pkd_jax.core.streams import stream_entropy, stream_key, stream_rng
 from pkd_jax.studies.pose_efficiency.config import PoseConfig
@@ -42,8 +39,8 @@ def random_rows(src: Source, b: int, replicate: int, seed: int = 0, b_max: int |
     poses uniform inside the limits with random directions, measured once at ``b_max`` (noise:
     the stream :data:`RANDOM_NOISE`)."""
     b_max = b if b_max is None else b_max
-    rng = np.random.default_rng([seed, replicate])  # PHASE1 stream_rng(seed, RANDOM_STREAM, replicate)
-    key = jax.random.fold_in(jax.random.PRNGKey(seed + 3), replicate)  # PHASE1 stream_key(seed, RANDOM_NOISE, replicate)
+    rng = stream_rng(seed, RANDOM_STREAM, replicate)
+    key = stream_key(seed, RANDOM_NOISE, replicate)
     return first(src.random_design(rng, b_max, key), b)
 
 
@@ -53,8 +50,8 @@ def spacefill_rows(src: Source, b: int, replicate: int, seed: int = 0, b_max: in
     scrambled Sobol poses (scrambling: the stream :data:`FILL_STREAM`) measured once at ``b_max``
     (noise: :data:`FILL_NOISE`)."""
     b_max = b if b_max is None else b_max
-    entropy = [seed, replicate]  # PHASE1 stream_entropy(seed, FILL_STREAM, replicate)
-    key = jax.random.fold_in(jax.random.PRNGKey(seed + 5), replicate)  # PHASE1 stream_key(seed, FILL_NOISE, replicate)
+    entropy = stream_entropy(seed, FILL_STREAM, replicate)
+    key = stream_key(seed, FILL_NOISE, replicate)
     return first(src.fill_design(b_max, entropy, key), b)
 
 
@@ -64,7 +61,7 @@ def planned_rows(src: Source, plan: dict, seed: int = 0, replicate: int = 0, b_m
     rounds, pool rows read, simulated rows measured (round r: the stream :data:`PLANNED_NOISE`
     at (replicate, r), so a resumed chain measures the same rows)."""
     start = spacefill_rows(src, int(plan["start"]), replicate, seed, b_max)
-    round_key = lambda r: jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed + 4), replicate), r)  # PHASE1 stream_key(seed, PLANNED_NOISE, replicate, r)
+    round_key = lambda r: stream_key(seed, PLANNED_NOISE, replicate, r)
     return src.planned_rows(start, plan, round_key)
 
 

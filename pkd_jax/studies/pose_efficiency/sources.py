@@ -20,10 +20,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
-import jax
 import numpy as np
 
-from pkd_jax.arms.recorded_grid import grid_pattern, sim_sets
+from pkd_jax.arms.recorded_grid import GRID_STREAM, grid_pattern, sim_sets
 from pkd_jax.arms.registry import load_named
 from pkd_jax.arms.sim import measure_poses
 from pkd_jax.core.samples import concat
@@ -229,9 +228,6 @@ def walk_pattern(n: int, per_joint: int = 4) -> tuple[np.ndarray, np.ndarray]:
     return idx, u
 
 
-GRID_STREAM = "recorded grid"
-"""The stream of a simulated arm measured on a recorded grid pattern (the same data as the twin
-study's simulated arms, :mod:`pkd_jax.studies.twin.study`)."""
 CANDIDATES_STREAM = "planner candidates"
 
 
@@ -239,9 +235,10 @@ def twin_source(pattern_arm: ArmData | str | Path | None = None, seed: int = 0, 
                 name: str = "twin") -> SimSource:
     """The twin MTM (or ``name``, another simulated MTM of the registry): its grid replayed in the
     order and directions of ``pattern_arm``'s ``uniform/N4`` (:func:`grid_pattern`; None:
-    :func:`walk_pattern`), 160 validation and 400 test poses measured like a real arm's (stream
-    :data:`GRID_STREAM` of ``seed``), the noiseless test set beside them; planned rows among
-    ``n_candidates`` poses inside the limits (stream :data:`CANDIDATES_STREAM`)."""
+    :func:`walk_pattern`), 160 validation and 400 test poses measured like a real arm's (the
+    stream :data:`pkd_jax.arms.recorded_grid.GRID_STREAM` of ``seed``: the twin study's data),
+    the noiseless test set beside them; planned rows among ``n_candidates`` poses inside the
+    limits (the stream :data:`CANDIDATES_STREAM`)."""
     named = load_named(name)
     arm = named.arm
     if pattern_arm is None:
@@ -251,11 +248,11 @@ def twin_source(pattern_arm: ArmData | str | Path | None = None, seed: int = 0, 
         pa = pattern_arm if isinstance(pattern_arm, ArmData) else load_arm_dir(pattern_arm)
         idx, u = grid_pattern(pa)
         pattern = pa.name
-    sets = sim_sets(arm, named.noise, jax.random.PRNGKey(seed + 1), idx, u)  # PHASE1 stream_key(seed, GRID_STREAM)
+    sets = sim_sets(arm, named.noise, stream_key(seed, GRID_STREAM), idx, u)
     valid, _ = validation_roles(sets.valid)
     theta, info = identify_on_valid(sets.train, valid)
     info["source"] = "least squares on the full simulated grid, order and ridge chosen on the even validation rows"
-    cand = candidate_pool(arm.limits, n_candidates, seed=seed + 2)  # PHASE1 stream_seed(seed, CANDIDATES_STREAM)
+    cand = candidate_pool(arm.limits, n_candidates, seed=stream_seed(seed, CANDIDATES_STREAM))
 
     def measure(q, uu, key):
         return measure_poses(arm, named.noise, key, q, uu)
@@ -267,5 +264,5 @@ def twin_source(pattern_arm: ArmData | str | Path | None = None, seed: int = 0, 
                      {**info, "pattern": pattern}, arm.limits, inputs, measure, cand)
 
 
-__all__ = ["CANDIDATES_STREAM", "GRID_STREAM", "PoolSource", "Rows", "SimSource", "Source", "distinct_rows", "first",
+__all__ = ["CANDIDATES_STREAM", "PoolSource", "Rows", "SimSource", "Source", "distinct_rows", "first",
            "real_source", "twin_source", "uniform_q", "usable", "walk_pattern"]

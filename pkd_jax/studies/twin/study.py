@@ -36,6 +36,7 @@ import numpy as np
 from pkd_jax.arms import recorded_grid, twin
 from pkd_jax.arms.mtm import ARMS
 from pkd_jax.arms.registry import load_named, twin_from
+from pkd_jax.core.streams import stream_key
 from pkd_jax.experiment.config import Opt, check_positive, require
 from pkd_jax.experiment.plots import bars_per_joint
 from pkd_jax.experiment.progress import progress
@@ -86,7 +87,7 @@ class TwinConfig(NamedTuple):
                    many=True),
         "pattern_arm": Opt("real arm whose uniform/N4 directions the sim grid replays (default the first MTML the "
                            "derivation uses)"),
-        "seed": Opt("master seed: the derivation's truth; the sim arms' data use seed + 1"),
+        "seed": Opt("master seed: the derivation's truth; the sim arms' data its named stream 'recorded grid'"),
         "replay": Opt("measure only (the twin's constants, no training)", flags=("--no-replay",), negate=True),
         "basis_target": Opt("the real arms' outside-the-basis target: 'best' = per joint the lower validation RRMSE of "
                              "the grid's least-squares PTM and the dVRK json PTM, 'grid' = the least-squares PTM "
@@ -188,7 +189,7 @@ def run_sim(named, idx, u, cfg: TwinConfig) -> dict:
     """A simulated arm measured like a real arm on the recorded grid pattern (idx, u), and the
     real-arm protocol replayed on it unless ``cfg.replay`` is off."""
     t0 = time.time()
-    sets = recorded_grid.sim_sets(named.arm, named.noise, jax.random.PRNGKey(cfg.seed + 1), idx, u)
+    sets = recorded_grid.sim_sets(named.arm, named.noise, stream_key(cfg.seed, recorded_grid.GRID_STREAM), idx, u)
     res = cal.measure_sim(sets)
     res.pop("theta")
     if cfg.replay:
