@@ -20,6 +20,7 @@ from pkd_jax.arms import recorded_grid, twin
 from pkd_jax.arms.mtm import ARMS, MTM_LIMITS
 from pkd_jax.arms.registry import load_named
 from pkd_jax.core.sampling import sample_q, sample_u
+from pkd_jax.core.streams import stream_key
 from pkd_jax.core.types import Samples
 from pkd_jax.experiment.results import parse_arm_files
 from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
@@ -166,7 +167,8 @@ def test_packaged_twin_measures_as_its_derivation_expects(data_dir):
     got = {}
     for name in ("twin", "ideal"):
         named = load_named(name)
-        got[name] = cal.measure_sim(recorded_grid.sim_sets(named.arm, named.noise, jax.random.PRNGKey(1), idx, u))
+        got[name] = cal.measure_sim(recorded_grid.sim_sets(named.arm, named.noise,
+                                                               stream_key(0, recorded_grid.GRID_STREAM), idx, u))
     d_twin = np.asarray(got["twin"]["d_ratio"]) / np.asarray(c["expected_d_ratio"])
     np.testing.assert_allclose(d_twin, 1.0, atol=0.03)
     np.testing.assert_allclose(np.asarray(got["twin"]["visit_ratio"]) / np.asarray(c["targets"]["visit_ratio"]), 1.0,
