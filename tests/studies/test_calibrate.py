@@ -308,6 +308,8 @@ def test_cli_builds_the_config(sweep, monkeypatch):
         monkeypatch.setattr(mod, "run", lambda cfg, out, **kw: (cfg, out, kw))
         cfg, out, kw = mod.main(args)
         assert cfg == want and out == "o" and kw == {"argv": args}   # no cells: no recompute
+        with pytest.raises(SystemExit):                                # ... and no --recompute
+            mod.main(args + ["--recompute"])
         assert cfg.sim == ("twin",) and cfg.derive_points == 9 and cfg.max_epochs == 15
         cfg = mod.main(full)[0]
         assert cfg == TwinConfig(data=Path("D"), sim=("ideal",), pattern_arm="MTMR_2", max_epochs=7).validate()

@@ -25,6 +25,7 @@ from pkd_jax.deploy import controller as gc
 from pkd_jax.deploy.export import export_model
 from pkd_jax.experiment.cli import run_cli
 from pkd_jax.experiment.config import config_from_args, study_parser
+from pkd_jax.studies.data_efficiency import StudyConfig
 from pkd_jax.studies.drift import controllers as dc
 from pkd_jax.studies.drift import rollout as drift
 from pkd_jax.studies.drift import study
@@ -210,7 +211,9 @@ def test_the_command_line_builds_the_configs_of_python():
                                                                       real_points=0, data_dir="d", seed=3).validate()
     assert _cli("--test", "90") == _cli("--bias-set", "90")   # --test: the bias set's second option string
     help_arm = next(a.help for a in study_parser(DriftStudyConfig, "")._actions if a.dest == "arm")
-    assert help_arm.startswith("the simulated arm (default ideal)")
+    assert help_arm.startswith("the simulated arm (default ideal)")          # the drift study's own default
+    help_de = next(a.help for a in study_parser(StudyConfig, "")._actions if a.dest == "arm")
+    assert help_de.startswith("the simulated arm (default twin)")            # unset: sim_arms.DEFAULT_ARM
     # the cells store the bias set as "test" and T^p as "T_p" (stored cells of these settings match)
     t_conf, _, confs = study.cell_configs(study.train_setup(_cli("--quick", "--test", "90")))
     assert t_conf["test"] == 90 and "bias_set" not in t_conf and confs["PKD"]["T_p"] == 3000
