@@ -1,7 +1,6 @@
 """The pose plan's pieces (pkd_jax.experiment.pose_planning), the planner's study
-(pkd_jax.studies.plan_poses) and its script: limits from the collection config, the D-optimal
-design raises log det at every pick and beats random designs, the visiting order is a short
-permutation, the approach path produces the chosen directions (and says which it cannot), the
+(pkd_jax.studies.plan_poses) and its script: limits from the collection config, the visiting
+order is a short permutation, the approach path produces the chosen directions (and says which it cannot), the
 script plans with the acquisition's next_rows from the model's members, its calibration report
 is information only, the Config makes the command line's checks, and the outputs (CSV in
 degrees, PNG, JSON) are written."""
@@ -50,28 +49,6 @@ def test_limits_from_the_collection_config(limits, tmp_path):
         pp.limits_from_config(bad)
     with pytest.raises(FileNotFoundError):
         pp.limits_from_config(tmp_path / "missing.json")
-
-
-def test_d_optimal_raises_log_det_at_every_pick_and_beats_random_poses(limits, pool):
-    cand = pool[:800]
-    k = 12
-    des = pp.d_optimal(cand, k)
-    assert len(set(des.index.tolist())) == k
-    assert np.all(np.diff(des.log_det) > 0)
-    # the incremental (Woodbury) bookkeeping equals the direct log det of the chosen rows
-    direct = pp.information_log_det(cand[des.index], des.u, des.scale)
-    assert des.log_det[-1] == pytest.approx(direct, rel=1e-8, abs=1e-6)
-    rng = np.random.default_rng(5)
-    for _ in range(20):
-        ix = rng.choice(len(cand), k, replace=False)
-        u = (rng.random((k, 6)) < 0.5).astype(float)
-        assert pp.information_log_det(cand[ix], u, des.scale) < des.log_det[-1]
-    # recorded poses enter the start: a grid already measured raises log det before any pick
-    rec = pool[2000:2100]
-    des_r = pp.d_optimal(cand, 3, recorded=rec)
-    assert des_r.log_det[0] > des.log_det[0] + 100
-    assert des_r.log_det[-1] == pytest.approx(
-        pp.information_log_det(cand[des_r.index], des_r.u, des_r.scale, recorded=rec), rel=1e-8)
 
 
 def test_the_visiting_order_is_a_short_permutation():
@@ -141,9 +118,9 @@ def test_the_approach_path_produces_the_chosen_directions(limits, pool):
     np.testing.assert_array_equal(got, [[1.0, 7.0], [0.0, 7.0]])
 
 
-def test_write_plan_and_plot_plan(limits, pool, tmp_path):
+def test_write_pose_csv_and_plot_plan(limits, pool, tmp_path):
     q, u = pool[:5], (np.arange(30).reshape(5, 6) % 2).astype(float)
-    path = pp.write_plan(tmp_path / "plan.csv", q, u)
+    path = pp.write_pose_csv(tmp_path / "plan.csv", q, u)
     rows = list(csv.reader(path.read_text().splitlines()))
     assert rows[0] == [f"q{j}_deg" for j in range(1, 7)] + [f"u{j}" for j in range(1, 7)]
     back = np.array([[float(x) for x in r[:6]] for r in rows[1:]])
@@ -152,7 +129,7 @@ def test_write_plan_and_plot_plan(limits, pool, tmp_path):
     png = pp.plot_plan(tmp_path / "plan.png", pool[100:300], q, limits)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="directions 0"):
-        pp.write_plan(tmp_path / "x.csv", q, u + 0.5)
+        pp.write_pose_csv(tmp_path / "x.csv", q, u + 0.5)
 
 
 def test_the_script_writes_the_plan_and_reports_bad_input(tmp_path, capsys, sweep):
@@ -292,7 +269,7 @@ def test_the_command_line_builds_the_config_of_python(tmp_path, sweep, monkeypat
 
     script = sweep("plan_poses")
     seen = []
-    monkeypatch.setattr(script, "run", lambda cfg, out, *, recompute=False, argv=None: seen.append((cfg, out, argv)))
+    monkeypatch.setattr(script, "run", lambda cfg, out, *, argv=None: seen.append((cfg, out, argv)))
     script.main(["--arm-dir", "ARM", "--out", "OUT"])
     assert seen[-1] == (PlanConfig(arm_dir="ARM").validate(), "OUT", ["--arm-dir", "ARM", "--out", "OUT"])
     assert (seen[-1][0].k, seen[-1][0].pool, seen[-1][0].level) == (20, pp.N_POOL, 0.9)
