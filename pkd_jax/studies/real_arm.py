@@ -33,17 +33,9 @@ from pkd_jax.core.sampling import sample_q
 from pkd_jax.core.train import config_record, init_params
 from pkd_jax.core.types import JointLimits, Samples, Stats, encoded_dim, joint_mask, row_mask
 from pkd_jax.deploy import console
-from pkd_jax.deploy.dvrk_json import (
-    choose_export,
-    dvrk_json_name,
-    fall_back_outside,
-    fit_error,
-    max_difference,
-    safe_limits,
-    template_degrees,
-    write_dvrk_json,
-)
+from pkd_jax.deploy.dvrk_json import dvrk_json_name, fit_error, template_degrees, write_dvrk_json
 from pkd_jax.deploy.export import export_ensemble
+from pkd_jax.deploy.export_choice import choose_export, fall_back_outside, max_difference, safe_limits
 from pkd_jax.deploy.numpy_model import load_model
 from pkd_jax.deploy.settings import default_settings, settings_from_dvrk
 from pkd_jax.experiment.config import RUN_OPTIONS, Opt, check_positive, check_run_fields, require
@@ -747,14 +739,14 @@ def console_scores(s, tool, exported, model_both, draws: int) -> dict:
 
 def export_dvrk(st: RealStudy, model_path: Path, n_poses: int = 20000, draws: int | None = None) -> dict:
     """The selected model as the dVRK console's gc json, chosen for what the console applies
-    (:func:`pkd_jax.deploy.dvrk_json.choose_export` with the tool json's
+    (:func:`pkd_jax.deploy.export_choice.choose_export` with the tool json's
     :class:`~pkd_jax.deploy.console.Console`): fits towards the tool's parameters in the per-joint
     weights of avg RRMSE, to the model's eq. 20 torques or to the console's two parts of the model
     (its mean at rest, its blend at the saturation velocity), on ``n_poses`` poses inside the
     limits, mixed with the measured training rows; chosen on the selection rows by the console's
     ``eq20``, ``rest`` and ``moving`` scores, none worse than the tool's json, "the tool's json
     unchanged" among the candidates (fewer than 40 selection rows: the tool's json). Safe torque
-    limits by the tool's rule over the training rows (:func:`pkd_jax.deploy.dvrk_json.safe_limits`;
+    limits by the tool's rule over the training rows (:func:`pkd_jax.deploy.export_choice.safe_limits`;
     the tool's own where its json unchanged is chosen, as it was scored);
     a joint departing from the tool's json by more than half the safe band on the console's
     travel outside the recorded box (:func:`console_limits`, :func:`outside_box`) falls back to

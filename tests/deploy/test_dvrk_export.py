@@ -12,17 +12,8 @@ import pytest
 from pkd_jax.core.sampling import make_limits, sample_q, sample_u
 from pkd_jax.core.types import Samples
 from pkd_jax.deploy import console as con
-from pkd_jax.deploy.dvrk_json import (
-    choose_export,
-    departure,
-    fall_back_outside,
-    fit_error,
-    fit_mlse4pol,
-    fit_towards,
-    max_difference,
-    safe_limits,
-    write_dvrk_json,
-)
+from pkd_jax.deploy.dvrk_json import fit_error, fit_mlse4pol, write_dvrk_json
+from pkd_jax.deploy.export_choice import choose_export, departure, fall_back_outside, fit_towards, max_difference, safe_limits
 from pkd_jax.teacher.mlse4pol import PTMParams, design_matrix, from_dvrk_json, gravity_regressor, identify
 
 # MTML_34863's dataCollection_config_customized.json (degrees)
