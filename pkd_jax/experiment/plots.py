@@ -38,6 +38,24 @@ def bars_per_joint(table: dict, title: str, path: str | Path, ylabel: str = "RRM
     fig.savefig(path, dpi=120)
 
 
+def direction_and_rest(direction: dict, rest: dict, title: str, path: str | Path) -> None:
+    """Per row two bars, the avg RRMSE in the pose's direction and at rest (mean +- std);
+    ``direction[row]`` and ``rest[row]`` are summaries as in :func:`bars_per_joint`."""
+    rows = list(direction)
+    x = np.arange(len(rows))
+    fig, ax = _figure((0.55 * len(rows) + 3, 3.8))
+    for i, (tab, label) in enumerate(((direction, "in the pose's direction"), (rest, "at rest"))):
+        ax.bar(x + (i - 0.5) * 0.4, [tab[r]["avg_mean"] for r in rows], 0.4,
+               yerr=[tab[r]["avg_std"] for r in rows], capsize=2, label=label)
+    ax.set_xticks(x, rows, rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("avg RRMSE (%)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def data_efficiency(t_s, rows: dict, title: str, path: str | Path, lines: dict | None = None) -> None:
     """Paper Fig. 4 style: avg RRMSE vs T^s (log x), mean line and +-1 std band per method;
     ``lines[name] = value`` are drawn as horizontal lines (the PTM)."""

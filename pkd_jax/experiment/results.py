@@ -12,7 +12,7 @@ import numpy as np
 from pkd_jax.core.files import read_json
 from pkd_jax.core.jaxutil import map_members
 from pkd_jax.core.metrics import rrmse
-from pkd_jax.core.model import predict
+from pkd_jax.core.model import predict, predict_both
 from pkd_jax.core.types import Samples
 
 
@@ -27,6 +27,23 @@ def _predict_members(params, stats, q, u, revolute: tuple) -> jnp.ndarray:
 def _predict_own(params, stats, valid: Samples, revolute: tuple) -> jnp.ndarray:
     """(R, N, n) predictions of member r on its own (stacked) set valid[r]."""
     return map_members(lambda p, s, v: predict(p, s, v.q, v.u, revolute), params, stats, valid)
+
+
+@partial(jax.jit, static_argnums=3)
+def _predict_members_both(params, stats, q, revolute: tuple) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """((R, N, n), (R, N, n)): tau+ and tau- of R members at one q set (eq. 19, both nets)."""
+    return map_members(lambda p, s: predict_both(p, s, q, revolute), params, stats)
+
+
+def predict_both_runs(params, stats, q, revolute, offset=None) -> tuple[np.ndarray, np.ndarray]:
+    """(tau+, tau-), each (R, N, n), of R stacked members (params, stats with a leading member
+    axis) at configurations q (N, n). ``offset``: a (tau+, tau-) pair (N, n) added to both, e.g.
+    the teacher's of a residual learner."""
+    pos, neg = _predict_members_both(params, stats, jnp.asarray(q), tuple(bool(r) for r in revolute))
+    pos, neg = np.asarray(pos), np.asarray(neg)
+    if offset is not None:
+        pos, neg = pos + np.asarray(offset[0]), neg + np.asarray(offset[1])
+    return pos, neg
 
 
 @jax.jit
@@ -85,6 +102,19 @@ def grid_rows(err: np.ndarray, verr: np.ndarray, pred: np.ndarray, test: Samples
         members = np.concatenate([pred[seeds, two[:, 0]], pred[seeds, two[:, 1]]])
         rows["val2_ens"] = summarise(ensemble_rrmse(members, test.tau, test.mask)[None])
     return rows
+
+
+DEPLOYED_RULE = ("the mean of two avg RRMSEs on the selection rows: in the pose's direction (tau+ or tau- by u) and at "
+                 "rest (tau_c = (tau+ + tau-) / 2, eq. 21, eq. 23 with xi = 0, clamped to the controller's safe torque "
+                 "limits, against the measured holding torque)")
+"""How the ``selected`` row of a real arm is scored: by the two commands of the controller that
+will run it (:func:`deployed_score`)."""
+
+
+def deployed_score(direction: float, rest: float) -> float:
+    """The selection score of :data:`DEPLOYED_RULE`: the mean of the avg RRMSE in the pose's
+    direction and the avg RRMSE at rest, both on the selection rows."""
+    return round(0.5 * (float(direction) + float(rest)), 3)
 
 
 def select_on_valid(scores: dict) -> tuple[str, float]:

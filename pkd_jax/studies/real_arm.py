@@ -31,16 +31,27 @@ from pkd_jax.core.files import read_json
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.core.train import config_record, init_params
 from pkd_jax.core.types import JointLimits, Samples, Stats, encoded_dim, row_mask
+from pkd_jax.deploy.controller import command
 from pkd_jax.deploy.dvrk_json import choose_export, dvrk_json_name, fit_error, max_difference, template_degrees, write_dvrk_json
 from pkd_jax.deploy.export import export_ensemble
 from pkd_jax.deploy.numpy_model import load_model
-from pkd_jax.deploy.settings import default_settings, settings_from_dvrk
+from pkd_jax.deploy.settings import GCSettings, default_settings, settings_from_dvrk
 from pkd_jax.experiment.config import RUN_OPTIONS, Opt, check_positive, check_run_fields, require
 from pkd_jax.experiment.intervals import DEFAULT_DRAWS, bootstrap_difference, bootstrap_row, row_errors
 from pkd_jax.experiment.learners import CONFIRMED_BLIND, Learner, Profile, cell_spec, learner, learners, train_grid, uses_teacher
-from pkd_jax.experiment.plots import band_along, bars_per_joint, curves
+from pkd_jax.experiment.plots import band_along, bars_per_joint, curves, direction_and_rest
 from pkd_jax.experiment.protocols import REAL
-from pkd_jax.experiment.results import choose_on_valid, ensemble_rrmse, grid_rows, select_on_valid, summarise
+from pkd_jax.experiment.results import (
+    DEPLOYED_RULE,
+    choose_on_valid,
+    deployed_score,
+    ensemble_rrmse,
+    grid_rows,
+    predict_both_runs,
+    rrmse_runs,
+    select_on_valid,
+    summarise,
+)
 from pkd_jax.experiment.runner import describe_timing, repeat
 from pkd_jax.experiment.store import (
     CellStore,
@@ -72,7 +83,7 @@ from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
 from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, training_split, validation_roles
 from pkd_jax.recordings.table import read_recordings
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
-from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, ptm_predict, sample_ptm
+from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, ptm_both, ptm_predict, sample_ptm
 
 ABLATION = {"none": (False, False), "input": (True, False), "output": (False, True)}
 """PKD with (normalise inputs, normalise outputs) switched off (Fig. 5b); "both" is PKD itself."""
@@ -507,6 +518,102 @@ def _intervals(st: RealStudy, cells: list[Cell], done: dict, out: Path, chosen: 
     return res
 
 
+# ------------------------------------------------------------------ at rest: the controller with xi = 0
+def controller_settings(st: RealStudy) -> tuple[GCSettings, list[str]]:
+    """(settings, defaulted fields) of the controller that runs this arm's models: the arm's own
+    dVRK json (:func:`pkd_jax.deploy.settings.settings_from_dvrk`), or the defaults for an arm of
+    other than 6 joints; the settings an exported model carries."""
+    n = len(st.revolute)
+    return settings_from_dvrk(st.arm.gc_controller) if n == 6 else default_settings(n)
+
+
+def at_rest(pos, neg, s: GCSettings) -> np.ndarray:
+    """The command of a released arm: eq. 23 with dq = 0 (so xi = 0), i.e. tau_c = (tau+ + tau-) / 2
+    (eq. 21) clamped to the safe torque limits of ``s``; batched over leading axes."""
+    pos = np.asarray(pos, np.float32)
+    return np.asarray(command(pos, np.asarray(neg, np.float32), np.zeros_like(pos), s))
+
+
+def _row_sets(st: RealStudy) -> dict:
+    """Every row set of a cell: the test splits and the two validation parts."""
+    return {**st.tests, VALID: st.valid, SELECT: st.select}
+
+
+def both_directions(st: RealStudy, cells: list[Cell], out: Path) -> dict:
+    """{cell: {split: (tau+, tau-)}}, each (seeds, G, N, n): both directions of every member of every
+    learner cell (not the ablation's) on every row set, from the members' stored parameters
+    (:func:`load_members`), a residual member with its teacher's two directions added."""
+    res = {}
+    for c in cells:
+        if c.key.startswith("PKD_norm_"):
+            continue
+        params, stats = load_members(members_path(out, c.key), c.spec[0])
+        shape = (st.rc.seeds, len(c.spec[2]))
+        res[c.key] = {}
+        for k, s in _row_sets(st).items():
+            off = ptm_both(st.theta, jnp.asarray(s.q), st.psi) if c.learner.residual else None
+            pos, neg = predict_both_runs(params, stats, s.q, st.revolute, off)
+            res[c.key][k] = (pos.reshape(*shape, *pos.shape[1:]), neg.reshape(*shape, *neg.shape[1:]))
+    return res
+
+
+def rest_predictions(st: RealStudy, cells: list[Cell], done: dict, both: dict, row: str, split: str) -> np.ndarray:
+    """(M, N, n) commands at rest (:func:`at_rest`) behind one row on one split: M seeds for a
+    per-seed row, 1 for the PTM and for an ensemble, whose command is that of its members' mean
+    tau+ and tau- (the mean is what the exported file predicts; the clamp acts on it)."""
+    s = _row_sets(st)[split]
+    settings, _ = controller_settings(st)
+    if row == "PTM":
+        return at_rest(*ptm_both(st.theta, jnp.asarray(s.q), st.psi), settings)[None]
+    if row == COMBINED:   # the mean of the two ensembles (equal member counts: the mean of all members)
+        parts = [_members_both(st, cells, done, both, r, split) for r in ("ensemble", "residual-ensemble")]
+        return at_rest(*(np.mean([p[i].mean(0) for p in parts], 0) for i in (0, 1)), settings)[None]
+    pos, neg = _members_both(st, cells, done, both, row, split)
+    c, rk = _row_source(st, cells, row)
+    if rk.endswith("_ens"):
+        return at_rest(pos.mean(0), neg.mean(0), settings)[None]
+    return at_rest(pos, neg, settings)
+
+
+def _members_both(st, cells, done, both, row, split):
+    """(tau+, tau-), each (M, N, n), of the members behind a learner row (:func:`_runs_of`)."""
+    c, rk = _row_source(st, cells, row)
+    pos, neg = both[c.key][split]
+    runs, _ = _runs_of(rk, done[c.key]["valid_rrmse_runs"])
+    flat = lambda a: a.reshape(-1, *a.shape[2:])[runs]  # noqa: E731
+    return flat(pos), flat(neg)
+
+
+def rest_table(st: RealStudy, cells: list[Cell], done: dict, both: dict, split: str) -> dict:
+    """{row: summary} at rest on one split (:func:`rest_predictions` against the measured
+    holding torque): every row of the direction table but the ablation's, per-seed rows as mean
+    +- std over seeds, ensembles as one predictor."""
+    s = _row_sets(st)[split]
+    rows = ["PTM"] + [name for c in cells if c.key in both for name in c.learner.row_names(st.rc.beyond).values()]
+    if st.rc.beyond and {"PKD", "residual"} <= set(both):
+        rows.append(COMBINED)
+    return {r: summarise(np.asarray(rrmse_runs(jnp.asarray(rest_predictions(st, cells, done, both, r, split)),
+                                               s.tau, s.mask))) for r in rows}
+
+
+def _rest_intervals(st: RealStudy, cells: list[Cell], done: dict, both: dict, chosen: str) -> dict:
+    """Per test split at rest: bootstrap intervals of the PTM, PKD and ``selected`` rows and of
+    PKD - PTM and selected - PTM."""
+    heads = list(dict.fromkeys(r for r in ("PTM", "PKD", chosen) if r == "PTM" or r == COMBINED
+                               or _row_source(st, cells, r)))
+    res = {}
+    for k, s in st.tests.items():
+        if float(np.asarray(s.mask).sum()) < 1:
+            res[k] = {"rows": {}, "differences": {}, "note": "no row to score"}
+            continue
+        errs = {r: row_errors(rest_predictions(st, cells, done, both, r, k), np.asarray(s.tau), np.asarray(s.mask))
+                for r in heads}
+        diffs = {f"{a} - PTM": bootstrap_difference(errs[a], errs["PTM"], st.rc.draws, seed=2)
+                 for a in ("PKD", chosen) if a in errs and a != "PTM"}
+        res[k] = {"rows": {r: bootstrap_row(e, st.rc.draws, seed=1) for r, e in errs.items()}, "differences": diffs}
+    return res
+
+
 UNCERTAINTY_ROW = "PKD-val"
 """The members whose spread is the per-pose uncertainty: every seed's validation-chosen PKD
 (the ``ensemble`` row is their mean)."""
@@ -568,8 +675,7 @@ def export_selected(st: RealStudy, cells: list[Cell], done: dict, out: Path, cho
     level, so that :meth:`pkd_jax.deploy.numpy_model.NumpyModel.band` gives the band the study
     reports (where the teacher cannot go into the file, neither does the scale)."""
     arm = st.arm
-    n = len(st.revolute)
-    settings, defaulted = settings_from_dvrk(arm.gc_controller) if n == 6 else default_settings(n)
+    settings, defaulted = controller_settings(st)
     meta = {"arm": arm.name, "row": chosen, "reason": selection["rule"], "selection_scores": selection["scores"],
             "valid_split": st.valid_name, "controller_defaulted": defaulted, "ptm": st.ptm_info}
     path = Path(st.rc.export) / f"{arm.name}_selected.npz"
@@ -705,22 +811,42 @@ def assemble(st: RealStudy, cells: list[Cell], done: dict, prof: Profile = REAL,
     v_table, _ = _rows_of(st, cells, done, VALID, st.valid)
     s_table, _ = _rows_of(st, cells, done, SELECT, st.select)
     fenced = test_informed_rows(st, cells)
-    scores = {m: r["avg_mean"] for m, r in s_table.items() if m not in fenced}
+    members = out is not None and all(members_path(out, c.key).exists() for c in cells)
+    both = both_directions(st, cells, out) if members else None
+    s_rest = rest_table(st, cells, done, both, SELECT) if members else None
+    scores_dir = {m: r["avg_mean"] for m, r in s_table.items() if m not in fenced}
+    if members:   # the score of the controller that runs the row (DEPLOYED_RULE)
+        scores_rest = {m: s_rest[m]["avg_mean"] for m in scores_dir}
+        scores = {m: deployed_score(scores_dir[m], scores_rest[m]) for m in scores_dir}
+    else:
+        scores_rest, scores = None, scores_dir
     chosen, score = select_on_valid(scores)
-    table, ablation, choices = {}, {}, {}
+    table, rest, ablation, choices = {}, {}, {}, {}
     for k, s in st.tests.items():
         table[k], ablation[k] = _rows_of(st, cells, done, k, s)
         table[k]["selected"] = table[k][chosen]
+        if members:
+            rest[k] = rest_table(st, cells, done, both, k)
+            rest[k]["selected"] = rest[k][chosen]
         choices[k] = {dict(c.learner.row_names(True))["val"]: done[c.key]["rows"][k]["choice"]
                       for c in cells if len(c.spec[2]) > 1 and "val" in dict(c.learner.row_names(True))}
     grid = next((c.spec[2] for c in cells if c.key == "PKD"), None)
-    rule = st.rule or (f"lowest avg RRMSE on the selection rows (odd rows) of {st.valid_name}; early stopping and "
+    score_rule = (f"lowest score on the selection rows: {DEPLOYED_RULE}" if members else
+                  "lowest avg RRMSE in the pose's direction on the selection rows (the members, needed at rest, "
+                  "are not at hand)")
+    rule = st.rule or (f"{score_rule}; the selection rows: the odd rows of {st.valid_name}; early stopping and "
                        f"grid choices on its even rows")
+    if st.rule:
+        rule = f"{rule}; score: {score_rule}"
+    settings, defaulted = controller_settings(st)
     results = {"arm": st.arm.name, "rrmse": table, "timing": {k: done[k]["timing"] for k in done},
                "selection": {"rule": rule, "chosen": chosen, "select_avg_rrmse": score, "scores": scores,
+                             "scores_direction": scores_dir, "scores_rest": scores_rest,
                              "fenced": fenced,
                              "early_stopping_scores": {m: r["avg_mean"] for m, r in v_table.items()},
-                             "fenced_scores": {m: s_table[m]["avg_mean"] for m in fenced if m in s_table}},
+                             "fenced_scores": {m: s_table[m]["avg_mean"] for m in fenced if m in s_table},
+                             "fenced_scores_rest": {m: s_rest[m]["avg_mean"] for m in fenced if m in s_rest}
+                             if members else None},
                "test_informed": {**{m: {"test_informed": True, "reason": why} for m, why in fenced.items()},
                                  **{m: {"test_informed": True, "reason": why, "confirmed": conf, "candidate": True}
                                     for m, (why, conf) in test_informed_rows(st, cells, confirmed=True).items()}},
@@ -729,13 +855,22 @@ def assemble(st: RealStudy, cells: list[Cell], done: dict, prof: Profile = REAL,
                           "test_splits": list(st.tests),
                           "limits_source": st.arm.limits_source, "PTM": st.ptm_info,
                           "device": str(jax.devices()[0]), "beyond_grid": grid if st.rc.beyond else None}}
+    if members:
+        results["rrmse_rest"] = rest
+        results["rest"] = {"what": "the controller at rest: eq. 23 with xi = 0, tau_c = (tau+ + tau-) / 2 (eq. 21), "
+                                   "clamped to the safe torque limits, against the measured holding torque; an "
+                                   "ensemble's tau_c is its members' mean, clamped once",
+                           "safe_torque_limits": {"lower": np.asarray(settings.tau_lower).tolist(),
+                                                  "upper": np.asarray(settings.tau_upper).tolist()},
+                           "limits_source": ("defaults: " + ", ".join(defaulted)) if defaulted else "the arm's gc json"}
     results["data_quality"] = {**st.quality.to_json(), "excluded_from_training": not st.rc.keep_outliers}
     if st.rc.beyond:
         results["choices"] = choices
     if st.rc.ablation:
         results["normalisation_ablation"] = ablation
-    if out is not None and all(members_path(out, c.key).exists() for c in cells):
+    if members:
         results["intervals"] = _intervals(st, cells, done, out, chosen)
+        results["intervals_rest"] = _rest_intervals(st, cells, done, both, chosen)
         u = uncertainty(st, cells, done, out)
         if u is not None:
             results["uncertainty"] = u
@@ -836,21 +971,39 @@ def report(results: dict, out: Path) -> str:
     seeds, name = results["config"]["seeds"], results["arm"]
     ablation = results.get("normalisation_ablation", {})
     n_j = len(next(iter(next(iter(results["rrmse"].values())).values()))["per_joint_mean"])
+    rest_all = results.get("rrmse_rest", {})
     head = (["split", "method", "avg_mean", "avg_std"] + [f"J{j + 1}_mean" for j in range(n_j)]
-            + [f"J{j + 1}_std" for j in range(n_j)])
-    rows, lines = [head], [f"{name}: avg RRMSE % (mean +- std over {seeds} seeds); per joint J1..J6"]
+            + [f"J{j + 1}_std" for j in range(n_j)] + ["rest_avg_mean", "rest_avg_std"]
+            + [f"rest_J{j + 1}_mean" for j in range(n_j)] + [f"rest_J{j + 1}_std" for j in range(n_j)])
+    rows, lines = [head], [f"{name}: avg RRMSE % (mean +- std over {seeds} seeds); per joint J1..J6; "
+                           f"in the pose's direction | at rest (eq. 23 with xi = 0, clamped)"]
     for k, tab in results["rrmse"].items():
+        rest = rest_all.get(k, {})
         both = list(tab.items()) + [(f"PKD_norm_{n}", v) for n, v in ablation.get(k, {}).items()]
         for m, r in both:
-            rows.append([k, m, r["avg_mean"], r["avg_std"], *r["per_joint_mean"], *r["per_joint_std"]])
+            rr = rest.get(m)
+            rows.append([k, m, r["avg_mean"], r["avg_std"], *r["per_joint_mean"], *r["per_joint_std"],
+                         *([rr["avg_mean"], rr["avg_std"], *rr["per_joint_mean"], *rr["per_joint_std"]] if rr
+                           else [""] * (2 + 2 * n_j))])
             pj = " ".join(f"{v:5.1f}" for v in r["per_joint_mean"])
-            lines.append(f"  {k:>5} {m.replace('PKD_norm_', 'norm:'):>11}: {r['avg_mean']:5.1f} +- {r['avg_std']:4.1f}   [{pj}]")
+            at = ("   | rest " + f"{rr['avg_mean']:5.1f} +- {rr['avg_std']:4.1f}   ["
+                  + " ".join(f"{v:5.1f}" for v in rr["per_joint_mean"]) + "]") if rr else ""
+            lines.append(f"  {k:>5} {m.replace('PKD_norm_', 'norm:'):>11}: {r['avg_mean']:5.1f} +- {r['avg_std']:4.1f}   "
+                         f"[{pj}]{at}")
         bars_per_joint(tab, f"{name}, test {k} (mean +- std over {seeds} seeds)", out / f"rrmse_{k}.png")
+        if rest:
+            bars_per_joint(rest, f"{name}, test {k} at rest (tau_c, clamped; mean +- std over {seeds} seeds)",
+                           out / f"rrmse_rest_{k}.png")
+            direction_and_rest({m: tab[m] for m in rest}, rest, f"{name}, test {k}: avg RRMSE in the pose's "
+                               f"direction and at rest", out / f"direction_rest_{k}.png")
         if ablation.get(k):
             bars_per_joint(ablation[k], f"{name}, PKD normalisation ablation, {k}", out / f"ablation_{k}.png")
     sel = results["selection"]
     lines.append(f"  selected: {sel['chosen']} (avg RRMSE {sel['select_avg_rrmse']:.1f} % on the selection rows; "
                  f"{sel['rule']})")
+    if sel.get("scores_rest"):
+        lines.append("  selection-split scores in the pose's direction / at rest: " + ", ".join(
+            f"{m} {sel['scores_direction'][m]:.1f} / {sel['scores_rest'][m]:.1f}" for m in sel["scores"]))
     lines.append("  selection-split scores: " + ", ".join(f"{m} {v:.1f}" for m, v in sorted(sel["scores"].items(),
                                                                                           key=lambda kv: kv[1])))
     if "exported_dvrk_json" in results:
@@ -885,13 +1038,14 @@ def report(results: dict, out: Path) -> str:
             lines.append(f"    at equal coverage on the test rows (oracle): width learned / constant "
                          f"{e['ratio_learned_over_constant_avg']:.2f}; rank correlation of spread and |error| "
                          f"{c['ranking']['spearman_avg']} {c['ranking']['spearman_avg_ci95']}")
-    for k, iv in results.get("intervals", {}).items():
-        lines.append(f"  {k}: 95 % bootstrap intervals over test poses and seeds:")
-        for m, r in iv["rows"].items():
-            lines.append(f"    {m:>24}: {r['value']:5.1f} [{r['ci95'][0]:.1f}, {r['ci95'][1]:.1f}]")
-        for m, d in iv["differences"].items():
-            lines.append(f"    {m:>24}: {d['value']:+5.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
-                         f"{'' if d['excludes_0'] else '  (includes 0)'}")
+    for key, what in (("intervals", ""), ("intervals_rest", " at rest")):
+        for k, iv in results.get(key, {}).items():
+            lines.append(f"  {k}{what}: 95 % bootstrap intervals over test poses and seeds:")
+            for m, r in iv["rows"].items():
+                lines.append(f"    {m:>24}: {r['value']:5.1f} [{r['ci95'][0]:.1f}, {r['ci95'][1]:.1f}]")
+            for m, d in iv["differences"].items():
+                lines.append(f"    {m:>24}: {d['value']:+5.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
+                             f"{'' if d['excludes_0'] else '  (includes 0)'}")
     atomic_write_csv(out / "results.csv", rows, commit_comment(results.get("provenance", {})))
     for m, t in results["timing"].items():
         lines.append(f"  time {m:>16}: compile {t['compile_s']:.1f} s, run {t['run_s']:.1f} s ({t['runs']} runs)")
