@@ -56,7 +56,8 @@ class TrainConfig(NamedTuple):
                                         # (the residual student then starts as its teacher)
     stop_after_ramp: bool = False       # PKD: no early stop before epoch lam_steps (the lambda ramp's end)
     net: str = "dual"                   # architecture (pkd_jax.core.model.ARCHITECTURES): "dual" (eq. 19),
-                                        # "potential" / "potential+free" (pkd_jax.core.potential)
+                                        # "potential" / "potential+free" (pkd_jax.core.potential),
+                                        # "gravity+friction" (pkd_jax.core.gravity)
     teacher_batch: int = 0              # PKD: L_ptm on a fresh subset of this many teacher samples per
                                         # epoch (0: all of them, the paper); a change of the algorithm
 
@@ -114,8 +115,9 @@ def validate_config(cfg: TrainConfig) -> None:
         raise ValueError(f"TrainConfig.net={cfg.net!r}; choose one of {tuple(ARCHITECTURES)}")
     if int(cfg.teacher_batch) < 0:
         raise ValueError(f"TrainConfig.teacher_batch={cfg.teacher_batch}: must be >= 0 (0: full batch)")
-    if cfg.zero_output_layer and cfg.net != "dual":
-        raise ValueError(f"TrainConfig.zero_output_layer is implemented for net='dual' only, not {cfg.net!r}")
+    if cfg.zero_output_layer and cfg.net not in ("dual", "gravity+friction"):
+        raise ValueError(f"TrainConfig.zero_output_layer is implemented for net='dual' and 'gravity+friction' only, "
+                         f"not {cfg.net!r}")
 
 
 def validate_hyper(cfg: TrainConfig, h: Hyper) -> None:
@@ -158,12 +160,12 @@ def check_samples(s: Samples, dof: int, what: str) -> None:
 
 def init_params(key: jax.Array, cfg: TrainConfig):
     """The initial net of ``cfg`` (``ARCHITECTURES[cfg.net].init``; the dual net: the paper's
-    uniform init, :func:`pkd_jax.core.nets.dual_init`); with ``cfg.zero_output_layer`` (dual only)
-    the last layer's weights and biases of both nets are 0 (same hidden layers), so the
-    prediction starts at the target mean in physical units."""
+    uniform init, :func:`pkd_jax.core.nets.dual_init`); with ``cfg.zero_output_layer`` (dual and gravity+friction)
+    the last layer's weights and biases of both nets (gravity+friction: of g and of every f_k) are
+    0 (same hidden layers), so the prediction starts at the target mean in physical units."""
     params = ARCHITECTURES[cfg.net].init(key, cfg.revolute, cfg.hidden)
     if cfg.zero_output_layer:
-        params = DualNet(*[net[:-1] + [tuple(jnp.zeros_like(a) for a in net[-1])] for net in params])
+        params = type(params)(*[net[:-1] + [tuple(jnp.zeros_like(a) for a in net[-1])] for net in params])
     return params
 
 

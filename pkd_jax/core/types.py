@@ -95,6 +95,18 @@ class PotentialNet(NamedTuple):
         return "potential+free" if len(self.free) else "potential"
 
 
+class GravityNet(NamedTuple):
+    """Parameters of a gravity + friction net (:mod:`pkd_jax.core.gravity`; a pytree, a leading
+    member axis under vmap)."""
+
+    gravity: MLP     # g: encoded, normalised q -> n, the configuration part tau_c (ReLU, eq. 15)
+    friction: MLP    # f: per joint k, its own encoded angle -> 1; layers (W (n, m, k), b (n, k))
+
+    @property
+    def architecture(self) -> str:
+        return "gravity+friction"
+
+
 class Stats(NamedTuple):
     """mu, sigma of the encoded inputs (eq. 11-12) and of the torques (eq. 13-14)."""
 

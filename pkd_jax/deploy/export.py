@@ -73,10 +73,11 @@ from pathlib import Path
 
 import numpy as np
 
+from pkd_jax.core.gravity import as_dual
 from pkd_jax.core.nets import DualNet
 from pkd_jax.core.normalisation import Stats
 from pkd_jax.core.potential import PotentialNet
-from pkd_jax.core.types import JointLimits
+from pkd_jax.core.types import GravityNet, JointLimits
 from pkd_jax.deploy.numpy_model import FORMAT_VERSION, ModelFileError, NumpyModel, _numpy_bases, load_model, validate_arrays
 from pkd_jax.deploy.settings import GCSettings, check_settings
 from pkd_jax.experiment.store import atomic_write_bytes
@@ -127,6 +128,7 @@ def export_model(path: str | Path, params: DualNet | PotentialNet, stats: Stats,
     """
     path = _npz_path(path)
     rev = np.asarray(revolute, bool).reshape(-1)
+    params = as_dual(params, rev) if isinstance(params, GravityNet) else params   # the same function, exactly
     nets, counts = _nets(params, "export_model")
     arrays: dict[str, np.ndarray] = _arch_arrays(params)
     for tag, net in nets.items():
@@ -200,6 +202,7 @@ def export_ensemble(path: str | Path, params: DualNet | PotentialNet, stats: Sta
     inconsistent inputs."""
     path = _npz_path(path)
     rev = np.asarray(revolute, bool).reshape(-1)
+    params = as_dual(params, rev) if isinstance(params, GravityNet) else params   # the same function, exactly
     nets, counts = _nets(params, "export_ensemble")
     w0 = next(iter(nets.values()))[0][0]
     k = int(np.shape(w0)[0]) if np.ndim(w0) == 3 else None

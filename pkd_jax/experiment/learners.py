@@ -84,6 +84,14 @@ LEARNERS = (
             rows=(("val", "residual"), ("val_ens", "residual-ensemble")),
             test_informed="its zero output layer was adopted after comparing simulated test RRMSE",
             confirmed=CONFIRMED_BLIND),
+    Learner("PKD-gravity", "pkd", grid="beyond", beyond=True, flags=(("net", "gravity+friction"),),
+            rows=(("base", "PKD-gravity"),),
+            beyond_rows=(("val", "PKD-gravity-val"), ("val_ens", "PKD-gravity-ensemble"))),
+    Learner("residual-gravity", "pkd", residual=True, grid="always", beyond=True,
+            flags=(("net", "gravity+friction"), ("zero_output_layer", True), ("stop_after_ramp", True)),
+            rows=(("val", "residual-gravity"), ("val_ens", "residual-gravity-ensemble")),
+            test_informed="the residual student's zero output layer, adopted after comparing simulated test RRMSE; "
+                          "the blind confirmation was of the dual net's residual student, not of this net"),
     Learner("LfS-robust", "lfs", beyond=True, flags=ROBUST, rows=(("base", "LfS-robust"),)),
     Learner("PKD-robust", "pkd", beyond=True, flags=ROBUST, rows=(("base", "PKD-robust"),)),
     Learner("potential", "lfs", beyond=True, flags=(("net", "potential"),), rows=(("base", "potential"),)),
@@ -101,6 +109,11 @@ ensembles. ``residual``: output layers start at 0 (the student starts as its tea
 early stop before the lambda ramp ends: with lambda near 1 the first epochs pull the
 correction towards 0, so the validation loss first gets worse, and with the plain patience of
 30, 22-31 % of the simulated residual runs stopped at epoch 30 with their initial nets.
+``PKD-gravity``: PKD (its lambda grid, chosen per seed on validation: PKD's tuning budget and
+members) with the gravity + friction net tau = g(q) + (2u - 1) f(q) (:mod:`pkd_jax.core.gravity`):
+g, the tau_c the controller applies at rest, is fitted on every row whatever its direction, and
+the direction part f_k sees joint k's own angle only. ``residual-gravity``: the residual student
+(as ``residual``) with the same net on tau - PTM.
 ``LfS-robust`` / ``PKD-robust``: the paper's settings with :data:`ROBUST` training.
 ``potential``: LfS with the physics-structured net tau = dV/dq + (2u - 1) d (:mod:`pkd_jax.core.potential`,
 after Lutter et al. 2019): a conservative gravity part by construction, which no data can bend
