@@ -19,17 +19,19 @@ a ``results.json`` of the real-arm study (:func:`study_rows`), absent where none
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from pkd_jax.arms import recorded_grid
+from pkd_jax.arms import recorded_grid, sim
 from pkd_jax.core.metrics import rrmse
 from pkd_jax.experiment.learners import cell_spec, learner, train_grid, uses_teacher
 from pkd_jax.experiment.protocols import REAL
+from pkd_jax.experiment.results import predict_both_runs
 from pkd_jax.experiment.runner import repeat
 from pkd_jax.experiment.store import progress
 from pkd_jax.recordings.dfnn4gcc import REVOLUTE
 from pkd_jax.studies.twin import calibration as cal
-from pkd_jax.teacher.mlse4pol import ptm_predict, sample_ptm
+from pkd_jax.teacher.mlse4pol import ptm_both, ptm_predict, sample_ptm
 
 TESTS = {"test": "test", "test_noiseless": "test_clean"}
 """The replay's test sets (name -> SimSets field): measured (what a real test split is) and the
@@ -49,11 +51,40 @@ def _row(err: np.ndarray) -> dict:
             "per_joint_mean": e.mean(0).tolist(), "per_joint_std": e.std(0).tolist()}
 
 
+def true_rest(arm: sim.SimArm, q) -> tuple[np.ndarray, np.ndarray]:
+    """(tau_c, g) of a simulated arm at configurations q, noiseless: tau_c the mean of its holding
+    torques after positive and after negative motion (eq. 21; gravity and the direction-free
+    disturbances: springs, cables, the twin's coupling), g its gravity term alone
+    (:func:`pkd_jax.arms.sim.gravity`)."""
+    q = jnp.asarray(q, jnp.float32)
+    key = jax.random.PRNGKey(0)   # noiseless: the key draws nothing
+    pos, neg = (np.asarray(sim.measure_poses(arm, None, key, q, jnp.full(q.shape, d, jnp.float32)).tau)
+                for d in (1.0, 0.0))
+    return 0.5 * (pos + neg), np.asarray(sim.gravity(arm, q))
+
+
+def rest_rows(pos, neg, pos_clean, neg_clean, sets: recorded_grid.SimSets, truth: tuple) -> dict:
+    """At rest, tau_c_hat = (tau+ + tau-) / 2 of (M, N, n) predictions (no clamp: a simulated arm
+    has no safe limits of a json): ``rest``, its RRMSE against the measured holding torque of the
+    test set (predictions at the measured q); ``tau_c``, against the arm's noiseless tau_c and
+    ``gravity``, against its gravity term alone (predictions ``*_clean`` at the true q); RRMSE_j
+    normalised by the RMS of the target, the gravity term's by that of the noiseless tau_c (a
+    joint that gravity does not load has a gravity term of 0)."""
+    tc = 0.5 * (np.asarray(pos) + np.asarray(neg))
+    tcc = 0.5 * (np.asarray(pos_clean) + np.asarray(neg_clean))
+    err = lambda p, t, ref: _row(np.sqrt(((p - t[None]) ** 2).mean(1) / (ref ** 2).mean(0)))  # noqa: E731
+    tau = np.asarray(sets.test.tau)
+    return {"rest": err(tc, tau, tau), "tau_c": err(tcc, truth[0], truth[0]), "gravity": err(tcc, truth[1], truth[0])}
+
+
 def replay(sets: recorded_grid.SimSets, limits, seeds: int = 10, max_epochs: int = 2000, T_p: int = 30000,
-           chunk: int | None = None, learners=("LfS", "PKD")) -> dict:
+           chunk: int | None = None, learners=("LfS", "PKD"), arm: sim.SimArm | None = None) -> dict:
     """{"PTM": {"avg", "per_joint", "noiseless": {...}, "lsq"}, learner: {"avg_mean", "avg_std",
     "per_joint_mean", ..., "noiseless": {...}, "timing", "stop_epoch"}} on the measured test set
-    (RRMSE %, the noiseless one under "noiseless")."""
+    (RRMSE %, the noiseless one under "noiseless"). Given the simulated ``arm``, every row also
+    has ``at_rest`` (:func:`rest_rows`) and the result ``rest_floor``: the arm's own noiseless
+    tau_c scored at rest against the measured test torques, what no estimate of tau_c goes below
+    but by chance."""
     fits = cal.lsq_ptm(sets.train, sets.valid)
     x, info = cal.fit_on_valid(fits, np.asarray(sets.train.tau), np.asarray(sets.valid.tau))
     theta = cal.to_params(x, sets.train.q.shape[1])
@@ -63,6 +94,13 @@ def replay(sets: recorded_grid.SimSets, limits, seeds: int = 10, max_epochs: int
     out["PTM"] = {"avg": float(ptm["test"].mean()), "per_joint": ptm["test"].tolist(),
                   "noiseless": {"avg": float(ptm["test_noiseless"].mean()), "per_joint": ptm["test_noiseless"].tolist()},
                   "lsq": {"degree": info["degree"], "ridge": info["ridge"]}}
+    q_meas, q_clean = sets.test.q, sets.test_clean.q
+    truth = None if arm is None else true_rest(arm, q_clean)
+    if truth is not None:
+        both = [np.asarray(x)[None] for x in (*ptm_both(theta, q_meas), *ptm_both(theta, q_clean))]
+        out["PTM"]["at_rest"] = rest_rows(*both, sets, truth)
+        out["rest_floor"] = rest_rows(truth[0][None], truth[0][None], truth[0][None], truth[0][None], sets,
+                                      truth)["rest"]
     keys = jax.vmap(jax.random.PRNGKey)(np.arange(seeds))
     init_keys, ptm_keys = jax.vmap(lambda k: jax.random.split(k))(keys).transpose(1, 0, 2)
     ptm_sets = jax.vmap(lambda k: sample_ptm(k, theta, T_p, limits))(ptm_keys)
@@ -74,6 +112,11 @@ def replay(sets: recorded_grid.SimSets, limits, seeds: int = 10, max_epochs: int
         t = g.timing
         out[name] = {**_row(g.err["test"][:, 0]), "noiseless": _row(g.err["test_noiseless"][:, 0]), "timing": t,
                      "stop_epoch": np.asarray(g.res.stop_epoch).tolist()}
+        if truth is not None:   # grid entry 0 of every seed (run seed * G)
+            runs = np.arange(seeds) * len(grid)
+            members = jax.tree.map(lambda x: x[runs], (g.res.params, g.res.stats))
+            both = [*predict_both_runs(*members, q_meas, REVOLUTE), *predict_both_runs(*members, q_clean, REVOLUTE)]
+            out[name]["at_rest"] = rest_rows(*both, sets, truth)
         progress(f"replay {name}: {out[name]['avg_mean']:.1f} +- {out[name]['avg_std']:.1f} % "
                  f"(noiseless {out[name]['noiseless']['avg_mean']:.1f}); compile {t['compile_s']:.1f} s, "
                  f"run {t['run_s']:.1f} s")
@@ -158,4 +201,4 @@ def compare(rp: dict | None, fig: dict, tolerance: float = TOLERANCE) -> dict:
     return out
 
 
-__all__ = ["METHODS", "TESTS", "TOLERANCE", "compare", "real_figures", "replay", "study_rows"]
+__all__ = ["METHODS", "TESTS", "TOLERANCE", "compare", "real_figures", "replay", "rest_rows", "study_rows", "true_rest"]

@@ -37,6 +37,7 @@ from pkd_jax.arms import recorded_grid, twin
 from pkd_jax.arms.mtm import ARMS
 from pkd_jax.arms.registry import load_named, twin_from
 from pkd_jax.experiment.config import Opt, check_positive, require
+from pkd_jax.experiment.learners import learner
 from pkd_jax.experiment.plots import bars_per_joint
 from pkd_jax.experiment.results import parse_arm_files, read_real_results
 from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, progress, provenance, write_table
@@ -69,6 +70,7 @@ class TwinConfig(NamedTuple):
     basis_target: str = "best"         # the real arms' outside-the-basis target (cal.BASIS_RULES)
     derive_valid: int = 2000            # validation samples of the derivation's simulated truth
     derive_points: int = 17             # points of the derivation's scan per joint
+    learners: tuple = ("LfS", "PKD")    # the registry's learners the replay trains (PTM always)
     preset: str = "default"             # "quick" from quick(); recorded only
 
     OPTIONS = {
@@ -87,6 +89,8 @@ class TwinConfig(NamedTuple):
                            "derivation uses)"),
         "seed": Opt("master seed: the derivation's truth; the sim arms' data use seed + 1"),
         "replay": Opt("measure only (the twin's constants, no training)", flags=("--no-replay",), negate=True),
+        "learners": Opt("the registry's learners the replay trains (pkd_jax.experiment.learners; grid entry 0 "
+                        "each; LfS and PKD are compared with the real arms)", type=str, metavar="NAME"),
         "basis_target": Opt("the real arms' outside-the-basis target: 'best' = per joint the lower validation RRMSE of "
                              "the grid's least-squares PTM and the dVRK json PTM, 'grid' = the least-squares PTM "
                              "alone (--beyond-target: its former name, for one release)", choices=cal.BASIS_RULES,
@@ -118,7 +122,12 @@ class TwinConfig(NamedTuple):
                 f"--basis-target must be one of {list(cal.BASIS_RULES)}, got {self.basis_target!r}")
         rr = self.real_results
         items = tuple(f"{k}={v}" for k, v in rr.items()) if isinstance(rr, Mapping) else _names(rr)
-        c = self._replace(data=Path(self.data), arm=_names(self.arm), leave_out=leave_out, sim=sim, real_results=items)
+        names = _names(self.learners)
+        for n in names:
+            learner(n)   # ValueError naming an unknown learner and the known ones
+        require({"LfS", "PKD"} <= set(names), f"--learners must include LfS and PKD (the compared rows), got {list(names)}")
+        c = self._replace(data=Path(self.data), arm=_names(self.arm), leave_out=leave_out, sim=sim, real_results=items,
+                          learners=names)
         parse_arm_files(c.real_results)
         require(not (c.leave_out and c.pattern_arm == c.leave_out),
                 f"--pattern-arm {c.pattern_arm!r} is the left-out arm; the derivation must not read it")
@@ -191,7 +200,8 @@ def run_sim(named, idx, u, cfg: TwinConfig) -> dict:
     res = cal.measure_sim(sets)
     res.pop("theta")
     if cfg.replay:
-        res["replay"] = rpl.replay(sets, named.arm.limits, cfg.seeds, cfg.max_epochs, cfg.T_p)
+        res["replay"] = rpl.replay(sets, named.arm.limits, cfg.seeds, cfg.max_epochs, cfg.T_p,
+                                   learners=cfg.learners, arm=named.arm)
     res.update(source=named.source, tau_std=list(named.noise.tau_std), static_factor=list(named.static_factor),
                wall_s=time.time() - t0)
     return res
@@ -259,7 +269,8 @@ def compute(cfg: TwinConfig, out: Path, argv=None) -> dict:
             "left_out": None if not cfg.leave_out else {"arm": cfg.leave_out, "measurement": real[cfg.leave_out]},
             "sim": sims, "twin_derived": derived, "comparison": comparison,
             "roles": roles(derive_from, derived["targets"], cfg.leave_out, compared),
-            "config": {"replay": cfg.replay and "twin" in cfg.sim, "seeds": cfg.seeds, "max_epochs": cfg.max_epochs,
+            "config": {"replay": cfg.replay and "twin" in cfg.sim, "seeds": cfg.seeds,
+                       "learners": list(cfg.learners), "max_epochs": cfg.max_epochs,
                        "T_p": cfg.T_p, "quick": cfg.preset == "quick",
                        "pattern_arm": pattern, "seed": cfg.seed, "leave_out": cfg.leave_out, "derived_from": derive_from,
                        "derive_valid": cfg.derive_valid, "derive_points": cfg.derive_points,
@@ -347,11 +358,24 @@ def report(results: dict, out: Path) -> None:
     lines.append("replay (RRMSE % on the measured 400-sample test set; noiseless in brackets):")
     for arm, r in results["sim"].items():
         for m, v in r.get("replay", {}).items():
+            if m == "rest_floor":
+                continue
             avg, nl = (v["avg"], v["noiseless"]["avg"]) if m == "PTM" else (v["avg_mean"], v["noiseless"]["avg_mean"])
             pj = v["per_joint"] if m == "PTM" else v["per_joint_mean"]
             rows.append(["replay", arm, m, *np.round(pj, 3), round(avg, 3)])
             std = "" if m == "PTM" else f" +- {v['avg_std']:.1f}"
             lines.append(f"  {arm:6} {m:4} {avg:5.1f}{std} ({nl:.1f})   " + " ".join(f"{x:5.1f}" for x in pj))
+    lines.append("at rest, tau_c = (tau+ + tau-) / 2 (avg RRMSE %): against the measured test torques | against the "
+                 "noiseless tau_c | against the gravity term alone")
+    for arm, r in results["sim"].items():
+        rp = r.get("replay", {})
+        if "rest_floor" in rp:
+            lines.append(f"  {arm:6} floor (the noiseless tau_c itself) {rp['rest_floor']['avg_mean']:5.1f}")
+        for m, v in rp.items():
+            a = v.get("at_rest") if isinstance(v, dict) else None
+            if a:
+                lines.append(f"  {arm:6} {m:12} " + " | ".join(f"{a[k]['avg_mean']:5.1f} +- {a[k]['avg_std']:.1f}"
+                                                             for k in ("rest", "tau_c", "gravity")))
     lines += comparison_lines(results)
     lines.append(f"fitted: {results['roles']['fitted']}")
     lines.append(f"predicted: {results['roles']['predicted']}")
