@@ -57,11 +57,12 @@ def gravity_init(key: jax.Array, revolute: Sequence[bool], hidden: Sequence[int]
 
 def friction_apply(friction, x: jnp.ndarray, revolute: Sequence[bool]) -> jnp.ndarray:
     """f_n (..., n): joint k's net of its own features of the normalised encoding x (..., E)."""
-    h = x[..., own_features(revolute)]                      # (..., n, 2)
+    h = jnp.moveaxis(x[..., own_features(revolute)], -2, 0)   # (n, ..., 2): one batched product per layer
+    bias = lambda b: b.reshape(b.shape[0], *([1] * (h.ndim - 2)), b.shape[-1])  # noqa: E731
     for w, b in friction[:-1]:
-        h = jax.nn.relu(jnp.einsum("...ki,kij->...kj", h, w) + b)
+        h = jax.nn.relu(jnp.matmul(h, w) + bias(b))
     w, b = friction[-1]
-    return (jnp.einsum("...ki,kij->...kj", h, w) + b)[..., 0]
+    return jnp.moveaxis((jnp.matmul(h, w) + bias(b))[..., 0], 0, -1)
 
 
 def gravity_both(params: GravityNet, x: jnp.ndarray, revolute: Sequence[bool]) -> tuple[jnp.ndarray, jnp.ndarray]:

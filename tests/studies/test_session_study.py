@@ -50,6 +50,8 @@ def test_the_session_study_chooses_on_held_out_sweeps_only(session, tmp_path):
     cfg = CFG._replace(dvrk_session=session, export=str(tmp_path / "models"), export_dvrk_json=True)
     a = real_arm.run(cfg, tmp_path / "out_a")
     assert list(a["rrmse"]) == ["session-test"]
+    assert set(a["rrmse_rest"]["session-test"]) == set(a["rrmse"]["session-test"])   # every row at rest too
+    assert set(a["selection"]["scores_rest"]) == set(a["selection"]["scores"])
     assert "session/select" in a["selection"]["rule"]
     assert a["selection"]["select_avg_rrmse"] == min(a["selection"]["scores"].values())
     ex = a["exported_dvrk_json"]
