@@ -99,3 +99,24 @@ def test_zero_output_layer_starts_at_the_mean_and_training_vmaps():
     res = train(jax.random.split(jax.random.PRNGKey(8), 2), hyper(lr=0.01), sys, None, sys)
     tc = np.asarray(res.train_curve)
     assert np.all(tc[:, 59] < 0.5 * tc[:, 0])
+
+
+def test_loss_gradient_matches_finite_differences():
+    """The training loss of the gravity net (its bind, eq. 19's select, the smooth L1 loss) in
+    float64: jax.grad against central differences along a random direction of all parameters."""
+    with jax.enable_x64(True):
+        p = gravity_init(jax.random.PRNGKey(10), REV, (6, 6), jnp.float64)
+        stats = Stats(jnp.zeros(5), jnp.ones(5), jnp.zeros(3), jnp.ones(3))
+        q = jax.random.uniform(jax.random.PRNGKey(11), (12, 3), jnp.float64, -1.0, 1.0)
+        u = (jax.random.uniform(jax.random.PRNGKey(12), (12, 3)) > 0.5).astype(jnp.float64)
+        y = jnp.sin(q) + 0.2 * (2 * u - 1)
+        both = ARCHITECTURES["gravity+friction"].bind(stats, q, REV)
+        loss = lambda prm: masked_loss("smooth_l1", select(u, *both(prm)), y, jnp.ones(12))  # noqa: E731
+        leaves, tree = jax.tree.flatten(p)
+        d = [jax.random.normal(jax.random.PRNGKey(20 + i), x.shape, jnp.float64) for i, x in enumerate(leaves)]
+        step = lambda t: jax.tree.unflatten(tree, [x + t * v for x, v in zip(leaves, d)])  # noqa: E731
+        g = jax.grad(loss)(p)
+        analytic = sum(float(jnp.sum(a * v)) for a, v in zip(jax.tree.leaves(g), d))
+        h = 1e-6
+        numeric = (float(loss(step(h))) - float(loss(step(-h)))) / (2 * h)
+        assert abs(analytic - numeric) < 1e-6 * max(1.0, abs(numeric))
