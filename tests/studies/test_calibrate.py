@@ -372,6 +372,8 @@ def test_quick_leave_out_run(tmp_path, data_dir):
     assert list(res["real"]) == ["MTML_41878"] and res["left_out"]["arm"] == "MTML_34863"
     assert 0.05 < res["real"]["MTML_41878"]["d_ratio"][1] < 0.15
     assert set(res["sim"]) == {"twin"} and set(res["sim"]["twin"]["replay"]) == {"PTM", "LfS", "PKD"}
+    rest = res["sim"]["twin"]["replay"]["PKD"]["at_rest"]       # tau_c at rest, the floor beside
+    assert set(rest) == {"rest", "tau_c", "gravity"} and 0 < res["sim"]["twin"]["rest_floor"]["avg_mean"] < 100
     c = res["comparison"]["MTML_34863"]
     assert c["role"] == "predicted" and "MTML_34863" in res["roles"]["predicted"]
     n400, n40 = c["splits"]["random/N400"], c["splits"]["random/N40"]

@@ -77,14 +77,19 @@ def rest_rows(pos, neg, pos_clean, neg_clean, sets: recorded_grid.SimSets, truth
     return {"rest": err(tc, tau, tau), "tau_c": err(tcc, truth[0], truth[0]), "gravity": err(tcc, truth[1], truth[0])}
 
 
+def rest_floor(arm: sim.SimArm, sets: recorded_grid.SimSets) -> dict:
+    """The arm's own noiseless tau_c scored at rest against the measured test torques: the
+    half-hysteresis and the per-visit scatter, which no estimate of tau_c removes but by chance."""
+    tc = true_rest(arm, sets.test_clean.q)[0][None]
+    return rest_rows(tc, tc, tc, tc, sets, (tc[0], tc[0]))["rest"]
+
+
 def replay(sets: recorded_grid.SimSets, limits, seeds: int = 10, max_epochs: int = 2000, T_p: int = 30000,
            chunk: int | None = None, learners=("LfS", "PKD"), arm: sim.SimArm | None = None) -> dict:
     """{"PTM": {"avg", "per_joint", "noiseless": {...}, "lsq"}, learner: {"avg_mean", "avg_std",
     "per_joint_mean", ..., "noiseless": {...}, "timing", "stop_epoch"}} on the measured test set
     (RRMSE %, the noiseless one under "noiseless"). Given the simulated ``arm``, every row also
-    has ``at_rest`` (:func:`rest_rows`) and the result ``rest_floor``: the arm's own noiseless
-    tau_c scored at rest against the measured test torques, what no estimate of tau_c goes below
-    but by chance."""
+    has ``at_rest`` (:func:`rest_rows`; its floor: :func:`rest_floor`)."""
     fits = cal.lsq_ptm(sets.train, sets.valid)
     x, info = cal.fit_on_valid(fits, np.asarray(sets.train.tau), np.asarray(sets.valid.tau))
     theta = cal.to_params(x, sets.train.q.shape[1])
@@ -99,8 +104,6 @@ def replay(sets: recorded_grid.SimSets, limits, seeds: int = 10, max_epochs: int
     if truth is not None:
         both = [np.asarray(x)[None] for x in (*ptm_both(theta, q_meas), *ptm_both(theta, q_clean))]
         out["PTM"]["at_rest"] = rest_rows(*both, sets, truth)
-        out["rest_floor"] = rest_rows(truth[0][None], truth[0][None], truth[0][None], truth[0][None], sets,
-                                      truth)["rest"]
     keys = jax.vmap(jax.random.PRNGKey)(np.arange(seeds))
     init_keys, ptm_keys = jax.vmap(lambda k: jax.random.split(k))(keys).transpose(1, 0, 2)
     ptm_sets = jax.vmap(lambda k: sample_ptm(k, theta, T_p, limits))(ptm_keys)
@@ -201,4 +204,5 @@ def compare(rp: dict | None, fig: dict, tolerance: float = TOLERANCE) -> dict:
     return out
 
 
-__all__ = ["METHODS", "TESTS", "TOLERANCE", "compare", "real_figures", "replay", "rest_rows", "study_rows", "true_rest"]
+__all__ = ["METHODS", "TESTS", "TOLERANCE", "compare", "real_figures", "replay", "rest_floor", "rest_rows", "study_rows",
+           "true_rest"]

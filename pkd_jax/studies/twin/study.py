@@ -202,6 +202,7 @@ def run_sim(named, idx, u, cfg: TwinConfig) -> dict:
     if cfg.replay:
         res["replay"] = rpl.replay(sets, named.arm.limits, cfg.seeds, cfg.max_epochs, cfg.T_p,
                                    learners=cfg.learners, arm=named.arm)
+        res["rest_floor"] = rpl.rest_floor(named.arm, sets)
     res.update(source=named.source, tau_std=list(named.noise.tau_std), static_factor=list(named.static_factor),
                wall_s=time.time() - t0)
     return res
@@ -358,8 +359,6 @@ def report(results: dict, out: Path) -> None:
     lines.append("replay (RRMSE % on the measured 400-sample test set; noiseless in brackets):")
     for arm, r in results["sim"].items():
         for m, v in r.get("replay", {}).items():
-            if m == "rest_floor":
-                continue
             avg, nl = (v["avg"], v["noiseless"]["avg"]) if m == "PTM" else (v["avg_mean"], v["noiseless"]["avg_mean"])
             pj = v["per_joint"] if m == "PTM" else v["per_joint_mean"]
             rows.append(["replay", arm, m, *np.round(pj, 3), round(avg, 3)])
@@ -369,8 +368,8 @@ def report(results: dict, out: Path) -> None:
                  "noiseless tau_c | against the gravity term alone")
     for arm, r in results["sim"].items():
         rp = r.get("replay", {})
-        if "rest_floor" in rp:
-            lines.append(f"  {arm:6} floor (the noiseless tau_c itself) {rp['rest_floor']['avg_mean']:5.1f}")
+        if "rest_floor" in r:
+            lines.append(f"  {arm:6} floor (the noiseless tau_c itself) {r['rest_floor']['avg_mean']:5.1f}")
         for m, v in rp.items():
             a = v.get("at_rest") if isinstance(v, dict) else None
             if a:
