@@ -21,14 +21,38 @@ from pkd_jax.core.jaxutil import cast_floats
 _MJX_IMPORT_NOISE = re.compile(r"^Failed to import (mujoco_)?warp: .*$")
 
 
+# The CPU option that turns XLA's fusion emitters off for the MJX programs; XLA releases that have
+# only the fusion emitters (jaxlib 0.12) no longer know it.
+FUSION_EMITTERS_OFF = {"xla_cpu_use_fusion_emitters": False}
+
+
+@functools.cache
+def compile_option_known(name: str, value) -> bool:
+    """Whether XLA on the default backend accepts the compile option ``name`` (set to ``value``):
+    compiles a one-operation program with it, once per process. False only on XLA's "No such compile
+    option" error; any other error (a wrong value's type, say) is raised."""
+    try:
+        jax.jit(lambda x: x + 1, compiler_options={name: value}).lower(jnp.zeros(1, jnp.float32)).compile()
+    except jax.errors.JaxRuntimeError as e:
+        if "No such compile option" in str(e):
+            return False
+        raise
+    return True
+
+
 def mjx_compiler_options() -> dict | None:
     """XLA options for a jitted program that runs MJX steps: on the CPU backend the fusion
-    emitters off. With them (jax 0.10) ``mjx.kinematics`` gets about 15x slower per level of the
-    body tree; without them the static ground truth (:mod:`pkd_jax.arms.sim`) is ~100-1000x and the
-    drift rollout (:mod:`pkd_jax.studies.drift.rollout`, vmapped) 36x faster on the MTM (docs/drift.md), with the same numbers.
+    emitters off (:data:`FUSION_EMITTERS_OFF`) where the running XLA still has that option
+    (:func:`compile_option_known`; jaxlib 0.10 has it, 0.12 has not). With the emitters (jax 0.10)
+    ``mjx.kinematics`` gets much slower per level of the body tree, the static ground truth
+    (:mod:`pkd_jax.arms.sim`) and the drift rollout (:mod:`pkd_jax.studies.drift.rollout`, vmapped)
+    with it (figures per JAX version in docs/performance.md), with the same numbers.
     Only for these programs: set process-wide (``XLA_FLAGS``) it slows the training programs'
-    compilation. None on other backends."""
-    return {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else None
+    compilation. None on other backends and where the option is unknown."""
+    if jax.default_backend() != "cpu":
+        return None
+    (name, value), = FUSION_EMITTERS_OFF.items()
+    return dict(FUSION_EMITTERS_OFF) if compile_option_known(name, value) else None
 
 
 @functools.cache
@@ -82,4 +106,5 @@ def static_load(mx, d, dof_adr: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     return d.qfrc_bias[dof_adr], -d.qfrc_passive[dof_adr]
 
 
-__all__ = ["model_digest", "mjx", "posed", "put", "static_load"]
+__all__ = ["FUSION_EMITTERS_OFF", "compile_option_known", "mjx_compiler_options", "model_digest", "mjx", "posed", "put",
+           "static_load"]

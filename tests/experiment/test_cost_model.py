@@ -1,5 +1,5 @@
 """The FLOP model of the training's matrix products (pkd_jax.experiment.cost_model): counts by
-hand for tiny nets, and XLA's own count of a gradient of a linear chain."""
+hand for tiny nets, and XLA's own count of the gradients of linear chains."""
 import jax
 import jax.numpy as jnp
 import pytest
@@ -22,9 +22,8 @@ def test_epoch_flops_by_hand():
     assert train_epoch_flops(35000) == 2 * 35000 * 2 * (3 * 2340 - 12 * 30) == 932_400_000
 
 
-def test_epoch_flops_match_xla_on_a_linear_chain():
-    rows, widths = 64, (4, 8, 3)
-
+def _xla_flops(rows, widths):
+    """XLA's FLOP count of the weight gradients of a linear chain's squared loss, or None."""
     def loss(ws, x, y):
         h = x
         for w in ws:
@@ -32,13 +31,27 @@ def test_epoch_flops_match_xla_on_a_linear_chain():
         return 0.5 * jnp.sum((h - y) ** 2)
 
     ws = [jnp.ones((a, b)) for a, b in zip(widths[:-1], widths[1:])]
-    cost = jax.jit(jax.grad(loss)).lower(ws, jnp.ones((rows, 4)), jnp.ones((rows, 3))).compile().cost_analysis()
+    x, y = jnp.ones((rows, widths[0])), jnp.ones((rows, widths[-1]))
+    cost = jax.jit(jax.grad(loss)).lower(ws, x, y).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
-    if not cost or "flops" not in cost:
+    return cost["flops"] if cost and "flops" in cost else None
+
+
+def test_epoch_flops_match_xla_on_linear_chains():
+    # XLA counts the products plus the loss's elementwise work on the rows x outputs. How many
+    # FLOPs an output element's share of that work is booked at is XLA's choice and changes
+    # between releases (1 on jaxlib 0.10, 3 on 0.12), so the test checks what does not: chains
+    # that differ only inside (the same rows and output width) differ in XLA's count by exactly
+    # the model's difference, and the rest is a small whole number of FLOPs per output element.
+    chains = [(64, (4, 8, 3)), (64, (4, 16, 3)), (64, (4, 8, 8, 3)), (128, (4, 8, 3))]
+    counts = [_xla_flops(r, w) for r, w in chains]
+    if None in counts:
         pytest.skip("this XLA backend gives no cost analysis")
-    model = train_epoch_flops(rows, widths, nets=1)
-    # XLA counts the products plus the loss's elementwise work on the rows x 3 outputs
-    assert model <= cost["flops"] <= model + 2 * rows * widths[-1]
+    rest = [c - train_epoch_flops(r, w, nets=1) for c, (r, w) in zip(counts, chains)]
+    assert rest[0] == rest[1] == rest[2]                     # the products: exactly the model
+    per_output = rest[0] / (64 * 3)
+    assert per_output == int(per_output) and 0 <= per_output <= 4
+    assert rest[3] == 2 * rest[0]                            # the rest scales with the rows
 
 
 def test_a_net_needs_two_positive_widths():
