@@ -22,7 +22,7 @@ _MJX_IMPORT_NOISE = re.compile(r"^Failed to import (mujoco_)?warp: .*$")
 
 
 # The CPU option that turns XLA's fusion emitters off for the MJX programs; XLA releases that have
-# only the fusion emitters (jaxlib 0.12) no longer know it.
+# only the fusion emitters (jaxlib 0.12) do not know it.
 FUSION_EMITTERS_OFF = {"xla_cpu_use_fusion_emitters": False}
 
 
