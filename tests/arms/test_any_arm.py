@@ -37,6 +37,7 @@ from pkd_jax.experiment.cli import run_cli
 from pkd_jax.experiment.config import config_from_args, study_parser
 from pkd_jax.studies import data_efficiency as study
 from pkd_jax.studies.data_efficiency import prepare_study
+from pkd_jax.studies.data_efficiency import study as entry_points
 from pkd_jax.studies.sim_arms import ArmChoice
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
 from pkd_jax.teacher.mlse4pol import identify, ptm_predict
@@ -166,7 +167,8 @@ def _handed_over(monkeypatch, args) -> dict:
     """What the script's main hands to run_study for ``args`` (run_study itself is run end to
     end by tests/studies/test_studies.py and the measured --quick runs of docs/any-arm.md)."""
     seen = {}
-    monkeypatch.setattr(study, "run_study", lambda arm, sc, out, **kw: seen.update(arm=arm, sc=sc, **kw))
+    # patched where run looks it up (the package re-exports it)
+    monkeypatch.setattr(entry_points, "run_study", lambda arm, sc, out, **kw: seen.update(arm=arm, sc=sc, **kw))
     load_sweep("data_efficiency").main(args)
     return seen
 
