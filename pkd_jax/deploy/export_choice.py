@@ -270,14 +270,20 @@ def _both64(x: np.ndarray, parts: tuple[np.ndarray, np.ndarray]) -> tuple[np.nda
     return tg + np.einsum("njk,jk->nj", v, tp), tg + np.einsum("njk,jk->nj", v, tn)
 
 
-def _scorer(s: Samples, who: str) -> Callable[[np.ndarray], np.ndarray]:
-    """x -> per-joint RRMSE sqrt(sum w err^2 / sum w tau^2) (float64, a fraction) on the rows of ``s``."""
+def _scored_rows(s: Samples, who: str) -> tuple:
+    """(u, tau, w, the RRMSE denominators sum w tau^2 per joint, the regressor parts) of the rows
+    of ``s`` that a score is computed on; ValueError for a joint with nothing to score."""
     q, u, tau, w = _rows(s.q, s.u, s.tau, s.mask, who)
     den = (w * tau ** 2).sum(axis=0)
     if not np.all(den > 0):
         j = int(np.argmin(den > 0))
         raise ValueError(f"{who}: joint {j + 1} has no weighted nonzero torque to score RRMSE on")
-    parts = _regressor_parts(q)
+    return u, tau, w, den, _regressor_parts(q)
+
+
+def _scorer(s: Samples, who: str) -> Callable[[np.ndarray], np.ndarray]:
+    """x -> per-joint RRMSE sqrt(sum w err^2 / sum w tau^2) (float64, a fraction) on the rows of ``s``."""
+    u, tau, w, den, parts = _scored_rows(s, who)
 
     def score(x: np.ndarray) -> np.ndarray:
         tp, tn = _both64(x, parts)
@@ -302,12 +308,7 @@ def _console_scorer(s: Samples, console: Console, export_limits, who: str) -> Ca
     """(x, is_tool) -> {mode: per-joint RRMSE (fraction)} of the console's output on the rows of
     ``s`` in each of :data:`pkd_jax.deploy.console.MODES`, the tool clamped by ``console``'s
     limits, any other json by ``export_limits`` ((lower, upper); None: the same)."""
-    q, u, tau, w = _rows(s.q, s.u, s.tau, s.mask, who)
-    den = (w * tau ** 2).sum(axis=0)
-    if not np.all(den > 0):
-        j = int(np.argmin(den > 0))
-        raise ValueError(f"{who}: joint {j + 1} has no weighted nonzero torque to score RRMSE on")
-    parts = _regressor_parts(q)
+    u, tau, w, den, parts = _scored_rows(s, who)
     other = console if export_limits is None else console._replace(
         lower=np.asarray(export_limits[0], np.float64), upper=np.asarray(export_limits[1], np.float64))
 
