@@ -33,11 +33,11 @@ from pkd_jax.core.types import JointLimits, Samples
 from pkd_jax.experiment.digests import array_digest, json_digest, splits_digest
 from pkd_jax.experiment.pose_planning import candidate_pool, space_filling
 from pkd_jax.experiment.progress import progress
+from pkd_jax.experiment.real_source import prepare_arm
 from pkd_jax.recordings.dfnn4gcc import ArmData, load_arm_dir
-from pkd_jax.recordings.quality import check_arm, exclude
-from pkd_jax.recordings.splits import pick_splits, training_split, validation_roles
+from pkd_jax.recordings.splits import training_split, validation_roles
 from pkd_jax.studies.sim_arms import arm_inputs
-from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid
+from pkd_jax.teacher.mlse4pol import identify_on_valid
 
 
 class Rows(NamedTuple):
@@ -190,27 +190,16 @@ Source = PoolSource | SimSource
 def real_source(arm: ArmData | str | Path, keep_outliers: bool = False) -> PoolSource:
     """A real arm's folder as a pool: its ``uniform/N4`` rows (implausible rows flagged by
     :func:`pkd_jax.recordings.quality.check_arm` are no candidates unless ``keep_outliers``),
-    the even rows of its validation split for early stopping, its test splits untouched."""
+    the even rows of its validation split for early stopping, its test splits untouched (and,
+    where flagged, also without the flagged rows); :func:`pkd_jax.experiment.real_source.prepare_arm`."""
     if not isinstance(arm, ArmData):
         arm = load_arm_dir(arm)
-    train_name = training_split(arm.splits)
-    valid_name, test_names = pick_splits(arm.splits)
-    quality = check_arm(arm)
-    progress(quality.summary_line())
-    grid, valid_all = arm.splits[train_name], arm.splits[valid_name]
-    if not keep_outliers:
-        grid, valid_all = exclude(grid, quality.flags, train_name), exclude(valid_all, quality.flags, valid_name)
-    valid, _ = validation_roles(valid_all)
-    tests = {k.split("/")[-1]: arm.splits[k] for k in test_names}
-    n = int(grid.q.shape[-1])
+    n = int(arm.splits[training_split(arm.splits)].q.shape[-1])
     if n != 6:
         raise ValueError(f"{arm.name}: the pose-efficiency study runs the MTM's teacher; the recordings have {n} joints")
-    if arm.gc_json is not None:
-        theta, info = from_dvrk_json(arm.gc_json), {"source": arm.gc_json.name}
-    else:
-        theta, info = identify_on_valid(grid, valid)
-        info["source"] = (f"least squares on the full {train_name}, order and ridge chosen on the even rows of "
-                          f"{valid_name} (no dVRK json)")
+    src = prepare_arm(arm, keep_outliers=keep_outliers)
+    grid, valid, tests, theta, info = src.train, src.valid, src.tests, src.theta, src.ptm_info
+    train_name, valid_name = src.train_name, src.valid_name
     inputs = {"data": splits_digest(arm.split_files)} if arm.split_files else {
         "data": array_digest(*(np.asarray(x) for s in arm.splits.values() for x in s))}
     progress(f"{arm.name}: pool {train_name} ({len(usable(grid))} rows), early stopping {len(usable(valid))} rows "

@@ -15,6 +15,7 @@ from pkd_jax.arms.mjcf import load_mjcf_arm
 from pkd_jax.core.files import read_json
 from pkd_jax.core.types import Samples
 from pkd_jax.experiment.progress import progress
+from pkd_jax.experiment.real_source import entries, prepare_arm, test_splits
 from pkd_jax.experiment.store import (
     array_digest,
     file_digest,
@@ -30,12 +31,12 @@ from pkd_jax.recordings.dvrk_session import (
     session_splits,
 )
 from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
-from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, training_split, validation_roles
+from pkd_jax.recordings.splits import SELECTION_RULE, pick_splits, training_split
 from pkd_jax.recordings.table import read_recordings
 from pkd_jax.studies.real_arm.config import RealConfig
 from pkd_jax.teacher.dvrk_tool_fit import json_vector, reproduction_report
 from pkd_jax.teacher.mjcf_basis import mjcf_potential_basis
-from pkd_jax.teacher.mlse4pol import from_dvrk_json, identify_on_valid, psi_mtm, sample_ptm
+from pkd_jax.teacher.mlse4pol import from_dvrk_json, psi_mtm, sample_ptm
 
 
 class RealStudy(NamedTuple):
@@ -64,7 +65,7 @@ def prepare(arm: ArmData, rc: RealConfig, psi=None) -> RealStudy:
     potential basis (default the MTM's, for a 6-joint arm; another arm needs its own, e.g.
     :func:`pkd_jax.teacher.mjcf_basis.mjcf_potential_basis` of its MJCF)."""
     train_name = training_split(arm.splits)
-    valid_name, test_names = pick_splits(arm.splits)
+    valid_name, _ = pick_splits(arm.splits)
     n = int(arm.splits[train_name].q.shape[-1])
     if psi is None and n != 6:
         raise ValueError(f"{arm.name} has {n} joints: the MTM's teacher basis needs 6; give the arm's MJCF (--mjcf)")
@@ -72,27 +73,12 @@ def prepare(arm: ArmData, rc: RealConfig, psi=None) -> RealStudy:
     psi = psi_mtm if psi is None else psi
     if arm.gc_json is not None and n != 6:
         raise ValueError(f"{arm.name}: a dVRK gc json describes a 6-joint MTM, the recordings have {n} joints")
-    quality = check_arm(arm)
-    progress(quality.summary_line())
-    train, valid_all = arm.splits[train_name], arm.splits[valid_name]
-    if not rc.keep_outliers:   # implausible rows leave training and validation (mask 0), reported
-        train = exclude(train, quality.flags, train_name)
-        valid_all = exclude(valid_all, quality.flags, valid_name)
-    valid, select = validation_roles(valid_all)
-    tests = {k.split("/")[-1]: arm.splits[k] for k in test_names}
-    for k in test_names:   # test splits are never edited: with flagged rows, also scored without them
-        if quality.flagged(k).any():
-            tests[k.split("/")[-1] + "-unflagged"] = exclude(arm.splits[k], quality.flags, k)
-    n_of = lambda x: int(np.asarray(x.mask).sum())  # noqa: E731
-    progress(f"{arm.name}: train {train_name} ({n_of(train)}), {valid_name}: early stopping {n_of(valid)} + "
-             f"selection {n_of(select)}, tests {', '.join(f'{k} ({v.q.shape[0]})' for k, v in tests.items())}; "
+    src = prepare_arm(arm, keep_outliers=rc.keep_outliers, psi=psi)
+    train, valid, select, tests, quality = src.train, src.valid, src.select, src.tests, src.quality
+    theta, ptm_info = src.theta, src.ptm_info
+    progress(f"{arm.name}: train {train_name} ({entries(train)}), {valid_name}: early stopping {entries(valid)} + "
+             f"selection {entries(select)}, tests {', '.join(f'{k} ({v.q.shape[0]})' for k, v in tests.items())}; "
              f"limits {arm.limits_source}")
-    if arm.gc_json is not None:
-        theta, ptm_info = from_dvrk_json(arm.gc_json), {"source": arm.gc_json.name}
-    else:
-        theta, ptm_info = identify_on_valid(train, valid, psi)
-        ptm_info["source"] = f"least squares on {train_name}, order and ridge chosen on the even rows of {valid_name}"
-    progress(f"PTM: {ptm_info}")
     keys = jax.vmap(jax.random.PRNGKey)(np.arange(rc.seeds))
     init_keys, ptm_keys = jax.vmap(lambda k: jax.random.split(k))(keys).transpose(1, 0, 2)
     ptm_sets = jax.vmap(lambda k: sample_ptm(k, theta, rc.T_p, arm.limits, psi))(ptm_keys)
@@ -142,10 +128,7 @@ def prepare_session(session: DvrkSession, arm: ArmData | None, rc: RealConfig) -
         select = arm.splits[valid_name] if rc.keep_outliers else exclude(arm.splits[valid_name], quality.flags, valid_name)
         train = Samples(*(np.concatenate([np.asarray(a), np.asarray(b)])
                           for a, b in zip(train, parts["session/select"])))
-        tests = {k.split("/")[-1]: arm.splits[k] for k in test_names}
-        for k in test_names:
-            if quality.flagged(k).any():
-                tests[k.split("/")[-1] + "-unflagged"] = exclude(arm.splits[k], quality.flags, k)
+        tests = test_splits(arm, quality, test_names)
         split_files = {k: v for k, v in (arm.split_files or {}).items() if k in test_names + [valid_name]}
     else:
         quality = QualityReport(session.name, {}, {}, (), ("no arm folder: tested on the session's held-out sweeps",))
