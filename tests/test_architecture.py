@@ -168,12 +168,12 @@ def test_every_path_the_architecture_page_names_exists():
 STUDY_SHARED = {"pkd_jax.studies.sim_arms"}
 """Modules of studies/ that are no study: the shared choice of a simulated arm."""
 KNOWN_STUDY_IMPORTS = {("pkd_jax.studies.dirty_data", "pkd_jax.studies.real_arm"):
-                       "the dirty-data study runs the real-arm study (run_arm) on every dirtied copy of an arm"}
+                       "the dirty-data study runs the real-arm study (run_on) on every dirtied copy of an arm"}
 """Imports of one study by another that the contract does not allow yet, each with its reason;
 the test fails once one is gone, so that the entry goes with it."""
-KNOWN_UNVALIDATED = {("pkd_jax.studies.real_arm.study", "run_arm"): "run_arm takes the RealConfig of run as it is"}
+KNOWN_UNVALIDATED = {("pkd_jax.studies.real_arm.study", "run_on"): "run_on takes the RealConfig of run as it is"}
 """Entry points that do not validate their Config yet (each with its reason)."""
-ENTRY_POINTS = ("run", "run_study", "run_arm", "run_source")
+ENTRY_POINTS = ("run", "run_on")
 
 
 def _study_of(mod: str) -> str | None:
@@ -291,3 +291,17 @@ def test_every_entry_point_validates_its_config_and_honours_recompute_or_takes_n
     assert not unvalidated, f"entry points that do not validate their Config: {unvalidated}"
     assert not ignored, f"entry points that take recompute and ignore it: {ignored}"
     assert seen == set(KNOWN_UNVALIDATED), f"known exceptions no longer there: {set(KNOWN_UNVALIDATED) - seen}"
+
+
+def test_a_studys_second_entry_point_has_one_name():
+    """Besides ``run(cfg, out)`` a study's public entry point for data in hand is ``run_on``: no
+    other function of ``studies/`` named ``run_<something>`` writes a study's folder (takes ``out``)."""
+    others = []
+    for mod, path in _modules().items():
+        if not mod.startswith("pkd_jax.studies."):
+            continue
+        for fn in ast.parse(path.read_text()).body:
+            if (isinstance(fn, ast.FunctionDef) and fn.name.startswith("run_") and fn.name != "run_on"
+                    and "out" in [a.arg for a in fn.args.args + fn.args.kwonlyargs]):
+                others.append(f"{mod}.{fn.name}")
+    assert not others, f"second entry points not named run_on: {others}"

@@ -98,7 +98,7 @@ def runs(arm_dir: Path, out: Path) -> dict:
 
 def run(cfg: DirtyConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
     """The study of a Config (validated here): every run of :func:`runs` (the real-arm study,
-    :func:`pkd_jax.studies.real_arm.run_arm`, into ``out/<run>``), then the summary
+    :func:`pkd_jax.studies.real_arm.run_on`, into ``out/<run>``), then the summary
     (results.json, results.csv, table.txt). ``run(DirtyConfig.quick(arm_dir=...), "results/dirty_quick")``.
     Returns the results dict."""
     cfg = cfg.validate()
@@ -112,7 +112,7 @@ def run(cfg: DirtyConfig, out: str | Path, *, recompute: bool = False, argv=None
         progress(f"== {name}: {arm}")
         rc = real_arm.RealConfig(seeds=cfg.seeds, T_p=cfg.T_p, max_epochs=cfg.max_epochs, ablation=False,
                                  keep_outliers=keep)
-        r = real_arm.run_arm(arm, rc, out / name.replace(", ", "_"), argv=argv, recompute=recompute)
+        r = real_arm.run_on(arm, rc, out / name.replace(", ", "_"), argv=argv, recompute=recompute)
         table[name] = {"rrmse": {k: {m: row["avg_mean"] for m, row in rows.items()} for k, rows in r["rrmse"].items()},
                        "selected": r["selection"]["chosen"],
                        "flagged_train_rows": r["data_quality"]["splits"]["uniform/N4"]["flagged_rows"],

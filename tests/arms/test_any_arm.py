@@ -164,11 +164,11 @@ TINY = ["--seeds", "1", "--sizes", "5", "--pool", "5", "--valid-min", "5", "--ma
 
 
 def _handed_over(monkeypatch, args) -> dict:
-    """What the script's main hands to run_study for ``args`` (run_study itself is run end to
+    """What the script's main hands to run_on for ``args`` (run_on itself is run end to
     end by tests/studies/test_studies.py and the measured --quick runs of docs/any-arm.md)."""
     seen = {}
     # patched where run looks it up (the package re-exports it)
-    monkeypatch.setattr(entry_points, "run_study", lambda arm, sc, out, **kw: seen.update(arm=arm, sc=sc, **kw))
+    monkeypatch.setattr(entry_points, "run_on", lambda arm, sc, out, **kw: seen.update(arm=arm, sc=sc, **kw))
     load_sweep("data_efficiency").main(args)
     return seen
 
@@ -193,7 +193,7 @@ def test_mjcf_study_on_pure_gravity(files, tmp_path, monkeypatch):
 
 def test_mjcf_generated_options_reach_the_study(files, tmp_path, monkeypatch):
     """The default --disturbance generated with ratios and limits from the command line: the
-    arm, basis, noise and the results' ``arm`` record handed to run_study."""
+    arm, basis, noise and the results' ``arm`` record handed to run_on."""
     seen = _handed_over(monkeypatch, ["--mjcf", str(files["mtm"]), "--out", str(tmp_path), "--spring-ratio", "0.2",
                                       "--limits", *["-30"] * 6, *["30"] * 6, *TINY])
     arm, info = seen["arm"], seen["results_extra"]["arm"]

@@ -93,13 +93,13 @@ def test_run_hands_the_real_arm_study_every_copy(tmp_path, monkeypatch):
     arm = write_arm(tmp_path / "data", per_joint=4, sizes=(40,))      # the 8192-row grid of the recipe
     calls = []
 
-    def run_arm(a, rc, out, argv=None, recompute=False):
+    def run_on(a, rc, out, argv=None, recompute=False):
         calls.append((a, rc, out, argv, recompute))
         return {"rrmse": {"N40": {"PKD": {"avg_mean": 10.0 + len(calls)}}}, "selection": {"chosen": "PKD"},
                 "data_quality": {"splits": {"uniform/N4": {"flagged_rows": 2 * len(calls)}},
                                  "excluded_from_training": not rc.keep_outliers}}
 
-    monkeypatch.setattr(realstudy, "run_arm", run_arm)
+    monkeypatch.setattr(realstudy, "run_on", run_on)
     out = tmp_path / "out"
     r = dirty_data.run(DirtyConfig.quick(arm_dir=arm), out, recompute=True, argv=["a"])
     names = ["clean", "spike", "spike, kept", "stuck", "stuck, kept", "both", "both, kept"]

@@ -424,7 +424,7 @@ def test_the_command_line_builds_the_config_of_python(tmp_path, sweep, monkeypat
 
 def test_run_resolves_the_arms_and_gathers_their_targets(tmp_path, monkeypatch):
     """run() over the arms: by default the twin (its grid in the pattern of the first arm with a
-    gc json) and every arm with a gc json; each source to run_source with the Config and its
+    gc json) and every arm with a gc json; each source to run_on with the Config and its
     reference; summary.json of the targets. An arm without a folder, or a reference of an arm
     not studied, is refused before anything runs."""
     data = tmp_path / "data"
@@ -443,11 +443,11 @@ def test_run_resolves_the_arms_and_gathers_their_targets(tmp_path, monkeypatch):
     monkeypatch.setattr(pe_study, "real_source", lambda d: Src(("real", d)))
     monkeypatch.setattr(pe_study, "reference_from_results", lambda path, name: {"from": path, "arm": name})
 
-    def run_source(src, pc, out, argv=None, recompute=False, reference=None):
+    def run_on(src, pc, out, argv=None, recompute=False, reference=None):
         calls.append((src, pc, out, argv, recompute, reference))
         return {"targets": {"t": src[0]}, "wall_s": 1.0, "config": {"device": "cpu"}}
 
-    monkeypatch.setattr(pe_study, "run_source", run_source)
+    monkeypatch.setattr(pe_study, "run_on", run_on)
     cfg = pe.PoseConfig.quick(data_dir=data, seed=4, candidates=77, real_results=(f"MTML_1={ref}",))
     summary = pe.run(cfg, tmp_path / "out", recompute=True, argv=["x"])
     v = cfg.validate()
@@ -485,7 +485,7 @@ def test_a_cells_stored_configuration_holds_no_source_field(source):
 
 @pytest.mark.slow
 def test_run_source_resumes_the_cells_and_reports(source, study, monkeypatch):
-    """run_source on a finished study's folder trains nothing and writes the report, its hours
+    """run_on on a finished study's folder trains nothing and writes the report, its hours
     axis at the Config's seconds per row."""
     out, _, done, _, _, _ = study
 
@@ -493,7 +493,7 @@ def test_run_source_resumes_the_cells_and_reports(source, study, monkeypatch):
         raise AssertionError("a finished cell was trained again")
 
     monkeypatch.setattr(training, "train_cell", no_training)
-    r = pe.run_source(source, PC._replace(seconds_per_row=3600.0, arms=("SYN_1",)), out)
+    r = pe.run_on(source, PC._replace(seconds_per_row=3600.0, arms=("SYN_1",)), out)
     assert r["config"]["seconds_per_row"] == 3600.0 and set(r["cells"]) == set(done)
     assert json.loads((out / "results.json").read_text())["targets"] == json.loads(json.dumps(r["targets"]))
     csv = (out / "results.csv").read_text().splitlines()

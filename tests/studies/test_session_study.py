@@ -77,7 +77,7 @@ def test_the_session_study_chooses_on_held_out_sweeps_only(session, tmp_path):
     rep = a["tool_reproduction"]          # the tool's fit replayed on the sweeps (not those the json came from)
     assert rep["layout"] == "matlab" and rep["n_params"] == 70 and set(rep["test"]) == {"session-test"}
     scramble_test_sweeps(session)
-    b = real_arm.run_arm(None, CFG, tmp_path / "out_b", session=session)   # the session in hand, no Config source
+    b = real_arm.run_on(None, CFG, tmp_path / "out_b", session=session)   # the session in hand, no Config source
     assert a["selection"] == b["selection"]                                 # the choice never saw the test sweeps
     assert a["rrmse"]["session-test"]["PTM"] != b["rrmse"]["session-test"]["PTM"]   # the scramble reached them
 

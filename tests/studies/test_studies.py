@@ -195,7 +195,7 @@ REAL_BAD = [
 
 def test_real_config_rejects_impossible_settings(capsys, sweep, tmp_path):
     """RealConfig.validate makes every check of the command line (a Python caller gets them
-    too); run_arm checks the settings of its Config before reading the data; the script and
+    too); run_on checks the settings of its Config before reading the data; the script and
     its former name report the same message as one line, exit 2."""
     from pkd_jax.experiment.cli import run_cli
     from pkd_jax.studies import real_arm
@@ -204,7 +204,7 @@ def test_real_config_rejects_impossible_settings(capsys, sweep, tmp_path):
             real_arm.RealConfig(**{"arm_dir": "ARM", **kw}).validate()
         assert str(e.value).startswith(msg), (msg, str(e.value))
     with pytest.raises(ValueError, match="--draws must be >= 100, got 99"):
-        real_arm.run_arm(tmp_path / "no_arm", real_arm.RealConfig(draws=99), tmp_path / "out")
+        real_arm.run_on(tmp_path / "no_arm", real_arm.RealConfig(draws=99), tmp_path / "out")
     with pytest.raises(ValueError, match="give --arm-dir, --recordings or --dvrk-session"):
         real_arm.run(real_arm.RealConfig.quick(), tmp_path / "out")
     for script, args, needle in [("real_arm", ["--arm-dir", "A", "--recordings", "r.csv"], "--arm-dir and --recordings exclude"),
@@ -262,14 +262,14 @@ def test_the_real_arm_command_line_builds_the_python_config(sweep, monkeypatch):
 
 @pytest.mark.slow
 def test_run_of_a_config_gives_the_rows_of_run_arm(tmp_path):
-    """run(RealConfig(arm_dir=...)) and run_arm(the folder, the same settings) give the same
+    """run(RealConfig(arm_dir=...)) and run_on(the folder, the same settings) give the same
     results.json rows (a synthetic arm, one seed, a few epochs of LfS)."""
     from pkd_jax.studies import real_arm
     from synthetic_arm import write_arm
     arm_dir = write_arm(tmp_path / "data")
     rc = real_arm.RealConfig(seeds=1, T_p=100, max_epochs=3, ablation=False, learners=("LfS",), draws=100)
     real_arm.run(rc._replace(arm_dir=arm_dir), tmp_path / "a")
-    real_arm.run_arm(arm_dir, rc, tmp_path / "b")
+    real_arm.run_on(arm_dir, rc, tmp_path / "b")
     a, b = (json.loads((tmp_path / k / "results.json").read_text()) for k in "ab")
     assert a["rrmse"] == b["rrmse"] and a["selection"] == b["selection"] and a["intervals"] == b["intervals"]
     assert set(a["rrmse"]["N40"]) == {"PTM", "LfS", "selected"}
@@ -352,13 +352,13 @@ def test_a_changed_data_file_recomputes_the_cells_and_says_why(tmp_path, capsys)
     rc = real_arm.RealConfig(seeds=1, T_p=100, max_epochs=3, ablation=False, learners=("LfS",), draws=100)
     first = real_arm.run(rc._replace(arm_dir=arm_dir), tmp_path / "out")
     capsys.readouterr()
-    again = real_arm.run_arm(arm_dir, rc, tmp_path / "out")   # the cells of run(cfg) are run_arm's
+    again = real_arm.run_on(arm_dir, rc, tmp_path / "out")   # the cells of run(cfg) are run_on's
     assert "finished earlier" in capsys.readouterr().out
     assert not again["cell_commits"]["mixed"] and again["rrmse"] == first["rrmse"]
     import scipy.io as sio
     d = sio.loadmat(str(arm_dir / TRAIN))
     sio.savemat(str(arm_dir / TRAIN), {"input_mat": d["input_mat"], "output_mat": d["output_mat"] * 1.01})
-    third = real_arm.run_arm(arm_dir, rc, tmp_path / "out")
+    third = real_arm.run_on(arm_dir, rc, tmp_path / "out")
     out = capsys.readouterr().out
     assert "inputs changed: data" in out and "finished earlier" not in out
     assert third["rrmse"]["N40"]["LfS"] != again["rrmse"]["N40"]["LfS"]

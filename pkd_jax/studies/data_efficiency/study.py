@@ -1,4 +1,4 @@
-"""The simulated data-efficiency study's entry points: ``run`` (a Config) and ``run_study`` (any
+"""The simulated data-efficiency study's entry points: ``run`` (a Config) and ``run_on`` (any
 simulated arm), prepare -> cells -> assemble -> report."""
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from pkd_jax.studies.sim_arms import arm_inputs, setup
 from pkd_jax.teacher.mlse4pol import psi_mtm
 
 
-def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm, label: str = "simulated MTM",
+def run_on(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm, label: str = "simulated MTM",
               config_extra: dict | None = None, results_extra: dict | None = None, prof: Profile = SIM,
               recompute: bool = False, argv=None) -> dict:
     """The simulated data-efficiency study on ``arm`` (all joints revolute), resumable:
@@ -49,10 +49,10 @@ def run_study(arm: sim.SimArm, sc: StudyConfig, out: str | Path, *, psi=psi_mtm,
 
 def run(cfg: StudyConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
     """The study of a Config (validated here): its arm (:func:`pkd_jax.studies.sim_arms.setup`,
-    the arm's noise levels unless ``cfg.noise`` says otherwise), then :func:`run_study`.
+    the arm's noise levels unless ``cfg.noise`` says otherwise), then :func:`run_on`.
     ``run(StudyConfig.quick(), "results/sim_quick")``. Returns the results dict."""
     cfg = cfg.validate()
     su = setup(cfg.arm._replace(seed=cfg.seed))
     sc = cfg._replace(noise=su.noise if cfg.noise is True else cfg.noise)
-    return run_study(su.arm, sc, out, psi=su.psi, label=su.label, config_extra=su.config_extra or None,
+    return run_on(su.arm, sc, out, psi=su.psi, label=su.label, config_extra=su.config_extra or None,
                      results_extra=su.results_extra or None, recompute=recompute, argv=argv)

@@ -14,12 +14,12 @@ same B rows. The package, one idea a module:
 - :mod:`.planning`: a planning round of the ``planned`` policy;
 - :mod:`.cells`: every cell of a study, resumable (:func:`pkd_jax.experiment.store.run_cells`);
 - :mod:`.report`: intervals, targets, figures and report files;
-- :mod:`.study`: :func:`run_source` (one source) and :func:`run` (a Config's arms).
+- :mod:`.study`: :func:`run_on` (one source) and :func:`run` (a Config's arms).
 
     from pkd_jax.studies import pose_efficiency as pe
     summary = pe.run(pe.PoseConfig(arms=("twin", "MTML_34863")), "results/pose_efficiency")   # every arm
     src = pe.real_source("../shared/data/dfnn4gcc/MTML_34863")                                 # one source
-    results = pe.run_source(src, pe.PoseConfig(), "results/pose_efficiency/MTML_34863")
+    results = pe.run_on(src, pe.PoseConfig(), "results/pose_efficiency/MTML_34863")
 """
 from pkd_jax.studies.pose_efficiency.cells import CellBook, cells, planned_chain
 from pkd_jax.studies.pose_efficiency.config import (
@@ -52,7 +52,7 @@ from pkd_jax.studies.pose_efficiency.sources import (
     twin_source,
     walk_pattern,
 )
-from pkd_jax.studies.pose_efficiency.study import run, run_source, study_arms
+from pkd_jax.studies.pose_efficiency.study import run, run_on, study_arms
 from pkd_jax.studies.pose_efficiency.training import (
     Prepared,
     bootstrap_members,
@@ -66,5 +66,5 @@ __all__ = ["BUDGETS", "CellBook", "DATA_DIR", "PAIRS", "POLICIES", "PoolSource",
            "SECONDS_PER_ROW", "SimSource", "Source", "TEACHERS", "assemble", "bootstrap_members", "cell_teacher",
            "cells", "distinct_rows", "first", "grid_order_rows", "plan_round", "planned_chain", "planned_rows",
            "plot_budgets", "prepare", "random_rows", "real_references", "real_source", "reference_from_results",
-           "replicates_of", "report", "round_seeds", "run", "run_source", "spacefill_rows", "study_arms", "targets",
+           "replicates_of", "report", "round_seeds", "run", "run_on", "spacefill_rows", "study_arms", "targets",
            "teacher_samples", "train_cell", "twin_source", "walk_pattern"]

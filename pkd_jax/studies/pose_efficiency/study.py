@@ -1,4 +1,4 @@
-"""The pose-efficiency study on one source (:func:`run_source`: cells -> intervals -> report and
+"""The pose-efficiency study on one source (:func:`run_on`: cells -> intervals -> report and
 the planned rows) and over a Config's arms (:func:`run`)."""
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def _cell_summary(c: dict) -> dict:
     return {f: c[f] for f in keep if f in c}
 
 
-def run_source(src: Source, pc: PoseConfig, out: str | Path, argv=None, recompute: bool = False,
+def run_on(src: Source, pc: PoseConfig, out: str | Path, argv=None, recompute: bool = False,
                reference: dict | None = None) -> dict:
     """The whole study on one source (``pc`` validated here; its source fields other than
     ``seconds_per_row`` are not used): cells (resumable, ``out/cells``) -> intervals -> report,
@@ -89,7 +89,7 @@ def _json_arms(data: Path) -> list:
 def run(cfg: PoseConfig, out: str | Path, *, recompute: bool = False, argv=None) -> dict:
     """The study of a Config (validated here) over its arms (:func:`study_arms`): the twin
     (:func:`twin_source`, its grid in the recording pattern of the first arm with a gc json under
-    ``data_dir``) and the real arms (:func:`real_source`), each :func:`run_source` into
+    ``data_dir``) and the real arms (:func:`real_source`), each :func:`run_on` into
     ``out/<arm>``; ``out/summary.json`` gathers their targets. ``run(PoseConfig.quick(arms=("twin",)),
     "results/pose_quick")``. Returns the summary {arm: {"targets", "wall_s", "device"}}."""
     cfg = cfg.validate()
@@ -103,11 +103,11 @@ def run(cfg: PoseConfig, out: str | Path, *, recompute: bool = False, argv=None)
         else:
             src = real_source(data / arm)
         ref = reference_from_results(refs[arm], src.name) if arm in refs else None
-        r = run_source(src, cfg, out / arm, argv=argv, recompute=recompute, reference=ref)
+        r = run_on(src, cfg, out / arm, argv=argv, recompute=recompute, reference=ref)
         summary[arm] = {"targets": r["targets"], "wall_s": r["wall_s"], "device": r["config"]["device"]}
     atomic_write_json(out / "summary.json", summary)
     progress(f"summary: {out / 'summary.json'}")
     return summary
 
 
-__all__ = ["run", "run_source", "study_arms"]
+__all__ = ["run", "run_on", "study_arms"]

@@ -12,7 +12,7 @@ Rows whose design saw test numbers are reported, marked, and are no ``selected``
 
     from pkd_jax.studies import real_arm
     results = real_arm.run(real_arm.RealConfig(arm_dir="../shared/data/dfnn4gcc/MTML_34863"), "results/real/MTML_34863")
-    results = real_arm.run_arm(arm_data, real_arm.RealConfig.quick(), "results/real_quick")   # an ArmData in hand
+    results = real_arm.run_on(arm_data, real_arm.RealConfig.quick(), "results/real_quick")   # an ArmData in hand
 
 One idea a module: ``config`` (the Config), ``sources`` (the data prepared), ``cells`` (the
 vmapped calls and their rows), ``rest`` (the rows at rest), ``bands`` (the uncertainty band),
@@ -67,14 +67,14 @@ from pkd_jax.studies.real_arm.sources import (
     session_inputs,
     tool_reproduction,
 )
-from pkd_jax.studies.real_arm.study import run, run_arm
+from pkd_jax.studies.real_arm.study import run, run_on
 
 __all__ = [
     "ABLATION", "assemble", "at_rest", "BAND_ROW", "both_directions", "Cell", "COMBINED", "COMBINED_CONFIRMED",
     "COMBINED_REASON", "console_limits", "console_scores", "CONSOLE_TRAVEL_POSES", "controller_settings",
     "export_dvrk", "export_selected", "fit_stats_template", "load_members", "member_predictions", "outside_box",
     "prepare", "prepare_session", "RealConfig", "RealStudy", "recordings_arm", "report", "rest_intervals",
-    "rest_predictions", "rest_table", "row_intervals", "row_predictions", "row_source", "rows_of", "run", "run_arm",
+    "rest_predictions", "rest_table", "row_intervals", "row_predictions", "row_source", "rows_of", "run", "run_on",
     "runs_of", "save_members", "SELECT", "session_inputs", "SESSION_RULE", "SOURCE_FIELDS", "study_cells",
     "test_informed_rows", "tool_reproduction", "train_cell", "uncertainty", "UNCERTAINTY_ROW", "VALID",
 ]

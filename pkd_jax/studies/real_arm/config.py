@@ -97,7 +97,7 @@ class RealConfig(NamedTuple):
 
     def checked_settings(self) -> "RealConfig":
         """The checked settings whatever the source (``chunk`` 0 -> None, ``group`` parsed;
-        :func:`run_arm` takes its data apart from the Config); ValueError naming the option."""
+        :func:`run_on` takes its data apart from the Config); ValueError naming the option."""
         check_positive(self, "seeds", "T_p", "max_epochs")
         require(self.draws >= 100, f"--draws must be >= 100, got {self.draws}")
         c = check_run_fields(self)

@@ -31,17 +31,17 @@ def run(cfg: RealConfig, out: str | Path, *, recompute: bool = False, argv=None)
     """The study of a Config (validated here) on the data it names: its arm folder
     (``arm_dir``), recordings of any arm (``recordings``, :func:`recordings_arm` with ``mjcf``
     and ``limits_json``) or a dVRK tool session (``dvrk_session``, with ``arm_dir`` as the
-    tests), then :func:`run_arm`. ``argv``: the command line, for the provenance only.
+    tests), then :func:`run_on`. ``argv``: the command line, for the provenance only.
     ``run(RealConfig.quick(arm_dir="../shared/data/dfnn4gcc/MTML_34863"), "results/real_quick")``.
     Returns the results dict (also ``out/results.json``)."""
     cfg = cfg.validate()
     if cfg.recordings is not None:
         arm, psi, record = recordings_arm(cfg.recordings, cfg.mjcf, cfg.limits_json)
-        return run_arm(arm, cfg, out, argv, recompute=recompute, psi=psi, arm_record=record)
-    return run_arm(cfg.arm_dir, cfg, out, argv, recompute=recompute, session=cfg.dvrk_session)
+        return run_on(arm, cfg, out, argv, recompute=recompute, psi=psi, arm_record=record)
+    return run_on(cfg.arm_dir, cfg, out, argv, recompute=recompute, session=cfg.dvrk_session)
 
 
-def run_arm(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, argv=None, recompute: bool = False,
+def run_on(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, argv=None, recompute: bool = False,
             psi=None, arm_record: dict | None = None, session: DvrkSession | str | Path | None = None) -> dict:
     """The whole study on one arm (an :class:`ArmData` or its ``<ARM>_<SN>`` folder; the
     source fields of ``rc`` are not read): prepare -> cells (resumable, ``out/cells``; a cell of
@@ -62,7 +62,7 @@ def run_arm(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, a
         st = prepare_session(session, arm, rc)
         arm = st.arm
     if arm is None:
-        raise ValueError("real_arm.run_arm: give an arm (folder or ArmData) or a dVRK session")
+        raise ValueError("real_arm.run_on: give an arm (folder or ArmData) or a dVRK session")
     if rc.export_dvrk_json and arm.gc_json is None:
         raise ValueError(f"{arm.name}: --export-dvrk-json needs the arm's gc-*.json as the template (none found)")
     inputs = {"data": splits_digest(arm.split_files)} if arm.split_files else {}
