@@ -171,7 +171,7 @@ KNOWN_STUDY_IMPORTS = {("pkd_jax.studies.dirty_data", "pkd_jax.studies.real_arm"
                        "the dirty-data study runs the real-arm study (run_on) on every dirtied copy of an arm"}
 """Imports of one study by another that the contract does not allow yet, each with its reason;
 the test fails once one is gone, so that the entry goes with it."""
-KNOWN_UNVALIDATED = {("pkd_jax.studies.real_arm.study", "run_on"): "run_on takes the RealConfig of run as it is"}
+KNOWN_UNVALIDATED: dict = {}
 """Entry points that do not validate their Config yet (each with its reason)."""
 ENTRY_POINTS = ("run", "run_on")
 

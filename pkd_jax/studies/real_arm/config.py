@@ -80,13 +80,15 @@ class RealConfig(NamedTuple):
         """The smoke-run preset: 2 seeds, 2000 teacher samples, at most 150 epochs, no ablation."""
         return cls(**{**dict(seeds=2, T_p=2000, max_epochs=150, ablation=False), **kw})
 
-    def validate(self) -> "RealConfig":
+    def validate(self, data_in_hand: bool = False) -> "RealConfig":
         """The checked config (:meth:`checked_settings`, the source's paths as Paths); ValueError
-        naming the option where the settings or the data source do not fit together."""
+        naming the option where the settings or the data source do not fit together.
+        ``data_in_hand``: the caller passes the data itself (:func:`run_on` with an ArmData or a
+        recording folder), so the Config need name no source."""
         require(self.arm_dir is None or self.recordings is None,
                 "--arm-dir and --recordings exclude each other (an arm folder or recordings of any arm)")
         c = self.checked_settings()
-        require(c.arm_dir is not None or c.recordings is not None or c.dvrk_session is not None,
+        require(data_in_hand or c.arm_dir is not None or c.recordings is not None or c.dvrk_session is not None,
                 "give --arm-dir, --recordings or --dvrk-session")
         require(c.dvrk_session is None or c.recordings is None,
                 "--dvrk-session trains on the session; --recordings cannot go with it (--arm-dir may, for tests)")

@@ -48,10 +48,10 @@ def run_on(arm: ArmData | str | Path | None, rc: RealConfig, out: str | Path, ar
     other data files is recomputed, ``recompute`` recomputes all) -> assemble -> report; with
     ``rc.export`` also the selected row's model. ``session``: train on a dVRK tool session
     instead (:func:`prepare_session`; ``arm``, if given, only tests). ``rc``'s settings are
-    checked first (:meth:`RealConfig.checked_settings`). Returns the results dict (also
+    checked first (:meth:`RealConfig.validate` with the data in hand). Returns the results dict (also
     ``out/results.json``)."""
     t0 = time.time()
-    rc = rc.checked_settings()
+    rc = rc.validate(data_in_hand=True)
     out = Path(out)
     if arm is not None and not isinstance(arm, ArmData):
         arm = load_arm_dir(arm, require=() if session is not None else ("uniform/N4",))
