@@ -167,8 +167,7 @@ def test_every_path_the_architecture_page_names_exists():
 # ------------------------------------------------------------------------------ the study contract
 STUDY_SHARED = {"pkd_jax.studies.sim_arms"}
 """Modules of studies/ that are no study: the shared choice of a simulated arm."""
-KNOWN_STUDY_IMPORTS = {("pkd_jax.studies.dirty_data", "pkd_jax.studies.real_arm"):
-                       "the dirty-data study runs the real-arm study (run_on) on every dirtied copy of an arm"}
+KNOWN_STUDY_IMPORTS: dict = {}
 """Imports of one study by another that the contract does not allow yet, each with its reason;
 the test fails once one is gone, so that the entry goes with it."""
 KNOWN_UNVALIDATED: dict = {}

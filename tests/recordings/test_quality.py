@@ -10,8 +10,8 @@ import scipy.io as sio
 from pkd_jax.core.types import Samples
 from pkd_jax.recordings import quality as Q
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir, read_mat
-from pkd_jax.studies import dirty_data
-from pkd_jax.studies.dirty_data import BLOCK, SPIKE_ROWS, TRAIN
+from pkd_jax.studies.real_arm import dirty_data
+from pkd_jax.studies.real_arm.dirty_data import BLOCK, SPIKE_ROWS, TRAIN
 
 
 # ---------------------------------------------------------------- synthetic data

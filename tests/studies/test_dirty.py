@@ -12,9 +12,9 @@ import scipy.io as sio
 
 from pkd_jax.experiment.cli import run_cli
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir
-from pkd_jax.studies import dirty_data
 from pkd_jax.studies import real_arm as realstudy
-from pkd_jax.studies.dirty_data import DirtyConfig
+from pkd_jax.studies.real_arm import dirty_data
+from pkd_jax.studies.real_arm.dirty_data import DirtyConfig
 from synthetic_arm import TRAIN, write_arm
 
 SPIKE_ROWS = np.arange(5, 1458, 47)[:31]   # 31 rows spread over the grid
@@ -99,7 +99,7 @@ def test_run_hands_the_real_arm_study_every_copy(tmp_path, monkeypatch):
                 "data_quality": {"splits": {"uniform/N4": {"flagged_rows": 2 * len(calls)}},
                                  "excluded_from_training": not rc.keep_outliers}}
 
-    monkeypatch.setattr(realstudy, "run_on", run_on)
+    monkeypatch.setattr(dirty_data, "run_on", run_on)   # where the dirty-data study looks it up
     out = tmp_path / "out"
     r = dirty_data.run(DirtyConfig.quick(arm_dir=arm), out, recompute=True, argv=["a"])
     names = ["clean", "spike", "spike, kept", "stuck", "stuck, kept", "both", "both, kept"]

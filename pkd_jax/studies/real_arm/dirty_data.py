@@ -22,7 +22,8 @@ import scipy.io as sio
 from pkd_jax.experiment.config import Opt, check_positive, require
 from pkd_jax.experiment.progress import progress
 from pkd_jax.experiment.store import atomic_write_csv, atomic_write_json, commit_comment, provenance, write_table
-from pkd_jax.studies import real_arm
+from pkd_jax.studies.real_arm.config import RealConfig
+from pkd_jax.studies.real_arm.study import run_on
 
 TRAIN = "real/uniform/N4/D6_SinCosInput/dual/data/D6_SinCosInput.mat"
 SPIKE_ROWS = tuple(int(r) for r in np.sort(np.random.default_rng(13).choice(8192, 32, replace=False)))
@@ -110,9 +111,9 @@ def run(cfg: DirtyConfig, out: str | Path, *, recompute: bool = False, argv=None
     table = {}
     for name, (arm, keep) in runs(Path(arm_dir), out).items():
         progress(f"== {name}: {arm}")
-        rc = real_arm.RealConfig(seeds=cfg.seeds, T_p=cfg.T_p, max_epochs=cfg.max_epochs, ablation=False,
+        rc = RealConfig(seeds=cfg.seeds, T_p=cfg.T_p, max_epochs=cfg.max_epochs, ablation=False,
                                  keep_outliers=keep)
-        r = real_arm.run_on(arm, rc, out / name.replace(", ", "_"), argv=argv, recompute=recompute)
+        r = run_on(arm, rc, out / name.replace(", ", "_"), argv=argv, recompute=recompute)
         table[name] = {"rrmse": {k: {m: row["avg_mean"] for m, row in rows.items()} for k, rows in r["rrmse"].items()},
                        "selected": r["selection"]["chosen"],
                        "flagged_train_rows": r["data_quality"]["splits"]["uniform/N4"]["flagged_rows"],
