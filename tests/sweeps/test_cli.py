@@ -28,6 +28,7 @@ def _run(*args):
     ("sweeps/drift_study.py", ["--out", "{out}", "--test", "0"], "--bias-set must be >= 1, got 0"),
     ("sweeps/pose_efficiency.py", ["--out", "{out}", "--arms", "MTML_1", "--data-dir", "{bad}"], "--arms MTML_1: no folder"),
     ("sweeps/pose_efficiency.py", ["--out", "{out}", "--real-results", "MTML_1"], "--real-results 'MTML_1': expected ARM=FILE"),
+    ("sweeps/direction_gap.py", ["{bad}"], "dataCollection_info.json: not found, nor data_collection.json"),
     ("sweeps/dirty_data.py", ["--out", "{out}"], "give --arm-dir"),
     ("sweeps/dirty_data.py", ["--out", "{out}", "--arm-dir", "{bad}"], "the dirty-data recipe needs the 8192-row grid"),
     ("sweeps/twin.py", ["--out", "{out}", "--data", "{bad}"], "no arm folder (<ARM>_<SN>/real/)"),

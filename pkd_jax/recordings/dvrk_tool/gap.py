@@ -11,11 +11,9 @@ sweeps of the same theta at the same commanded angle; tau is the mean of a pose'
 """
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 
-from pkd_jax.recordings.dvrk_tool.sweeps import DOF, Sweep, read_sweeps
+from pkd_jax.recordings.dvrk_tool.sweeps import DOF, Sweep
 
 POSES = ("first", "second", "third", "mid", "last", "kept")
 """Pose labels: indices 0, 1, 2, n // 2, n - 1 of a sweep of n, and "kept" every pose the tool
@@ -72,17 +70,4 @@ def gap_markdown(table: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Print the gap table of the recording folder ``argv[0]`` (docs/dvrk-tool.md)."""
-    args = sys.argv[1:] if argv is None else argv
-    if len(args) != 1:
-        print("usage: python -m pkd_jax.recordings.dvrk_tool.gap RECORDING_FOLDER", file=sys.stderr)
-        return 2
-    print(gap_markdown(gap_table(read_sweeps(args[0])[1])))
-    return 0
-
-
-__all__ = ["ANGLE_DECIMALS", "POSES", "direction_gap", "gap_markdown", "gap_table", "main"]
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+__all__ = ["ANGLE_DECIMALS", "POSES", "direction_gap", "gap_markdown", "gap_table"]
