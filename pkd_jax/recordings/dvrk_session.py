@@ -91,6 +91,7 @@ class DvrkSession(NamedTuple):
     order: str = ""            # how the sweeps were ordered: "time: <n> from <source>, ..." or "file names: ..."
     dropped: np.ndarray | None = None  # (N,) bool: rows masked as a sweep's first DROP_FIRST / last DROP_LAST poses
     notes: tuple = ()          # one-line notes for the console (the tool json taken, an order by file names)
+    sweeps: tuple = ()         # the Sweep records as read (read_sweeps: every reading, every pose)
 
 
 class Flag(NamedTuple):
@@ -230,7 +231,7 @@ def read_session(path: str | Path, tool_json: str | Path | None = None, drop_end
     return DvrkSession(f"{info['ARM_NAME']}_{info['SN']}", path, samples, spread, swept,
                        np.repeat(np.arange(len(sweeps)), n), files, gc, limits, info,
                        span / len(swept) if np.isfinite(span) else float("nan"), cmd,
-                       layout, info["reader"]["order"], dropped, notes)
+                       layout, info["reader"]["order"], dropped, notes, tuple(sweeps))
 
 
 # ---------------------------------------------------------------- checks

@@ -27,7 +27,6 @@ from pkd_jax.recordings.dvrk_session import (
     DvrkSession,
     check_session,
     exclude_flagged,
-    read_sweeps,
     session_splits,
 )
 from pkd_jax.recordings.quality import QualityReport, check_arm, exclude
@@ -180,8 +179,9 @@ def tool_reproduction(session: DvrkSession, tests: dict) -> dict:
         why = f"{session.gc_json.name} has no 'lse' section (the tool's fit settings): the identification cannot be replayed"
         progress(f"WARNING {why}")
         return {"skipped": why}
-    info, sweeps, layout = read_sweeps(session.path)
-    rep = reproduction_report(sweeps, gc, json_vector(gc), tests, variant="python" if layout == "ros2" else "matlab")
+    layout = session.layout
+    rep = reproduction_report(session.sweeps, gc, json_vector(gc), tests,
+                              variant="python" if layout == "ros2" else "matlab")
     test = "; ".join(f"{k} {v['reproduced_avg_rrmse']:.2f} vs the json's {v['tool_json_avg_rrmse']:.2f} %"
                      for k, v in rep["test"].items())
     progress(f"the tool's identification replayed on {session.path.name} ({layout} layout): {rep['n_agree']}/"
