@@ -19,6 +19,7 @@ from pkd_jax.core.files import read_json
 from pkd_jax.core.samples import concat
 from pkd_jax.core.sampling import check_within, make_limits
 from pkd_jax.core.types import JointLimits, Samples
+from pkd_jax.recordings.dvrk_tool.tool_json import choose_tool_json
 
 DOF = 6
 REVOLUTE = (True,) * DOF
@@ -195,7 +196,13 @@ def load_arm_dir(arm_dir: str | Path, require: tuple[str, ...] = ("uniform/N4",)
         for k, s in splits.items():
             check_within(np.asarray(s.q), limits, f"{name} split '{k}'", tol=np.radians(3.0))
 
-    gc_json = next(iter(sorted(real.glob("gc-*.json"))), None)
+    arm_name, sep, sn = name.rpartition("_")
+    if sep and arm_name and sn:   # the dVRK tool's json of this arm, chosen by name and verdict
+        gc_json, note = choose_tool_json(real, arm_name, sn)
+        if note is not None and (gc_json is not None or any(real.glob("gc-*.json"))):   # a choice, or another arm's
+            warnings.warn(f"{name}: {note}", stacklevel=2)
+    else:
+        gc_json = next(iter(sorted(real.glob("gc-*.json"))), None)
     gc_controller = None
     if gc_json is not None:
         gc = read_json(gc_json)

@@ -96,3 +96,19 @@ def test_split_protocol_of_each_layout_is_pinned():
     assert pick_splits(old) == ("random/N10", ["random/N319"])
     with pytest.raises(ValueError, match="need a validation and a test split"):
         pick_splits({"uniform/N4": _S(8), "random/N10": _S(10)})
+
+
+def test_the_arms_own_tool_json_is_taken_over_a_distrusted_copy(tmp_path):
+    """An arm folder may hold the tool's verdict copies beside its json (``gc-<ARM>-<SN>-notTrust.json``,
+    which sorts first by name): the reader takes ``gc-<ARM>-<SN>.json``; with only a verdict copy
+    left it takes that one and says which."""
+    arm = write_arm(tmp_path, per_joint=2, sizes=(20, 10))
+    real = arm / "real"
+    plain = real / "gc-MTML-99999.json"
+    distrusted = real / "gc-MTML-99999-notTrust.json"
+    distrusted.write_text(plain.read_text())
+    assert sorted(real.glob("gc-*.json"))[0] == distrusted
+    assert load_arm_dir(arm).gc_json == plain
+    plain.unlink()
+    with pytest.warns(UserWarning, match="notTrust"):
+        assert load_arm_dir(arm).gc_json == distrusted
