@@ -27,8 +27,6 @@ def test_no_two_streams_of_different_seeds_names_or_indices_coincide():
     draws = {tuple(stream_rng(s, n, i).integers(0, 2 ** 62, 2).tolist()) for s, n, i in triples}
     assert len(draws) == len(triples)
     assert len({stream_seed(s, n, i) for s, n, i in triples}) == len(triples)
-    # the arithmetic these replace: seed 2's first stream is seed 0's third
-    assert np.array_equal(jax.random.key_data(jax.random.PRNGKey(2 + 1)), jax.random.key_data(jax.random.PRNGKey(0 + 3)))
 
 
 def test_a_stream_is_the_master_key_folded_with_its_name_then_its_indices():

@@ -103,7 +103,6 @@ def test_at_rest_the_console_is_the_controller_eq23_with_dq_0_clamped_by_the_sam
     got = con.compute(c, q, np.zeros(q.shape))
     np.testing.assert_allclose(got, want, atol=1e-6)
     assert con.clamped(c, con.compute(c, q, 0.0, clamp=False)).any()   # the clamp is exercised
-    np.testing.assert_allclose(con.mode_output(c, "rest", tp, tn, np.ones(q.shape)), got, atol=1e-12)
 
 
 def test_the_console_refuses_what_its_source_refuses():

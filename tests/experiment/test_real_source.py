@@ -8,6 +8,7 @@ from pkd_jax.experiment.real_source import prepare_arm
 from pkd_jax.recordings.dfnn4gcc import load_arm_dir
 from pkd_jax.recordings.quality import Flag
 from pkd_jax.studies import pose_efficiency, real_arm
+from pkd_jax.teacher.mlse4pol import from_dvrk_json
 
 
 def _same(a, b):
@@ -19,12 +20,17 @@ def arm(data_dir):
     return load_arm_dir(data_dir / "MTML_41878")
 
 
-def test_the_real_arm_study_and_the_pose_pool_read_the_same_rows(arm):
+def test_the_real_arm_study_and_the_pose_pool_read_the_arms_own_rows(arm):
+    """On a clean arm both studies train on the recorded grid itself, test on the recorded test
+    splits unedited, and teach with the arm's json."""
     st = real_arm.prepare(arm, real_arm.RealConfig.quick())
     pool = pose_efficiency.real_source(arm)
-    assert _same(st.train, pool.grid) and _same(st.valid, pool.valid)
-    assert list(st.tests) == list(pool.tests) and all(_same(st.tests[k], pool.tests[k]) for k in st.tests)
-    assert _same(st.theta, pool.theta) and st.ptm_info == pool.ptm_info
+    for train in (st.train, pool.grid):
+        assert _same(train, arm.splits["uniform/N4"])
+    for tests in (st.tests, pool.tests):
+        assert set(tests) == {"N40", "N400"} and all(_same(tests[k], arm.splits[f"random/{k}"]) for k in tests)
+    want = from_dvrk_json(arm.gc_json)
+    assert _same(st.theta, want) and _same(pool.theta, want)
 
 
 def test_roles_are_the_validation_recordings_even_and_odd_rows(arm):

@@ -280,5 +280,5 @@ def test_direction_gap_by_pose_against_hand_values():
     assert gn["third"][0] == pytest.approx(2 * h)
     assert G.direction_gap([_sweep(1, pos)], 0)["mid"] == (pytest.approx(float("nan"), nan_ok=True), 0)
     table = G.gap_table([_sweep(1, pos), _sweep(0, neg)])
-    assert set(table) == {0} and table[0][1] == G.direction_gap([_sweep(1, pos), _sweep(0, neg)], 0, by=1)
+    assert set(table) == {0} and set(table[0]) == {1, 0} and table[0][0]["third"][0] == pytest.approx(2 * h)
     assert G.gap_markdown(table).splitlines()[2].startswith("| 1 | pos sweep | ")

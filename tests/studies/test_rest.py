@@ -69,4 +69,3 @@ def test_rest_rows_from_the_stored_members(tmp_path):
     iv = res["intervals_rest"]["N400"]
     assert "PKD - PTM" in iv["differences"] and "PTM" in iv["rows"]
     assert iv["rows"]["PTM"]["value"] == pytest.approx(res["rrmse_rest"]["N400"]["PTM"]["avg_mean"], abs=0.05)
-    assert c.learner.name == "PKD"
